@@ -475,18 +475,26 @@ def _beta_jumps(y, m, bps, n, P, beta, smooth, o_beta, W, F, fa, fb, ua, ub, pre
 
 @njit(cache=True)
 def _orthonormalise(y, r0):
-    """Re-orthonormalise the rotation stored row-major at y[r0:r0+9] (Gram–Schmidt on its columns)."""
-    c0 = np.array([y[r0], y[r0 + 3], y[r0 + 6]])
-    c1 = np.array([y[r0 + 1], y[r0 + 4], y[r0 + 7]])
-    c0 /= math.sqrt(c0[0] ** 2 + c0[1] ** 2 + c0[2] ** 2)
-    d = c0[0] * c1[0] + c0[1] * c1[1] + c0[2] * c1[2]
-    c1 -= d * c0
-    c1 /= math.sqrt(c1[0] ** 2 + c1[1] ** 2 + c1[2] ** 2)
-    c2 = np.array([c0[1] * c1[2] - c0[2] * c1[1], c0[2] * c1[0] - c0[0] * c1[2], c0[0] * c1[1] - c0[1] * c1[0]])
-    for r in range(3):
-        y[r0 + 3 * r] = c0[r]
-        y[r0 + 3 * r + 1] = c1[r]
-        y[r0 + 3 * r + 2] = c2[r]
+    """Pull the rotation stored row-major at y[r0:r0+9] back onto SO(3) with one Newton step of the polar
+    decomposition, R ← R (3I − RᵀR)/2.  Unlike Gram–Schmidt it treats all axes alike, so it keeps the model's
+    symmetry under a global rotation of the tip angles."""
+    M = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += y[r0 + 3 * k + a] * y[r0 + 3 * k + b]
+            M[a, b] = -0.5 * acc
+        M[a, a] += 1.5
+    Rn = np.empty(9)
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += y[r0 + 3 * a + k] * M[k, b]
+            Rn[3 * a + b] = acc
+    for i in range(9):
+        y[r0 + i] = Rn[i]
 
 
 # ------------------------------------------------------------------------------------------------ the solve

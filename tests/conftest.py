@@ -1,0 +1,43 @@
+import numpy as np
+import pytest
+
+from ctr_core import Tube, presets
+
+MM = 1e-3
+
+
+def tube(which: str, **kw) -> Tube:
+    """The Table 3 tube cross-sections of mechanics.md §7: 'T1', 'T2', 'T3', with the given lengths etc."""
+    od, id_ = {"T1": (1.1, 1.0), "T2": (1.4, 1.3), "T3": (1.7, 1.6)}[which]
+    return Tube(outer_diameter=od * MM, inner_diameter=id_ * MM, **kw)
+
+
+@pytest.fixture(scope="session")
+def table3():
+    return presets.get("table3")
+
+
+def kink_free(tubes, q, margin=1.5e-3):
+    """True when no two breakpoints of the pose (β_i, onsets, ends, the plate) lie within `margin` [m]."""
+    from ctr_core.joints import beta_from_r
+    n = len(tubes)
+    L = np.array([t.length for t in tubes])
+    Ls = np.array([t.straight_length for t in tubes])
+    beta = beta_from_r(L, np.asarray(q[n:], float).copy())
+    pts = np.sort(np.r_[0.0, beta + Ls, beta + L])
+    return bool(np.all(np.diff(pts) > margin))
+
+
+def random_stable_poses(tubes, count, seed, s_min=0.5):
+    """Seeded generic poses: tip 30–90 mm from the plate, S > s_min, away from kinks."""
+    from ctr_core import solve
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        q = np.r_[rng.uniform(-np.pi, np.pi, 3), rng.uniform(3e-3, 38e-3, 3)]
+        if not kink_free(tubes, q):
+            continue
+        st = solve(tubes, q, jacobian=False, compliance=False, backbone=False)
+        if 0.03 <= np.linalg.norm(st.tip_position) <= 0.09 and st.stability > s_min and st.stable:
+            out.append(q)
+    return out
