@@ -75,7 +75,8 @@ def pose_error(code: int, index: int, n: int, q) -> str:
         name = f"psi_{index + 1}L" if index < n else f"r_{index - n + 1}"
         return f"q[{index}] ({name}) is not finite: {q[index]!r}"
     if code == NEGATIVE_R:
-        return f"r_{index + 1} = {q[n + index]!r} m is negative: tube {index + 1} would end inside tube {index + 2}"
+        where = f"inside tube {index + 2}" if index < n - 1 else "behind the front plate"
+        return f"r_{index + 1} = {q[n + index]!r} m is negative: tube {index + 1} would end {where}"
     if code == TOO_SHORT:
         r = q[n:]
         return (f"exposed lengths r = {r.tolist()} m need tube {index + 1} to extend past the front plate: "
