@@ -350,8 +350,8 @@ def step(tubes, q, target, *, gains: Gains | None = None, limits: JointLimits | 
          stability_aware: bool = True, compliance: bool = False, max_step: float = DEFAULT_STEP,
          steps=None) -> StepResult:
     """Python entry to :func:`wdls_step` (validates its inputs; raises ValueError on bad ones)."""
-    from .joints import BAD_SHAPE, pose_error
-    from .tubes import as_tube_set
+    from .joints import BAD_SHAPE, check_joints, pose_error
+    from .tubes import LEN, as_tube_set
 
     ts = as_tube_set(tubes)
     gains = gains or Gains()
@@ -366,6 +366,7 @@ def step(tubes, q, target, *, gains: Gains | None = None, limits: JointLimits | 
     st_in = np.empty(0, np.int64) if steps is None else np.asarray(steps, np.int64)
     code, qdot, info, st = wdls_step(ts.params, qa, tg, gains.to_array(), limits.to_array(), mode, max_step, st_in)
     if code != 0:
-        raise ValueError(pose_error(code, -1, ts.n, qa))
+        code, bad = check_joints(ts.params[:, LEN].copy(), qa)
+        raise ValueError(pose_error(code, bad, ts.n, qa))
     return StepResult(qdot, float(info[10]), float(info[11]), info[0:3].copy(), float(info[3]), float(info[4]), float(info[5]), float(info[6]),
                       bool(info[7]), float(info[8]), float(info[9]), st)

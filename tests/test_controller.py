@@ -137,6 +137,8 @@ def test_bad_controller_input(table3):
         step(table3, HOME, [float("nan"), 0, 0])
     with pytest.raises(ValueError, match="shape"):
         step(table3, HOME[:5], [0, 0, 0.05])
+    with pytest.raises(ValueError, match="psi_2L"):
+        step(table3, np.r_[0, np.inf, 0, 0.02, 0.02, 0.02], [0, 0, 0.05])
     with pytest.raises(ValueError, match="gain a0"):
         Gains(a0=float("inf"))
     with pytest.raises(ValueError, match="joint limits"):
