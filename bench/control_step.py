@@ -20,8 +20,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 from ctr_core import presets  # noqa: E402
-from ctr_core.controller import (MODE_COMPLIANCE, MODE_STABILITY, Gains, JointLimits, damping_weight,  # noqa: E402
-                                 joint_limit_weight, stability_weight, tracking_velocity, wdls_step)
+from ctr_core.controller import (G_A0, G_AC, G_AS, G_KC, MODE_COMPLIANCE, MODE_STABILITY, Gains,  # noqa: E402
+                                 JointLimits, damping_weight, joint_limit_weight, stability_weight,
+                                 tracking_velocity, wdls_step)
 from kinematics import Baseline, median_time  # noqa: E402
 
 
@@ -29,8 +30,8 @@ def baseline_step(base, q, target, g, lim, compliance):
     """Eq 6 with numpy: J from the solve_ivp model, gradients by 12 centred solve_ivp runs."""
     p, S, J, C, sig = base.full(q)
     xd, _ = tracking_velocity(p, target, g)
-    M = g[0] * J[:3].T @ J[:3] + np.diag(damping_weight(3, g) + joint_limit_weight(q, lim, g))
-    b = g[0] * J[:3].T @ xd
+    M = g[G_A0] * J[:3].T @ J[:3] + np.diag(damping_weight(3, g) + joint_limit_weight(q, lim, g))
+    b = g[G_A0] * J[:3].T @ xd
     grad = np.zeros(6)
     for k in range(6):
         h = math.radians(0.05) if k < 3 else 1e-5
@@ -42,12 +43,12 @@ def baseline_step(base, q, target, g, lim, compliance):
         else:
             grad[k] = (base.stability(qp)[2] - base.stability(qm)[2]) / (2 * h)
     if compliance:
-        M += g[8] * np.eye(6)
-        b += g[8] * g[7] * grad
+        M += g[G_KC] * np.eye(6)
+        b += g[G_KC] * g[G_AC] * grad
     else:
         ws, _ = stability_weight(S, g)
         M += ws * np.eye(6)
-        b += ws * g[5] * grad
+        b += ws * g[G_AS] * grad
     return np.linalg.solve(M, b)
 
 

@@ -175,9 +175,10 @@ def stability_weight(S, g):
 
 # ------------------------------------------------------------------------------------------- gradients by FD
 @njit(cache=True)
-def fd_gradients(P, q, h_max, steps, g, want_S, want_C):
+def fd_gradients(P, q, h_max, steps, g, want_S, want_C, S0, sigma0):
     """Centred differences of S and σ_C over q (paper §2.2.4): 0.05° for ψ_L, 0.01 mm for r, reusing the nominal
-    RK4 step counts.  A perturbation the joints cannot take (r < 0, tube too short) falls back to one side."""
+    RK4 step counts.  A perturbation the joints cannot take (r < 0, tube too short) falls back to a one-sided
+    difference against the nominal values S0, sigma0."""
     n = P.shape[0]
     gS = np.zeros(2 * n)
     gC = np.zeros(2 * n)
@@ -198,11 +199,10 @@ def fd_gradients(P, q, h_max, steps, g, want_S, want_C):
             gS[k] = (vals[0, 0] - vals[1, 0]) / (2 * h)
             gC[k] = (vals[0, 1] - vals[1, 1]) / (2 * h)
         elif ok[0] or ok[1]:
-            out = kernel(P, q, h_max, 0.0, what, steps, 1e-6)
             sgn = 1.0 if ok[0] else -1.0
             j = 0 if ok[0] else 1
-            gS[k] = sgn * (vals[j, 0] - out[6]) / h
-            gC[k] = sgn * (vals[j, 1] - out[13]) / h
+            gS[k] = sgn * (vals[j, 0] - S0) / h
+            gC[k] = sgn * (vals[j, 1] - sigma0) / h
     if not want_S:
         gS[:] = 0.0
     return gS, gC
@@ -297,7 +297,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     ws = 0.0
     capped = False
     if want_S or want_C:
-        gS, gC = fd_gradients(P, q, h_max, steps, g, want_S, want_C)
+        gS, gC = fd_gradients(P, q, h_max, steps, g, want_S, want_C, S, out[13])
         if want_S:
             ws, capped = stability_weight(S, g)
             for a in range(m):
