@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from numba import njit
 
+from .joints import JointLimits
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel
 
 __all__ = ["Gains", "JointLimits", "wdls_step", "StepResult", "MODE_STABILITY", "MODE_COMPLIANCE"]
@@ -80,31 +81,6 @@ class Gains:
 # indices into Gains.to_array()
 (G_A0, G_AD, G_BT, G_BR, G_AJ, G_AS, G_THR, G_AC, G_KC, G_VMAX, G_VMIN, G_EMAX, G_EMIN, G_RHO, G_CAP, G_FDA,
  G_FDL, G_DT) = range(18)
-
-
-@dataclass(frozen=True)
-class JointLimits:
-    """Exposed-length limits r_min ≤ r ≤ r_max per tube [m] (paper §2.2.3); tip angles are unlimited."""
-
-    r_min: tuple[float, ...]
-    r_max: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.r_min, float), np.asarray(self.r_max, float)
-        if lo.shape != hi.shape or lo.ndim != 1:
-            raise ValueError("r_min and r_max need one value per tube")
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo < 0) or np.any(hi <= lo):
-            raise ValueError(f"joint limits need 0 <= r_min < r_max, got r_min={lo.tolist()} r_max={hi.tolist()}")
-        object.__setattr__(self, "r_min", tuple(lo.tolist()))
-        object.__setattr__(self, "r_max", tuple(hi.tolist()))
-
-    @classmethod
-    def uniform(cls, n: int, r_min: float, r_max: float) -> "JointLimits":
-        return cls((r_min,) * n, (r_max,) * n)
-
-    def to_array(self) -> np.ndarray:
-        """(2, N): row 0 r_min, row 1 r_max [m]."""
-        return np.array([self.r_min, self.r_max], dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------- the objectives
@@ -257,7 +233,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     Returns (code, qdot (2N,), info (16,), steps) where info holds
         [0:3] model tip [m], [3] ‖e‖ [m], [4] S, [5] σ_C [m/N] (nan unless compliance mode), [6] W_S, [7] W_S capped,
         [8] φ_s rotation, [9] φ_s translation (eq 24), [10] ‖q̇_r‖, [11] ‖q̇_s‖, [12] ‖q̇_c‖ (compliance part),
-        [13] min det Ψ, [14] stable flag, [15] unused.
+        [13] min det Ψ, [14] stable flag, [15] unused, [16:16+N] actuator angles α [rad] (the command, §2.5).
     ``code`` ≠ 0 means q was invalid (joints.check_joints codes).
     """
     n = P.shape[0]
@@ -265,7 +241,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     want_C = (mode & MODE_COMPLIANCE) != 0
     what = WANT_JACOBIAN | WANT_STABILITY | (WANT_COMPLIANCE if want_C else 0)
     out = kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
-    info = np.full(16, np.nan)
+    info = np.full(16 + n, np.nan)
     qdot = np.zeros(2 * n)
     code = out[0]
     steps = out[17]
@@ -325,6 +301,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     info[12] = math.sqrt(np.sum(qc * qc))
     info[13] = out[7]
     info[14] = 1.0 if (out[7] > 0.0 and S > 0.0) else 0.0
+    info[16:16 + n] = out[4]
     return code, qdot, info, steps
 
 

@@ -10,10 +10,12 @@ A pose is geometrically possible when every r_i ≥ 0 (no tube ends inside the n
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 
-__all__ = ["beta_from_r", "r_from_beta", "beta_jacobian", "check_joints", "pose_error"]
+__all__ = ["JointLimits", "beta_from_r", "r_from_beta", "beta_jacobian", "check_joints", "pose_error"]
 
 # Error codes shared with the compiled kernels (0 = fine); ``pose_error`` turns them into messages.
 OK, BAD_SHAPE, NONFINITE, NEGATIVE_R, TOO_SHORT = 0, 1, 2, 3, 4
@@ -82,3 +84,28 @@ def pose_error(code: int, index: int, n: int, q) -> str:
         return (f"exposed lengths r = {r.tolist()} m need tube {index + 1} to extend past the front plate: "
                 f"its actuator position beta_{index + 1} would be > 0 (tube too short)")
     return f"invalid joints (code {code})"
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Exposed-length limits r_min ≤ r ≤ r_max per tube [m] (paper §2.2.3); tip angles are unlimited."""
+
+    r_min: tuple[float, ...]
+    r_max: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.r_min, float), np.asarray(self.r_max, float)
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise ValueError("r_min and r_max need one value per tube")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo < 0) or np.any(hi <= lo):
+            raise ValueError(f"joint limits need 0 <= r_min < r_max, got r_min={lo.tolist()} r_max={hi.tolist()}")
+        object.__setattr__(self, "r_min", tuple(lo.tolist()))
+        object.__setattr__(self, "r_max", tuple(hi.tolist()))
+
+    @classmethod
+    def uniform(cls, n: int, r_min: float, r_max: float) -> "JointLimits":
+        return cls((r_min,) * n, (r_max,) * n)
+
+    def to_array(self) -> np.ndarray:
+        """(2, N): row 0 r_min, row 1 r_max [m]."""
+        return np.array([self.r_min, self.r_max], dtype=np.float64)

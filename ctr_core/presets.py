@@ -4,14 +4,17 @@
 - ``table3-stiffness``: Table 3 geometry with κ = 10/12/22 m⁻¹ (paper §3.2, stiffness-tuning simulations).
 - ``table4``: the hardware robot of Table 4.
 
-All use E = 50 GPa and ν = 0.33 (paper §3.1).
+All use E = 50 GPa and ν = 0.33 (paper §3.1).  Each preset also carries its exposed-length limits
+(:func:`limits`): r ∈ [1, 40] mm per tube in simulation (§3.1); for the hardware robot the paper gives only
+r_1,min = 10 mm, so ``table4`` assumes r ∈ [(10, 1, 1), 100] mm — §4.2's maximised σ_C depends on that travel.
 """
 
 from __future__ import annotations
 
+from .joints import JointLimits
 from .tubes import Tube, TubeSet
 
-__all__ = ["get", "names"]
+__all__ = ["get", "names", "limits"]
 
 _MM = 1e-3
 
@@ -32,6 +35,11 @@ _PRESETS = {
     "table4": lambda: _set("table4", (1.2446, 2.0547, 2.540), (1.0287, 1.6002, 2.2479),
                            (398.1, 284.7, 162.3), (301.0, 200.2, 89.96), (9.174, 10.075, 4.794)),
 }
+_LIMITS = {
+    "table3": JointLimits.uniform(3, 1 * _MM, 40 * _MM),
+    "table3-stiffness": JointLimits.uniform(3, 1 * _MM, 40 * _MM),
+    "table4": JointLimits((10 * _MM, 1 * _MM, 1 * _MM), (100 * _MM,) * 3),
+}
 _CACHE: dict[str, TubeSet] = {}
 
 
@@ -47,3 +55,9 @@ def get(name: str) -> TubeSet:
     if name not in _CACHE:
         _CACHE[name] = _PRESETS[name]()
     return _CACHE[name]
+
+
+def limits(name: str) -> JointLimits:
+    """The exposed-length limits [m] of the preset called ``name``."""
+    get(name)
+    return _LIMITS[name]

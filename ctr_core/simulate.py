@@ -1,0 +1,199 @@
+"""Closed-loop simulation: WDLS controller (on the model) → actuators → physical robot (plant), at dt = 5 ms.
+
+Per step k at time t_k = k·dt:
+  1. the controller solves the model at q_k (tip, S, α_k = the actuator command, J, gradients) and gives q̇_k;
+  2. the plant moves to (α_k, β(r_k)) and may snap (plant.py);
+  3. q_{k+1} = q_k + dt q̇_k (explicit Euler), r clamped to the joint limits (controller-notes.md).
+Row k of the log describes the robot at t_k.  The robot starts at home (ψ_L = 0, r = 20 mm) unless told.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .controller import MODE_COMPLIANCE, MODE_STABILITY, G_AC, Gains, wdls_step
+from .joints import JointLimits, beta_from_r, check_joints, pose_error
+from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
+from .plant import LANDING_RULE, Plant
+from .tubes import LEN, as_tube_set
+
+__all__ = ["simulate", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS"]
+
+COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
+
+
+def home(n: int = 3) -> np.ndarray:
+    """The home pose: ψ_L = 0, r = 20 mm for every tube (2N,)."""
+    return np.r_[np.zeros(n), np.full(n, 0.02)]
+
+
+def LOG_COLUMNS(n: int) -> list[tuple[str, int]]:
+    """(name, width) of the log arrays, in order."""
+    return [("time", 1), ("target", 3), ("q_model", 2 * n), ("q_physical", 2 * n), ("alpha", n), ("beta", n),
+            ("tip_model", 3), ("tip_physical", 3), ("error_model", 1), ("error_physical", 1), ("stability", 1),
+            ("stability_physical", 1), ("sigma_c", 1), ("phi_rotation", 1), ("phi_translation", 1),
+            ("norm_qdot_r", 1), ("norm_qdot_s", 1), ("w_s", 1), ("w_s_capped", 1), ("alpha_c", 1),
+            ("clamped", 1), ("snap", 1), ("step_time", 1)]
+
+
+@dataclass
+class SimResult:
+    """A closed-loop run: ``log`` maps each LOG_COLUMNS name to an array (steps, width) or (steps,), SI units;
+    ``snaps`` the plant's SnapEvents; ``summary`` the headline numbers (mm, mm/N, s)."""
+
+    log: dict
+    snaps: list
+    summary: dict
+    config: dict = field(default_factory=dict)
+
+
+def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: float | None = None,
+             stability_aware: bool = True, compliance: str | Callable[[float], str] = "off",
+             gains: Gains | None = None, limits: JointLimits | None = None, q0=None,
+             max_step: float = DEFAULT_STEP, progress: Callable[[float], None] | None = None) -> SimResult:
+    """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
+
+    ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
+    of these (Fig. 9 switches it).  ``limits`` default to r ∈ [1, 40] mm.  ``progress`` is called with the
+    fraction done.
+    """
+    ts = as_tube_set(tubes)
+    n = ts.n
+    gains = gains or Gains()
+    limits = limits or JointLimits.uniform(n, 1e-3, 40e-3)
+    duration = float(duration if duration is not None else getattr(trajectory, "duration"))
+    if not math.isfinite(duration) or duration <= 0:
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    comp_of_t = compliance if callable(compliance) else (lambda t, c=compliance: c)
+    if not callable(compliance) and compliance not in COMPLIANCE_MODES:
+        raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
+    q = np.array(home(n) if q0 is None else q0, dtype=np.float64)
+    code, bad = check_joints(ts.params[:, LEN].copy(), q) if q.shape == (2 * n,) else (1, -1)
+    if code != 0:
+        raise ValueError(pose_error(code, bad, n, q))
+    lo, hi = np.asarray(limits.r_min), np.asarray(limits.r_max)
+    if np.any(q[n:] < lo) or np.any(q[n:] > hi):
+        raise ValueError(f"start r = {(q[n:] * 1e3).tolist()} mm is outside the joint limits")
+
+    dt = gains.dt
+    steps_total = int(round(duration / dt))
+    cols = LOG_COLUMNS(n)
+    log = {name: np.full((steps_total, w) if w > 1 else steps_total, np.nan) for name, w in cols}
+    g = gains.to_array()
+    lim = limits.to_array()
+    P = ts.params
+    plant = Plant(ts, q, max_step=max_step)
+    st_in = np.empty(0, np.int64)
+    mode_base = MODE_STABILITY if stability_aware else 0
+    a_c = abs(gains.aC)
+    failure = None
+    wall0 = _time.perf_counter()
+    done = 0
+    for k in range(steps_total):
+        t = k * dt
+        t0 = _time.perf_counter()
+        target = np.asarray(trajectory(t), dtype=np.float64)
+        cm = comp_of_t(t)
+        if cm not in COMPLIANCE_MODES:
+            raise ValueError(f"compliance schedule returned {cm!r}")
+        sign = COMPLIANCE_MODES[cm]
+        mode = mode_base | (MODE_COMPLIANCE if sign != 0.0 else 0)
+        g[G_AC] = sign * a_c
+        code, qdot, info, _ = wdls_step(P, q, target, g, lim, mode, max_step, st_in)
+        if code != 0 or not np.all(np.isfinite(qdot)):
+            failure = f"control step failed at t = {t:.3f} s (code {code})"
+            break
+        alpha = info[16:16 + n]
+        tip = info[0:3]
+        try:
+            ev = plant.update(t, q, alpha, info[4], tip)
+        except RuntimeError as exc:
+            failure = str(exc)
+            break
+        log["time"][k] = t
+        log["target"][k] = target
+        log["q_model"][k] = q
+        log["q_physical"][k] = plant.q
+        log["alpha"][k] = alpha
+        log["beta"][k] = beta_from_r(P[:, LEN].copy(), q[n:])
+        log["tip_model"][k] = tip
+        log["tip_physical"][k] = plant.tip
+        log["error_model"][k] = info[3]
+        log["error_physical"][k] = np.linalg.norm(plant.tip - target)
+        log["stability"][k] = info[4]
+        log["stability_physical"][k] = plant.stability
+        log["sigma_c"][k] = info[5]
+        log["phi_rotation"][k] = info[8]
+        log["phi_translation"][k] = info[9]
+        log["norm_qdot_r"][k] = info[10]
+        log["norm_qdot_s"][k] = info[11]
+        log["w_s"][k] = info[6]
+        log["w_s_capped"][k] = info[7]
+        log["alpha_c"][k] = g[G_AC] if sign != 0.0 else 0.0
+        log["snap"][k] = 1.0 if ev is not None else 0.0
+        qn = q + dt * qdot  # explicit Euler
+        r = np.clip(qn[n:], lo, hi)
+        log["clamped"][k] = 1.0 if np.any(r != qn[n:]) else 0.0
+        qn[n:] = r
+        q = qn
+        log["step_time"][k] = _time.perf_counter() - t0
+        done = k + 1
+        if progress is not None and (k % 50 == 0 or k == steps_total - 1):
+            progress(done / steps_total)
+    wall = _time.perf_counter() - wall0
+    if done < steps_total:
+        log = {name: a[:done] for name, a in log.items()}
+    summary = _summarise(log, plant.events, done, wall, gains, failure)
+    if done and np.isnan(log["sigma_c"][-1]):  # not in compliance mode: compute the final σ_C once
+        out = kernel(P, log["q_model"][-1], max_step, 0.0, WANT_COMPLIANCE, st_in, 1e-6)
+        summary["final_sigma_c_mm_per_n"] = float(out[13] * 1e3)
+    config = {"tubes": ts.name, "stability_aware": stability_aware,
+              "compliance": compliance if isinstance(compliance, str) else "schedule",
+              "gains": asdict(gains), "r_min_mm": [v * 1e3 for v in limits.r_min],
+              "r_max_mm": [v * 1e3 for v in limits.r_max], "dt_s": dt, "duration_s": duration,
+              "rk4_max_step_m": max_step, "landing_rule": LANDING_RULE}
+    return SimResult(log, list(plant.events), summary, config)
+
+
+def approach_index(err: np.ndarray, tol: float = 2e-3) -> int:
+    """First step at which the model tip is within ``tol`` [m] of the target (the end of the approach)."""
+    idx = np.flatnonzero(err < tol)
+    return int(idx[0]) if idx.size else len(err)
+
+
+def _summarise(log, events, steps, wall, gains, failure) -> dict:
+    em, ep, S = log["error_model"], log["error_physical"], log["stability"]
+    a = approach_index(em)
+    track_m = em[a:] if a < len(em) else em[:0]
+    track_p = ep[a:] if a < len(ep) else ep[:0]
+    mean = lambda x: float(np.mean(x)) * 1e3 if len(x) else float("nan")
+    mx = lambda x: float(np.max(x)) * 1e3 if len(x) else float("nan")
+    sig = log["sigma_c"]
+    fin = sig[np.isfinite(sig)]
+    return {
+        "snaps": len(events),
+        "snap_times_s": [e.time for e in events],
+        "snap_tip_jumps_mm": [e.tip_jump * 1e3 for e in events],
+        "min_stability": float(np.min(S)) if steps else float("nan"),
+        "min_physical_stability": float(np.min(log["stability_physical"])) if steps else float("nan"),
+        "approach_time_s": a * gains.dt,
+        "mean_model_error_mm": mean(track_m),
+        "max_model_error_mm": mx(track_m),
+        "mean_physical_error_mm": mean(track_p),
+        "max_physical_error_mm": mx(track_p),
+        "final_model_error_mm": float(em[-1]) * 1e3 if steps else float("nan"),
+        "final_physical_error_mm": float(ep[-1]) * 1e3 if steps else float("nan"),
+        "initial_sigma_c_mm_per_n": float(fin[0]) * 1e3 if fin.size else float("nan"),
+        "final_sigma_c_mm_per_n": float(fin[-1]) * 1e3 if fin.size else float("nan"),
+        "w_s_capped_steps": int(np.nansum(log["w_s_capped"])),
+        "clamped_steps": int(np.nansum(log["clamped"])),
+        "steps": int(steps),
+        "median_step_ms": float(np.median(log["step_time"])) * 1e3 if steps else float("nan"),
+        "wall_time_s": wall,
+        "failed": failure,
+    }
