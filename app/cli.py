@@ -49,6 +49,78 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_point(text: str) -> tuple[float, float, float]:
+    """'x,y,z' in mm → metres."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"point must be x,y,z in mm, got {text!r}") from None
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"point must be 3 finite numbers x,y,z in mm, got {text!r}")
+    return tuple(v * 1e-3 for v in vals)
+
+
+def write_log_csv(res, path) -> None:
+    """One row per control step; columns named with units (SI inside the log)."""
+    from ctr_core.simulate import LOG_COLUMNS
+
+    n = res.log["alpha"].shape[1]
+    names, blocks = [], []
+    for name, w in LOG_COLUMNS(n):
+        a = res.log[name]
+        blocks.append(a.reshape(len(a), -1))
+        names += [name] if w == 1 else [f"{name}_{i}" for i in range(w)]
+    np.savetxt(path, np.hstack(blocks), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from ctr_core import presets
+    from ctr_core.controller import Gains
+    from ctr_core.simulate import simulate
+    from ctr_core.trajectories import Regulation, Torus
+
+    tubes = presets.get(args.preset)
+    gains = Gains(threshold=args.threshold)
+    if args.trajectory == "torus":
+        traj = Torus(args.major_radius * 1e-3, args.minor_radius * 1e-3, args.turns, args.z_offset * 1e-3,
+                     args.duration if args.duration is not None else 10.0)
+    else:
+        if args.point is None:
+            raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
+        traj = Regulation(args.point, args.duration if args.duration is not None else 10.0)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
+                   gains=gains, limits=presets.limits(args.preset))
+    write_log_csv(res, out / "log.csv")
+    (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
+                                                  "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,
+                                                 default=float))
+    from . import figures
+    figures.run_overview(res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, "
+                                                    f"compliance {args.compliance}")
+    s = res.summary
+    print(f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
+          f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
+          f"{s['mean_physical_error_mm']:.3f} mm, final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N")
+    print(f"wrote {out / 'log.csv'}, {out / 'summary.json'}, {out / 'overview.png'}")
+    if s["failed"]:
+        print(f"ctr-teleop: run stopped early: {s['failed']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    N = reproduce(args.out, progress_bar=not args.no_progress)
+    print(f"reproduced in {N['total_wall_time_s']:.1f} s; see {args.out}/report.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -58,6 +130,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="joints: N tip angles in degrees then N exposed lengths in mm (default: home)")
     d.add_argument("--smoothing", type=float, default=0.0, help="curvature smoothing width in mm (default 0)")
     d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("simulate", help="closed-loop simulation: controller + snapping physical robot, dt = 5 ms")
+    s.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    s.add_argument("--trajectory", choices=("torus", "regulate"), default="torus")
+    s.add_argument("--controller", choices=("unaware", "aware"), default="aware")
+    s.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
+    s.add_argument("--compliance", choices=("off", "max", "min"), default="off")
+    s.add_argument("--major-radius", type=float, default=15.0, help="torus R [mm]")
+    s.add_argument("--minor-radius", type=float, default=3.0, help="torus r [mm]")
+    s.add_argument("--turns", type=float, default=5.0, help="torus helix turns N_T")
+    s.add_argument("--z-offset", type=float, default=55.0, help="torus z_off [mm]")
+    s.add_argument("--duration", type=float, default=None, help="seconds (default 10)")
+    s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
+    s.add_argument("--out", required=True, help="output folder (log.csv, summary.json, overview.png)")
+    s.set_defaults(func=cmd_simulate)
+
+    r = sub.add_parser("reproduce", help="rerun the paper's simulations (Figs 4-9, §4.2) into figures and a report")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_reproduce)
     return p
 
 

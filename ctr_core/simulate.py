@@ -5,6 +5,10 @@ Per step k at time t_k = k·dt:
   2. the plant moves to (α_k, β(r_k)) and may snap (plant.py);
   3. q_{k+1} = q_k + dt q̇_k (explicit Euler), r clamped to the joint limits (controller-notes.md).
 Row k of the log describes the robot at t_k.  The robot starts at home (ψ_L = 0, r = 20 mm) unless told.
+
+Summary errors: the run begins with an approach from home to the path; ``approach_time_s`` is the first time the
+model tip is within 2 mm of the target, and the mean/max errors are taken from then on (the final errors are at
+the last step).  σ_C is logged on every row (computed after the run where the controller did not need it).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from .controller import MODE_COMPLIANCE, MODE_STABILITY, G_AC, Gains, wdls_step
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
@@ -60,7 +65,9 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
 
     ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
     of these (Fig. 9 switches it).  ``limits`` default to r ∈ [1, 40] mm.  ``progress`` is called with the
-    fraction done.
+    fraction done.  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
+    control step, a plant that finds no landing), it stops there: the log keeps every step already made and
+    ``summary["failed"]`` says why.
     """
     ts = as_tube_set(tubes)
     n = ts.n
@@ -98,6 +105,9 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         t = k * dt
         t0 = _time.perf_counter()
         target = np.asarray(trajectory(t), dtype=np.float64)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            failure = f"trajectory gave a non-finite or malformed target {target.tolist()} at t = {t:.3f} s"
+            break
         cm = comp_of_t(t)
         if cm not in COMPLIANCE_MODES:
             raise ValueError(f"compliance schedule returned {cm!r}")
@@ -123,7 +133,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         log["beta"][k] = beta_from_r(P[:, LEN].copy(), q[n:])
         log["tip_model"][k] = tip
         log["tip_physical"][k] = plant.tip
-        log["error_model"][k] = info[3]
+        log["error_model"][k] = np.linalg.norm(tip - target)
         log["error_physical"][k] = np.linalg.norm(plant.tip - target)
         log["stability"][k] = info[4]
         log["stability_physical"][k] = plant.stability
@@ -148,16 +158,22 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     wall = _time.perf_counter() - wall0
     if done < steps_total:
         log = {name: a[:done] for name, a in log.items()}
+    if done:  # σ_C of the steps the controller did not need it for (compliance off), so every row has it
+        _fill_sigma_c(P, log["q_model"], log["sigma_c"], max_step)
     summary = _summarise(log, plant.events, done, wall, gains, failure)
-    if done and np.isnan(log["sigma_c"][-1]):  # not in compliance mode: compute the final σ_C once
-        out = kernel(P, log["q_model"][-1], max_step, 0.0, WANT_COMPLIANCE, st_in, 1e-6)
-        summary["final_sigma_c_mm_per_n"] = float(out[13] * 1e3)
     config = {"tubes": ts.name, "stability_aware": stability_aware,
               "compliance": compliance if isinstance(compliance, str) else "schedule",
               "gains": asdict(gains), "r_min_mm": [v * 1e3 for v in limits.r_min],
               "r_max_mm": [v * 1e3 for v in limits.r_max], "dt_s": dt, "duration_s": duration,
               "rk4_max_step_m": max_step, "landing_rule": LANDING_RULE}
     return SimResult(log, list(plant.events), summary, config)
+
+
+@njit(cache=True)
+def _fill_sigma_c(P, qs, sig, h_max):
+    for k in range(qs.shape[0]):
+        if np.isnan(sig[k]):
+            sig[k] = kernel(P, qs[k], h_max, 0.0, WANT_COMPLIANCE, np.empty(0, np.int64), 1e-6)[13]
 
 
 def approach_index(err: np.ndarray, tol: float = 2e-3) -> int:

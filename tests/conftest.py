@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from ctr_core import Tube, presets
+from ctr_core import Tube, TubeSet, presets
 
 MM = 1e-3
 
@@ -10,6 +10,19 @@ def tube(which: str, **kw) -> Tube:
     """The Table 3 tube cross-sections of mechanics.md §7: 'T1', 'T2', 'T3', with the given lengths etc."""
     od, id_ = {"T1": (1.1, 1.0), "T2": (1.4, 1.3), "T3": (1.7, 1.6)}[which]
     return Tube(outer_diameter=od * MM, inner_diameter=id_ * MM, **kw)
+
+
+def two_tube_c(t1, t2):
+    """c = κ1κ2 (k1b k2b/(k1b+k2b)) (1/k1t + 1/k2t) (mechanics.md §3.3)."""
+    k1, k2 = t1.bending_stiffness, t2.bending_stiffness
+    return t1.curvature * t2.curvature * (k1 * k2 / (k1 + k2)) * (1 / t1.torsional_stiffness
+                                                                 + 1 / t2.torsional_stiffness)
+
+
+def full_overlap_pair(length):
+    """T1 and T2, both fully curved (κ = 30) and of equal length [m]: with r = (0, length) they overlap fully."""
+    return TubeSet((tube("T1", length=length, straight_length=0.0, curvature=30.0),
+                    tube("T2", length=length, straight_length=0.0, curvature=30.0)))
 
 
 @pytest.fixture(scope="session")

@@ -82,19 +82,13 @@ def test_gradient_of_stability_points_uphill(table3):
     assert s1 > s0
 
 
-def simulate(tubes, traj, duration, aware=True, compliance=False, gains=None, limits=None, dt=0.005):
-    limits = limits or JointLimits.uniform(3, 1e-3, 40e-3)
-    q = HOME.copy()
-    S, err, sig, rs = [], [], [], []
-    for k in range(int(round(duration / dt))):
-        r = step(tubes, q, traj(k * dt), stability_aware=aware, compliance=compliance, gains=gains, limits=limits)
-        q = q + dt * r.qdot
-        q[3:] = np.clip(q[3:], limits.r_min, limits.r_max)
-        S.append(r.stability)
-        err.append(r.error)
-        sig.append(r.sigma_c)
-        rs.append(q[3:].copy())
-    return q, np.array(S), np.array(err), np.array(sig), np.array(rs)
+def simulate(tubes, traj, duration, aware=True, compliance=False, gains=None, limits=None):
+    """Closed loop on the model (ctr_core.simulate): final q, and S, error, σ_C and r per step."""
+    from ctr_core.simulate import simulate as run
+    mode = "off" if not compliance else ("min" if gains is not None and gains.aC < 0 else "max")  # sign of α_C
+    res = run(tubes, traj, duration=duration, stability_aware=aware, compliance=mode, gains=gains, limits=limits)
+    L = res.log
+    return L["q_model"][-1], L["stability"], L["error_model"], L["sigma_c"], L["q_model"][:, 3:]
 
 
 def test_held_reachable_target_converges(table3):

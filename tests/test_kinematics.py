@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from conftest import MM, kink_free, random_stable_poses, tube
+from conftest import MM, full_overlap_pair, kink_free, random_stable_poses, tube, two_tube_c
 from ctr_core import TubeSet, presets, solve
 from reference import loaded_tip
 
@@ -49,18 +49,6 @@ def test_tc1_single_tube_is_a_circular_arc():
 
 
 # ---------------------------------------------------------------------------------------------------- TC2
-def two_tube_c(t1, t2):
-    """c = κ1κ2 (k1b k2b/(k1b+k2b)) (1/k1t + 1/k2t) (mechanics.md §3.3)."""
-    k1, k2 = t1.bending_stiffness, t2.bending_stiffness
-    return t1.curvature * t2.curvature * (k1 * k2 / (k1 + k2)) * (1 / t1.torsional_stiffness
-                                                                 + 1 / t2.torsional_stiffness)
-
-
-def full_overlap_pair(length):
-    return TubeSet((tube("T1", length=length, straight_length=0.0, curvature=30.0),
-                    tube("T2", length=length, straight_length=0.0, curvature=30.0)))
-
-
 def test_tc2_full_overlap_closed_form_stability():
     ts = full_overlap_pair(40 * MM)
     c = two_tube_c(*ts)

@@ -1,0 +1,82 @@
+"""Batched maps of the model over the relative tip angles (paper Fig. 5): S and σ_C on a (θ_2, θ_3) grid.
+
+At fixed exposed lengths r the model is invariant to a common rotation, so every quantity here depends only on
+the relative tip angles θ_i = ψ_iL − ψ_1L; the grid sets ψ_L = (0, θ_2, θ_3).  One compiled loop (GIL released,
+so a GUI thread can compute a map in the background) with the RK4 step counts fixed once per map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .joints import check_joints, pose_error
+from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_STABILITY, kernel
+from .tubes import LEN, as_tube_set
+
+__all__ = ["relative_angle_map", "RelativeAngleMap", "wrap"]
+
+
+@njit(cache=True, nogil=True)
+def _grid(P, r, th2, th3, want_c, h_max):
+    n = P.shape[0]
+    S = np.empty((th2.shape[0], th3.shape[0]))
+    stable = np.empty((th2.shape[0], th3.shape[0]), dtype=np.bool_)
+    sig = np.full((th2.shape[0], th3.shape[0]), np.nan)
+    q = np.zeros(2 * n)
+    q[n:] = r
+    what = WANT_COMPLIANCE if want_c else WANT_STABILITY
+    steps = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)[17]
+    for a in range(th2.shape[0]):
+        for b in range(th3.shape[0]):
+            q[1] = th2[a]
+            q[2] = th3[b]
+            out = kernel(P, q, h_max, 0.0, what, steps, 1e-6)
+            S[a, b] = out[6]
+            stable[a, b] = out[6] > 0.0 and out[7] > 0.0
+            if want_c:
+                sig[a, b] = out[13]
+    return S, stable, sig
+
+
+class RelativeAngleMap:
+    """S (n2, n3), the stable mask, and σ_C (n2, n3) [m/N] (NaN unless asked) over θ_2 (n2,) × θ_3 (n3,) [rad]."""
+
+    def __init__(self, r, theta2, theta3, S, stable, sigma_c):
+        self.r, self.theta2, self.theta3 = r, theta2, theta3
+        self.stability, self.stable, self.sigma_c = S, stable, sigma_c
+
+    def __repr__(self) -> str:
+        return (f"RelativeAngleMap({len(self.theta2)}x{len(self.theta3)} at r = {(self.r * 1e3).round(3).tolist()} mm, "
+                f"S in [{np.nanmin(self.stability):.3g}, {np.nanmax(self.stability):.3g}], "
+                f"{self.stable.mean() * 100:.1f} % stable)")
+
+
+def relative_angle_map(tubes, r, *, resolution: int = 91, theta2=None, theta3=None, compliance: bool = False,
+                       max_step: float = DEFAULT_STEP) -> RelativeAngleMap:
+    """S (and σ_C if ``compliance``) over relative tip angles for a 3-tube set at exposed lengths r (3,) [m].
+
+    The grid defaults to ``resolution`` points on [−π, π] for each angle (Fig. 5).
+    """
+    ts = as_tube_set(tubes)
+    if ts.n != 3:
+        raise ValueError(f"the (theta_2, theta_3) map needs 3 tubes, this set has {ts.n}")
+    r = np.asarray(r, dtype=np.float64)
+    q = np.r_[np.zeros(3), r] if r.shape == (3,) else r
+    code, bad = check_joints(ts.params[:, LEN].copy(), q) if q.shape == (6,) else (1, -1)
+    if code != 0:
+        raise ValueError(pose_error(code, bad, 3, q))
+    if not (isinstance(resolution, int) and 2 <= resolution <= 2001):
+        raise ValueError(f"resolution must be an integer in [2, 2001], got {resolution!r}")
+    grid = np.linspace(-np.pi, np.pi, resolution)
+    th2 = np.asarray(grid if theta2 is None else theta2, dtype=np.float64)
+    th3 = np.asarray(grid if theta3 is None else theta3, dtype=np.float64)
+    if th2.ndim != 1 or th3.ndim != 1 or not (np.all(np.isfinite(th2)) and np.all(np.isfinite(th3))):
+        raise ValueError("theta2 and theta3 must be 1-D arrays of finite angles [rad]")
+    S, stable, sig = _grid(ts.params, r, th2, th3, compliance, max_step)
+    return RelativeAngleMap(r.copy(), th2, th3, S, stable, sig)
+
+
+def wrap(angle):
+    """Wrap angles [rad] to (−π, π]."""
+    return np.angle(np.exp(1j * np.asarray(angle, dtype=np.float64)))
