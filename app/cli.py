@@ -113,6 +113,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from ctr_core import presets
+
+    from .server import serve
+
+    presets.get(args.preset)
+    return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir)
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
@@ -145,6 +154,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
     s.add_argument("--out", required=True, help="output folder (log.csv, summary.json, overview.png)")
     s.set_defaults(func=cmd_simulate)
+
+    v = sub.add_parser("serve", help="the browser teleoperation simulator (viser 3D view + FastAPI)")
+    v.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    v.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
+    v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
+    v.add_argument("--sessions-dir", default="sessions", help="where session logs go (default ./sessions)")
+    v.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("reproduce", help="rerun the paper's simulations (Figs 4-9, §4.2) into figures and a report")
     r.add_argument("--out", required=True, help="output folder")

@@ -1,0 +1,74 @@
+"""`ctr-teleop serve` as a real process: URLs printed, clean stop on SIGINT/SIGTERM, and kill -9 loses ≤ 1 s."""
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+
+from app.session_log import read_csv
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start(tmp_path):
+    api = free_port()
+    view = free_port()
+    p = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(view), "--api-port", str(api),
+                          "--sessions-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    url = f"http://127.0.0.1:{api}"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60:
+        try:
+            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
+                return p, url, view
+        except httpx.HTTPError:
+            pass
+        if p.poll() is not None:
+            raise AssertionError(p.stdout.read())
+        time.sleep(0.1)
+    p.kill()
+    raise AssertionError("server did not come up")
+
+
+def session_file(tmp_path):
+    files = list(tmp_path.glob("session-*.csv"))
+    assert len(files) == 1
+    return files[0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_serve_stops_cleanly_and_loses_nothing(tmp_path, sig):
+    p, url, view = start(tmp_path)
+    httpx.post(url + "/api/target", json={"x": 5, "y": -25, "z": 50})
+    time.sleep(0.5)
+    steps = httpx.get(url + "/api/state").json()["step"]
+    t0 = time.monotonic()
+    p.send_signal(sig)
+    out, _ = p.communicate(timeout=10)
+    assert time.monotonic() - t0 < 5 and p.returncode == 0, out
+    assert f"http://127.0.0.1:{view}/" in out and url in out
+    m = re.search(r"stopped; (\d+) steps", out)
+    assert m, out
+    _, _, rows = read_csv(session_file(tmp_path).read_bytes())
+    assert rows.shape[0] == int(m.group(1)) >= steps  # every step made is on disk
+
+
+def test_kill_9_loses_at_most_the_last_second(tmp_path):
+    p, url, _ = start(tmp_path)
+    time.sleep(1.0)
+    steps = httpx.get(url + "/api/state").json()["step"]
+    p.kill()  # SIGKILL: no handler, no flush
+    p.wait(10)
+    _, _, rows = read_csv(session_file(tmp_path).read_bytes())
+    assert rows.shape[0] >= steps - 200  # 200 steps = 1 s at dt = 5 ms

@@ -1,0 +1,126 @@
+"""The Session (app/session.py) without a browser: commands, the control step, failures, the session log."""
+
+import numpy as np
+import pytest
+
+from app import session as session_mod
+from app.session import Session
+from app.session_log import read_csv
+
+
+@pytest.fixture
+def sess(tmp_path):
+    s = Session("table3", tmp_path)
+    yield s
+    s.stop()
+
+
+def run(s, steps):
+    for _ in range(steps):
+        s.step_once()
+
+
+def test_session_starts_at_home_and_tracks_a_target(sess):
+    snap = sess.snapshot()
+    np.testing.assert_array_equal(snap.q_model, [0, 0, 0, 0.02, 0.02, 0.02])
+    assert snap.stability_aware and snap.compliance == "off" and snap.preset == "table3"
+    sess.set_target([5e-3, -25e-3, 50e-3])
+    run(sess, 600)  # 3 s at dt = 5 ms
+    snap = sess.snapshot()
+    assert snap.error_model < 1e-5 and snap.error_physical < 1e-5  # < 0.01 mm holding a point
+    assert snap.time_s == pytest.approx(600 * 0.005)
+    assert snap.sigma_c > 0 and snap.stability > 0
+
+
+def test_bad_commands_are_refused_and_change_nothing(sess):
+    run(sess, 5)
+    before = sess.snapshot()
+    for bad in ([np.nan, 0, 0.05], [0, np.inf, 0.05], [0.5, 0, 0], [0, 0], "abc"):
+        with pytest.raises(ValueError):
+            sess.set_target(bad)
+    with pytest.raises(ValueError, match="compliance"):
+        sess.set_mode(compliance="maybe")
+    with pytest.raises(ValueError, match="threshold"):
+        sess.set_mode(threshold=float("nan"))
+    with pytest.raises(ValueError, match="unknown gain"):
+        sess.set_gains(alpha=1.0)
+    with pytest.raises(ValueError, match="a0"):
+        sess.set_gains(a0=-1.0)
+    with pytest.raises(ValueError, match="unknown preset"):
+        sess.set_preset("table9")
+    with pytest.raises(ValueError, match="kind"):
+        sess.play("spiral")
+    after = sess.snapshot()
+    np.testing.assert_array_equal(after.target, before.target)
+    assert after.gains == before.gains and after.compliance == before.compliance and after.preset == "table3"
+
+
+def test_a_failing_step_keeps_the_last_good_state(sess, monkeypatch):
+    sess.set_target([5e-3, -25e-3, 50e-3])
+    run(sess, 10)
+    good = sess.snapshot()
+    rows = sess.log.rows
+    real = session_mod.wdls_step
+    monkeypatch.setattr(session_mod, "wdls_step", lambda *a: (_ for _ in ()).throw(FloatingPointError("boom")))
+    run(sess, 3)
+    bad = sess.snapshot()
+    assert bad.failures == 3 and "boom" in bad.last_error
+    np.testing.assert_array_equal(bad.q_model, good.q_model)
+    assert bad.time_s == good.time_s and sess.log.rows == rows  # nothing half-applied, nothing logged
+    monkeypatch.setattr(session_mod, "wdls_step", real)
+    run(sess, 3)
+    assert sess.snapshot().time_s > good.time_s and sess.log.rows == rows + 3
+
+
+def test_log_is_written_through_with_metadata(sess):
+    sess.set_target([5e-3, -25e-3, 50e-3])
+    run(sess, 40)
+    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    assert rows.shape == (40, len(cols))
+    assert meta["preset"] == "table3" and meta["version"] and meta["started_utc"] and "gains" in meta
+    assert len(meta["tubes"]) == 3 and meta["r_max_m"] == [0.04] * 3
+    np.testing.assert_allclose(rows[:, cols.index("time_s")], np.arange(40) * 0.005, atol=1e-12)
+    np.testing.assert_allclose(rows[-1, cols.index("target_x"):cols.index("target_x") + 3], [5e-3, -25e-3, 50e-3])
+    import json
+    j = json.loads(sess.log.json_bytes())
+    assert len(j["rows"]) == 40 and j["columns"] == cols and j["metadata"]["preset"] == "table3"
+    sess.stop()
+    assert read_csv(sess.log.path.read_bytes())[2].shape[0] == 40  # on disk after stop: nothing lost
+
+
+def test_modes_pause_reset_preset_and_playback(sess):
+    sess.set_mode(stability_aware=False, compliance="max", threshold=0.2)
+    s = sess.snapshot()
+    assert not s.stability_aware and s.compliance == "max" and s.threshold == 0.2
+    sess.set_gains(aC=150.0)
+    assert sess.snapshot().gains.aC == 150.0
+    sess.set_mode(compliance="off")
+    sess.play("torus")
+    run(sess, 200)  # 1 s of the unaware torus: the robot snaps at 0.37 s
+    s = sess.snapshot()
+    assert s.trajectory == "torus" and len(s.snaps) >= 1 and not s.coincident
+    assert s.backbone_model is not None and s.error_physical > 5 * s.error_model
+    sess.pause(True)
+    n = sess.log.rows
+    run(sess, 20)
+    assert sess.log.rows == n and sess.snapshot().paused
+    sess.pause(False)
+    sess.reset()
+    s = sess.snapshot()
+    assert s.snaps == () and s.coincident and s.backbone_model is None
+    np.testing.assert_array_equal(s.q_physical, [0, 0, 0, 0.02, 0.02, 0.02])
+    old = sess.log.path
+    sess.set_preset("table4")
+    s = sess.snapshot()
+    assert s.preset == "table4" and sess.log.path != old and s.n == 3
+    run(sess, 5)
+    sess.home()
+    assert np.linalg.norm(sess.snapshot().target - sess.snapshot().tip_physical) < 0.05
+
+
+def test_playback_ends_and_holds_its_last_point(sess):
+    sess.play("regulation", point=[5e-3, 5e-3, 50e-3], duration=0.1)
+    run(sess, 30)
+    s = sess.snapshot()
+    assert s.trajectory is None
+    np.testing.assert_allclose(s.target, [5e-3, 5e-3, 50e-3])
