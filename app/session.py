@@ -167,7 +167,7 @@ class Session:
 
     def loop_stats(self) -> dict:
         """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
-        st = np.array(self._step_times) * 1e3
+        st = np.array(list(self._step_times)) * 1e3  # list(): one C-level copy under the GIL
         pct = {f"p{p}": float(np.percentile(st, p)) for p in (50, 90, 99)} if st.size else {}
         return {"steps": self._robot.step, "missed_deadlines": self.missed_deadlines,
                 "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
@@ -423,7 +423,7 @@ class Session:
         return row, ev
 
     def _rate(self) -> float:
-        s = self._step_stamps
+        s = list(self._step_stamps)
         if len(s) < 2:
             return 0.0
         now = time.perf_counter()

@@ -42,6 +42,7 @@ class Viewer:
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._dragging = False
         self._syncing = False
+        self._synced: dict = {}
         self._stop = threading.Event()
         self._faces = tube_faces()
         self._n_snaps_drawn = 0
@@ -170,7 +171,7 @@ class Viewer:
 
         def guarded(fn):
             def cb(event: viser.GuiEvent) -> None:
-                if self._syncing:
+                if self._syncing and event.client is None:  # our own sync from the render thread, not a user
                     return
                 self.events.append((time.perf_counter(), getattr(event.target, "label", "?"),
                                     getattr(event.target, "value", None)))
@@ -311,23 +312,26 @@ class Viewer:
             self._path.visible = False
 
     def _sync_gui(self, snap) -> None:
-        """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks."""
+        """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.
+
+        A handle is set only when the snapshot's value *changed* since the last sync: comparing handle and snapshot
+        instead would undo a click whose command the control thread has not applied yet.
+        """
+        values = {"aware": snap.stability_aware, "comp": COMPLIANCE_LABELS[snap.compliance], "thr": snap.threshold,
+                  "preset": snap.preset, **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
+                  "pause": "Resume" if snap.paused else "Pause"}
+        handles = {"aware": self.cb_aware, "comp": self.dd_comp, "thr": self.num_thr, "preset": self.dd_preset,
+                   **{f"gain:{k}": h for k, h in self.num_gains.items()}}
         self._syncing = True
         try:
-            if self.cb_aware.value != snap.stability_aware:
-                self.cb_aware.value = snap.stability_aware
-            if self.dd_comp.value != COMPLIANCE_LABELS[snap.compliance]:
-                self.dd_comp.value = COMPLIANCE_LABELS[snap.compliance]
-            if abs(self.num_thr.value - snap.threshold) > 1e-12:
-                self.num_thr.value = snap.threshold
-            if self.dd_preset.value != snap.preset:
-                self.dd_preset.value = snap.preset
-            for k, h in self.num_gains.items():
-                if abs(h.value - getattr(snap.gains, k)) > 1e-12 * max(1.0, abs(h.value)):
-                    h.value = getattr(snap.gains, k)
-            label = "Resume" if snap.paused else "Pause"
-            if self.btn_pause.label != label:
-                self.btn_pause.label = label
+            for key, value in values.items():
+                if self._synced.get(key, value) == value and key in self._synced:
+                    continue
+                self._synced[key] = value
+                if key == "pause":
+                    self.btn_pause.label = value
+                elif handles[key].value != value:
+                    handles[key].value = value
         finally:
             self._syncing = False
 

@@ -1,0 +1,84 @@
+"""Helpers to drive the app in real headless Debian chromium via Playwright (never `playwright install`)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from contextlib import contextmanager
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def chromium_available() -> bool:
+    return os.path.exists(CHROMIUM) and shutil.which(CHROMIUM) is not None
+
+
+def wait_until(fn, timeout=30.0, every=0.05):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        v = fn()
+        if v:
+            return v
+        time.sleep(every)
+    return None
+
+
+@contextmanager
+def browser_page(url, viewport=(1280, 800)):
+    """A fresh-profile chromium page on url (yields (context, page))."""
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as udd:
+        ctx = p.chromium.launch_persistent_context(udd, executable_path=CHROMIUM, headless=True, args=ARGS,
+                                                   viewport={"width": viewport[0], "height": viewport[1]},
+                                                   accept_downloads=True)
+        try:
+            page = ctx.new_page()
+            page.goto(url)
+            yield ctx, page
+        finally:
+            ctx.close()
+
+
+def open_viewer(app, page_cm):
+    """Wait for the page's websocket client and close the software-WebGL toast (it covers the top left)."""
+    server = app.viewer.server
+    assert wait_until(lambda: len(server.get_clients()) >= 1, 60), "the browser never connected"
+    ctx, page = page_cm
+    try:
+        page.get_by_text("Software WebGL rendering detected").wait_for(timeout=20000)
+        page.locator(".mantine-Notification-closeButton").first.click()
+    except Exception:
+        pass  # no toast (hardware WebGL)
+    return next(iter(server.get_clients().values()))
+
+
+def project(client, p_world) -> tuple[float, float]:
+    """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention)."""
+    import viser.transforms as vtf
+    cam = client.camera
+    pc = vtf.SO3(np.asarray(cam.wxyz)).as_matrix().T @ (np.asarray(p_world) - np.asarray(cam.position))
+    f = (cam.image_height / 2) / np.tan(cam.fov / 2)
+    return float(f * pc[0] / pc[2] + cam.image_width / 2), float(f * pc[1] / pc[2] + cam.image_height / 2)
+
+
+def drag_gizmo_x(app, client, page, pixels=60, steps=10):
+    """Press on the gizmo's +X arrow and drag it `pixels` to the right with the real mouse."""
+    p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * 0.025, 0.0, 0.0])
+    x0, y0 = project(client, p)
+    page.mouse.move(x0 - 5, y0)
+    page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move
+    time.sleep(0.5)
+    page.mouse.down()
+    time.sleep(0.2)
+    for k in range(1, steps + 1):
+        page.mouse.move(x0 + pixels * k / steps, y0)
+        time.sleep(0.05)
+    time.sleep(0.2)
+    page.mouse.up()
+    return x0, y0

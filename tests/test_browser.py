@@ -1,0 +1,102 @@
+"""The app in real headless Chromium (Debian `chromium` + Playwright): it renders the robot, the page's controls
+reach the server, dragging the gizmo moves the robot, the export downloads the log, refused requests change
+nothing.  scripts/test installs chromium and sets CTR_REQUIRE_BROWSER=1, so these never silently skip in CI."""
+
+import os
+import time
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from app.server import App
+from app.session_log import read_csv
+from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, wait_until
+
+if not chromium_available():
+    if os.environ.get("CTR_REQUIRE_BROWSER"):
+        raise RuntimeError("CTR_REQUIRE_BROWSER is set but /usr/bin/chromium is missing")
+    pytest.skip("Debian chromium is not installed", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    app = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions")).start()
+    url = f"http://127.0.0.1:{app.port}/?hideViserLogo"
+    with browser_page(url) as cm:
+        client = open_viewer(app, cm)
+        yield app, cm[1], client
+    app.stop()
+
+
+def test_page_renders_the_robot(live, tmp_path):
+    app, page, _ = live
+    wait_until(lambda: app.viewer.frames_rendered > 30, 20)
+    time.sleep(2.0)
+    path = tmp_path / "app.png"
+    page.screenshot(path=str(path))
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    scene = img[:, :800]  # the 3D view (the GUI panel floats on the right)
+    assert scene.std() > 5  # not a blank canvas
+    # the tubes are drawn in their colours (orange tube 1, blue tube 2, green tube 3), not just the plate
+    for colour in ((235, 120, 60), (70, 150, 235), (120, 200, 110)):
+        near = np.abs(scene - np.array(colour)).sum(axis=2) < 90
+        assert near.sum() > 20, colour
+    assert page.get_by_text("Stability-aware").count() >= 1
+
+
+def test_ticking_stability_aware_reaches_the_server(live):
+    app, page, _ = live
+    assert app.session.snapshot().stability_aware
+    page.get_by_label("Stability-aware").click()
+    assert wait_until(lambda: app.session.snapshot().stability_aware is False, 15)
+    page.get_by_label("Stability-aware").click()
+    assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
+
+
+def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
+    app, page, client = live
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    before = app.session.snapshot()
+    app.viewer.events.clear()
+    for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
+        time.sleep(1.0)
+        drag_gizmo_x(app, client, page, pixels=60)
+        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
+            break
+    assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
+    moved = app.session.snapshot().target
+    dx = moved - before.target
+    assert np.linalg.norm(dx) > 2e-3 and abs(dx[0]) > 0.8 * np.linalg.norm(dx)  # along +x, by millimetres
+    # the robot follows: its tip ends up at the dragged target
+    assert wait_until(lambda: np.linalg.norm(app.session.snapshot().tip_physical - moved) < 1e-4, 30)
+    assert app.session.snapshot().tip_physical[0] > before.tip_physical[0] + 1e-3
+
+
+def test_export_button_downloads_a_csv_with_rows(live, tmp_path):
+    app, page, _ = live
+    page.get_by_role("tab", name="Export").click()
+    with page.expect_download(timeout=30000) as dl:
+        page.get_by_role("button", name="Download log.csv").click()
+    path = tmp_path / "log.csv"
+    dl.value.save_as(str(path))
+    meta, cols, rows = read_csv(path.read_bytes())
+    assert rows.shape[0] > 200 and "stability" in cols and meta["preset"] == "table3"
+    page.get_by_role("tab", name="Control").click()
+
+
+def test_refused_request_leaves_the_state_unchanged(live):
+    app, page, _ = live
+    before = app.session.snapshot()
+    r = httpx.post(app.api_url + "api/target", json={"x": 5000.0, "y": 0.0, "z": 0.0})
+    assert r.status_code == 422 and "farther" in r.json()["detail"]
+    r = httpx.post(app.api_url + "api/target", content=b'{"x": NaN, "y": 0, "z": 1}',
+                   headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    time.sleep(0.3)
+    after = app.session.snapshot()
+    np.testing.assert_array_equal(after.target, before.target)
+    np.testing.assert_allclose(np.asarray(app.viewer.gizmo.position), before.target, atol=1e-9)
+    assert after.time_s > before.time_s and after.failures == before.failures  # still running, no failure
