@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import queue
 import threading
 import time
@@ -32,6 +33,7 @@ from ctr_core.tubes import LEN
 
 from .session_log import SessionLog
 
+CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronises rather than catching up
 DISPLAY_EVERY = 5  # backbones for drawing every 5th step: 40 Hz at dt = 5 ms
 EMPTY = np.empty(0, np.int64)
 GAIN_NAMES = ("a0", "aD", "bT", "bR", "aJ", "aS", "aC", "kC")  # the Table 1 gains the GUI and API expose
@@ -127,6 +129,8 @@ class Session:
         self._step_times = collections.deque(maxlen=2000)
         self._step_stamps = collections.deque(maxlen=1000)
         self.missed_deadlines = 0
+        self.resyncs = 0
+        self.priority = "not started"
         self.last_error: str | None = None
         self.failures = 0
         self.log: SessionLog | None = None
@@ -169,7 +173,10 @@ class Session:
         """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
         st = np.array(list(self._step_times)) * 1e3  # list(): one C-level copy under the GIL
         pct = {f"p{p}": float(np.percentile(st, p)) for p in (50, 90, 99)} if st.size else {}
-        return {"steps": self._robot.step, "missed_deadlines": self.missed_deadlines,
+        stamps = np.array(list(self._step_stamps))
+        gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
+        return {"steps": self._robot.step, "missed_deadlines": self.missed_deadlines, "resyncs": self.resyncs,
+                "priority": self.priority, "max_gap_ms": gap,
                 "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
                 "loop_rate_hz": self._rate()}
 
@@ -309,16 +316,36 @@ class Session:
             raise RuntimeError("step_once() is for a session whose loop is not running")
         self._tick()
 
+    def _raise_priority(self) -> str:
+        """Ask the OS to schedule the control thread first (real-time FIFO, else a lower nice value).
+
+        On a 2-core machine a software-rendering browser can take both cores; without this the loop misses
+        deadlines.  Needs CAP_SYS_NICE (e.g. root); without it the loop simply runs at normal priority.
+        """
+        tid = threading.get_native_id()
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+            return "SCHED_FIFO 10"
+        except (AttributeError, PermissionError, OSError):
+            pass
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, -10)
+            return "nice -10"
+        except (AttributeError, PermissionError, OSError):
+            return "normal"
+
     def _loop(self) -> None:
+        self.priority = self._raise_priority()
         dt = self._robot.gains.dt
         next_t = time.perf_counter()
         while not self._stop.is_set():
             self._tick()
             next_t += dt
             now = time.perf_counter()
-            if now > next_t:
+            if now > next_t:  # late: the next step runs at once, so simulated time catches up with the wall
                 self.missed_deadlines += 1
-                if now - next_t > 10 * dt:  # far behind (e.g. a long snap search): resynchronise
+                if now - next_t > CATCH_UP_S:  # far behind (the machine stalled): resynchronise instead
+                    self.resyncs += 1
                     next_t = now
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
 

@@ -152,7 +152,8 @@ class Viewer:
                                       title="Tip error (mm)", aspect=2.0, scales=sc)
             self.plot_c = g.add_uplot((x, x), (viser.uplot.Series(label="t (s)"),
                                                viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2)),
-                                      title="Compliance σ_C (mm/N)", aspect=2.0, scales=sc)
+                                      title="Compliance σ_C (mm/N, log scale: it diverges at a snap)", aspect=2.0,
+                                      scales={**sc, "y": viser.uplot.Scale(distr=3, log=10)})
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):
             g.add_markdown("Relative tip angles θ_2 (up) and θ_3 (right), −180°…180°, at the current r. "
                            "Red: stability boundary; red dot: the robot; white: its trail.")

@@ -254,7 +254,10 @@ class Plant:
         self.coincident = False
         # the last good configuration is the boundary of the branch; the robot leaves it
         tip_before = tip if np.all(np.isfinite(tip)) else self.tip.copy()
-        return self._snap(time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi], psi - self.q[:n])
+        ev = self._snap(time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi], psi - self.q[:n])
+        if q_model is not None and np.max(np.abs(self.q - q_model)) < 1e-7:
+            self.coincident = True  # it landed on the model's own equilibrium: they coincide again
+        return ev
 
     def _snap(self, time, before, tip_before, start, r, alpha_cmd, exclude, direction) -> SnapEvent:
         found, psi, S, md, tip = land(self._P, start, r, alpha_cmd, np.array(exclude),
