@@ -124,6 +124,10 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
                   for e in exc.errors()]
         return JSONResponse(status_code=422, content={"detail": errors})
 
+    @api.exception_handler(TimeoutError)
+    async def _busy(request: Request, exc: TimeoutError):
+        return JSONResponse(status_code=503, content={"detail": str(exc)})
+
     def refuse(exc: Exception):
         raise HTTPException(status_code=422, detail=str(exc)) from exc
 

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from ctr_core import __version__, presets
+from ctr_core import __version__, presets, warm_up
 from ctr_core.controller import G_AC, MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
@@ -294,8 +294,10 @@ class Session:
 
     # ------------------------------------------------------------------ the loop
     def start(self) -> None:
+        """Start the real-time loop (after compiling every kernel, so no step waits for numba)."""
         if self.running:
             return
+        warm_up()
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="ctr-control", daemon=True)
         self._thread.start()
