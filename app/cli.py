@@ -130,17 +130,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="solve one pose headless and print what the model computes")
-    d.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
-    d.add_argument("--q", type=_parse_q, default=None, metavar="DEG,..,MM,..",
-                   help="joints: N tip angles in degrees then N exposed lengths in mm (default: home)")
-    d.add_argument("--smoothing", type=float, default=0.0, help="curvature smoothing width in mm (default 0)")
-    d.set_defaults(func=cmd_demo)
-
-    s = sub.add_parser("simulate", help="closed-loop simulation: controller + snapping physical robot, dt = 5 ms")
+def _simulate_options(s: argparse.ArgumentParser) -> None:
+    """The options of one closed-loop run (shared by `simulate` and `sweep`)."""
     s.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
     s.add_argument("--trajectory", choices=("torus", "regulate"), default="torus")
     s.add_argument("--controller", choices=("unaware", "aware"), default="aware")
@@ -152,8 +143,97 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--z-offset", type=float, default=55.0, help="torus z_off [mm]")
     s.add_argument("--duration", type=float, default=None, help="seconds (default 10)")
     s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from ctr_core import presets
+
+    from .sweep import sweep
+
+    presets.get(args.preset)
+    if args.trajectory == "regulate" and args.point is None:
+        raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
+    base = {"preset": args.preset, "trajectory": args.trajectory, "controller": args.controller,
+            "threshold": args.threshold, "compliance": args.compliance, "major_radius": args.major_radius,
+            "minor_radius": args.minor_radius, "turns": args.turns, "z_offset": args.z_offset,
+            "duration": args.duration if args.duration is not None else 10.0,
+            "point": [v * 1e3 for v in args.point] if args.point is not None else None}
+    if not args.vary:
+        raise ValueError("give at least one --vary NAME=v1,v2,... (or NAME=lo:hi with --samples)")
+    r = sweep(base, args.vary, args.out, samples=args.samples, seed=args.seed, cluster=args.cluster,
+              workers=args.workers, objective=args.objective, progress_bar=not args.no_progress)
+    print(f"{r['rows']} of {r['runs']} runs in {args.out}/summary.csv ({r['computed']} computed now, "
+          f"{r['failed']} failed) in {r['wall_time_s']:.1f} s; report: {args.out}/report.md")
+    return 0
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    from ctr_core import presets
+
+    from .bigmap import compute, write
+
+    presets.get(args.preset)
+    r = tuple(v * 1e-3 for v in args.r) if args.r is not None else (0.02, 0.02, 0.02)
+    data = compute(args.kind, args.preset, r=r, resolution=args.resolution, samples=args.samples, seed=args.seed,
+                   bins=args.bins, chunk=args.chunk, cluster=args.cluster, workers=args.workers,
+                   serial=args.serial, progress_bar=not args.no_progress)
+    files = write(args.kind, data, args.out, args.preset)
+    print(f"map {args.kind}: {data['chunks']} chunks in {data['wall_time_s']:.1f} s -> {', '.join(files)}")
+    return 0
+
+
+def _engine_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:PORT",
+                   help="run on this Dask scheduler (default: an embedded LocalCluster on 127.0.0.1)")
+    p.add_argument("--workers", type=int, default=None, help="embedded workers (default: one per core)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="solve one pose headless and print what the model computes")
+    d.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    d.add_argument("--q", type=_parse_q, default=None, metavar="DEG,..,MM,..",
+                   help="joints: N tip angles in degrees then N exposed lengths in mm (default: home)")
+    d.add_argument("--smoothing", type=float, default=0.0, help="curvature smoothing width in mm (default 0)")
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("simulate", help="closed-loop simulation: controller + snapping physical robot, dt = 5 ms")
+    _simulate_options(s)
     s.add_argument("--out", required=True, help="output folder (log.csv, summary.json, overview.png)")
     s.set_defaults(func=cmd_simulate)
+
+    w = sub.add_parser("sweep", help="a grid or random sample of closed-loop simulations on Dask",
+                       description="Base case: every simulate option.  --vary NAME=v1,v2,... (grid) or NAME=lo:hi "
+                                   "with --samples N (random).  Names: threshold, a0, aD, bT, bR, aJ, aS, aC, kC, "
+                                   "alpha_c (signed), compliance, controller, major_radius, minor_radius, z_offset "
+                                   "(mm), turns, duration (s), curvature1..3 (1/m), straight_length1..3 (mm), "
+                                   "length1..3 (mm).")
+    _simulate_options(w)
+    w.add_argument("--vary", action="append", default=[], metavar="NAME=VALUES", help="repeatable")
+    w.add_argument("--samples", type=int, default=None, help="random designs from the lo:hi ranges")
+    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--objective", default="snaps,mean_physical_error_mm",
+                   help="summary keys to rank by, in order (lower is better)")
+    w.add_argument("--out", required=True, help="results folder (parts/, summary.csv, report.md, plots)")
+    _engine_options(w)
+    w.set_defaults(func=cmd_sweep)
+
+    m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
+    m.add_argument("kind", choices=("stability", "compliance", "workspace"))
+    m.add_argument("--preset", default="table3")
+    m.add_argument("--r", type=lambda t: tuple(float(v) for v in t.split(",")), default=None,
+                   help="exposed lengths r1,r2,r3 [mm] for the angle maps (default 20,20,20)")
+    m.add_argument("--resolution", type=int, default=201, help="grid points per angle (stability/compliance)")
+    m.add_argument("--samples", type=int, default=100_000, help="random poses (workspace)")
+    m.add_argument("--bins", type=int, default=60, help="R bins (z gets twice as many) for the workspace")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--chunk", type=int, default=20_000, help="solves per task")
+    m.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
+    m.add_argument("--out", required=True)
+    _engine_options(m)
+    m.set_defaults(func=cmd_map)
 
     v = sub.add_parser("serve", help="the browser teleoperation simulator (viser 3D view + FastAPI)")
     v.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")

@@ -7,6 +7,8 @@ so a GUI thread can compute a map in the background) with the RK4 step counts fi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -14,7 +16,7 @@ from .joints import check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_STABILITY, kernel
 from .tubes import LEN, as_tube_set
 
-__all__ = ["relative_angle_map", "RelativeAngleMap", "wrap"]
+__all__ = ["relative_angle_map", "RelativeAngleMap", "wrap", "workspace_counts"]
 
 
 @njit(cache=True, nogil=True)
@@ -37,6 +39,48 @@ def _grid(P, r, th2, th3, want_c, h_max):
             if want_c:
                 sig[a, b] = out[13]
     return S, stable, sig
+
+
+@njit(cache=True, nogil=True)
+def _workspace(P, lo, hi, count, seed, R_edges, z_edges, h_max):
+    """Histogram (nR, nz) of stable and of unstable tips of ``count`` uniform random poses (seeded)."""
+    n = P.shape[0]
+    np.random.seed(seed)
+    nR, nz = R_edges.shape[0] - 1, z_edges.shape[0] - 1
+    stable = np.zeros((nR, nz), dtype=np.int64)
+    unstable = np.zeros((nR, nz), dtype=np.int64)
+    q = np.zeros(2 * n)
+    for k in range(count):
+        for i in range(1, n):  # common rotation is irrelevant to (R, z) and S: ψ_1L = 0
+            q[i] = np.random.uniform(-np.pi, np.pi)
+        for i in range(n):
+            q[n + i] = np.random.uniform(lo[i], hi[i])
+        out = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
+        if out[0] != 0:
+            continue
+        p = out[2]
+        R = math.sqrt(p[0] * p[0] + p[1] * p[1])
+        a = np.searchsorted(R_edges, R) - 1
+        b = np.searchsorted(z_edges, p[2]) - 1
+        if a < 0 or a >= nR or b < 0 or b >= nz:
+            continue
+        if out[6] > 0.0 and out[7] > 0.0:
+            stable[a, b] += 1
+        else:
+            unstable[a, b] += 1
+    return stable, unstable
+
+
+def workspace_counts(tubes, limits, count: int, seed: int, R_edges, z_edges, max_step: float = DEFAULT_STEP):
+    """Fig. 13-style workspace: counts (nR, nz) of stable and unstable tips of ``count`` random poses.
+
+    Poses: relative tip angles uniform in [−π, π), exposed lengths uniform within ``limits`` (joints.JointLimits);
+    tips binned by R = √(x² + y²) and z [m] on the given edges.  Deterministic for a seed, so chunks computed
+    anywhere add up to the same map.
+    """
+    ts = as_tube_set(tubes)
+    return _workspace(ts.params, np.asarray(limits.r_min, float), np.asarray(limits.r_max, float), int(count),
+                      int(seed), np.asarray(R_edges, float), np.asarray(z_edges, float), max_step)
 
 
 class RelativeAngleMap:
