@@ -36,7 +36,8 @@ def engine(cluster: str | None = None, workers: int | None = None):
     from distributed import Client, LocalCluster
 
     _warm()  # the driver fills the compile cache first; workers then only load it
-    dask.config.set({"distributed.scheduler.allowed-failures": 3, "distributed.worker.daemon": False})
+    dask.config.set({"distributed.scheduler.allowed-failures": 3, "distributed.worker.daemon": False,
+                     "distributed.worker.profile.enabled": False})  # its 10 ms stack sampling costs ~10 % here
     if cluster:
         client = Client(cluster, timeout="20s")
         lc = None
