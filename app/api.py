@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from fastapi import FastAPI, HTTPException, Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -128,8 +128,10 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
     async def _busy(request: Request, exc: TimeoutError):
         return JSONResponse(status_code=503, content={"detail": str(exc)})
 
-    def refuse(exc: Exception):
-        raise HTTPException(status_code=422, detail=str(exc)) from exc
+    @api.exception_handler(ValueError)
+    async def _refused(request: Request, exc: ValueError):
+        # the Session's setters validate everything and raise ValueError with a message; nothing was changed
+        return JSONResponse(status_code=422, content={"detail": str(exc)})
 
     @api.get("/api/health")
     def health():
@@ -142,51 +144,36 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.post("/api/target")
     def post_target(t: Target):
-        try:
-            session.set_target(np.array([t.x, t.y, t.z]) * 1e-3)
-        except ValueError as exc:
-            refuse(exc)
+        session.set_target(np.array([t.x, t.y, t.z]) * 1e-3)
         return state_json(session)
 
     @api.put("/api/mode")
     def put_mode(m: Mode):
-        try:
-            session.set_mode(stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold)
-        except ValueError as exc:
-            refuse(exc)
+        session.set_mode(stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold)
         return state_json(session)
 
     @api.put("/api/gains")
     def put_gains(gin: GainsIn):
         changes = {k: v for k, v in gin.model_dump().items() if v is not None}
-        try:
-            session.set_gains(**changes)
-        except ValueError as exc:
-            refuse(exc)
+        session.set_gains(**changes)
         return state_json(session)
 
     @api.post("/api/trajectory")
     def post_trajectory(tr: TrajectoryIn):
-        try:
-            if tr.kind == "none":
-                session.stop_trajectory()
-            elif tr.kind == "torus":
-                session.play("torus", major_radius=tr.major_radius_mm * 1e-3, minor_radius=tr.minor_radius_mm * 1e-3,
-                             turns=tr.turns, z_offset=tr.z_offset_mm * 1e-3, duration=tr.duration_s)
-            else:
-                if tr.point_mm is None:
-                    raise ValueError("regulation needs point_mm: [x, y, z]")
-                session.play("regulation", point=np.asarray(tr.point_mm, float) * 1e-3, duration=tr.duration_s)
-        except ValueError as exc:
-            refuse(exc)
+        if tr.kind == "none":
+            session.stop_trajectory()
+        elif tr.kind == "torus":
+            session.play("torus", major_radius=tr.major_radius_mm * 1e-3, minor_radius=tr.minor_radius_mm * 1e-3,
+                         turns=tr.turns, z_offset=tr.z_offset_mm * 1e-3, duration=tr.duration_s)
+        else:
+            if tr.point_mm is None:
+                raise ValueError("regulation needs point_mm: [x, y, z]")
+            session.play("regulation", point=np.asarray(tr.point_mm, float) * 1e-3, duration=tr.duration_s)
         return state_json(session)
 
     @api.put("/api/preset")
     def put_preset(p: PresetIn):
-        try:
-            session.set_preset(p.preset)
-        except ValueError as exc:
-            refuse(exc)
+        session.set_preset(p.preset)
         return state_json(session)
 
     @api.post("/api/pause")

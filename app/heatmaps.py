@@ -104,9 +104,10 @@ def _render(m) -> tuple[np.ndarray, np.ndarray]:
     S = np.clip(np.nan_to_num(m.stability, nan=-1.0), 0.0, 1.0)  # Fig. 5: S truncated to [0, 1]
     img_s = (viridis(S)[..., :3] * 255).astype(np.uint8)
     sig = np.where(m.stable, m.sigma_c, np.nan) * 1e3  # mm/N, stable region only
-    lo, hi = np.nanmin(sig) if np.any(m.stable) else 0.0, np.nanmax(sig) if np.any(m.stable) else 1.0
+    # σ_C diverges at the boundary (S → 0): scale colours on the 2nd–98th percentile so the interior shows
+    lo, hi = (np.nanpercentile(sig, 2), np.nanpercentile(sig, 98)) if np.any(m.stable) else (1.0, 10.0)
     z = np.clip((np.log(sig) - np.log(lo)) / max(np.log(hi) - np.log(lo), 1e-9), 0, 1)
-    img_c = (magma(np.nan_to_num(z, nan=0.0))[..., :3] * 255).astype(np.uint8)
+    img_c = (magma(np.nan_to_num(z, nan=0.0) * 0.9 + 0.05)[..., :3] * 255).astype(np.uint8)
     img_c[~m.stable] = (90, 90, 90)
     unstable = ~m.stable
     edge = np.zeros_like(unstable)  # the stability boundary in red, as in Fig. 5

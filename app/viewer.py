@@ -65,8 +65,9 @@ class Viewer:
             sc.configure_environment_map(None)
             sc.configure_default_lights(enabled=True, cast_shadow=False)
             sc.add_light_ambient("/light/ambient", intensity=0.6)
-        self.server.initial_camera.position = (0.085, -0.085, 0.085)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.035)
+        pos, look = self._camera_for(self.session.snapshot().preset)
+        self.server.initial_camera.position = pos
+        self.server.initial_camera.look_at = look
         sc.add_box("/plate", color=(150, 150, 160), dimensions=(0.04, 0.04, 0.002), position=(0, 0, -0.001),
                    cast_shadow=False, receive_shadow=False)
         sc.add_frame("/base", axes_length=0.01, axes_radius=0.0004)
@@ -94,7 +95,18 @@ class Viewer:
                                                colors=(230, 60, 60), point_size=0.0006, point_shape="circle",
                                                precision="float32")
 
+    @staticmethod
+    def _camera_for(preset: str):
+        """A view that frames the preset's workspace (its total exposed-length travel)."""
+        reach = float(sum(presets.limits(preset).r_max))
+        return (0.7 * reach, -0.7 * reach, 0.7 * reach), (0.0, 0.0, 0.3 * reach)
+
     def _rebuild_tubes(self, snap) -> None:
+        if self._preset_drawn is not None:  # a new preset: frame it in every open view
+            pos, look = self._camera_for(snap.preset)
+            self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
+            for client in self.server.get_clients().values():
+                client.camera.position, client.camera.look_at = pos, look
         for h in self._tube_handles + self._ghost_handles:
             h.remove()
         sc = self.server.scene
