@@ -31,6 +31,7 @@ from browser import browser_page, chromium_available, open_viewer, project, wait
 def measure(app: App, seconds: float) -> dict:
     s = app.session
     s.play("torus", duration=seconds)
+    f0 = app.viewer.frames_rendered
     m0, st0, w0, t0 = s.missed_deadlines, s.snapshot().step, time.perf_counter(), s.snapshot().time_s
     times0 = len(s._step_times)
     time.sleep(seconds)
@@ -44,14 +45,16 @@ def measure(app: App, seconds: float) -> dict:
             "drift_ms": (wall - (snap.time_s - t0)) * 1e3,
             "p50": float(np.percentile(recent, 50)), "p90": float(np.percentile(recent, 90)),
             "p99": float(np.percentile(recent, 99)), "max": float(recent.max()),
-            "max_gap_ms": float(np.max(np.diff(stamps))) * 1e3, "resyncs": s.resyncs}
+            "max_gap_ms": float(np.max(np.diff(stamps))) * 1e3, "resyncs": s.resyncs,
+            "scene_hz": (app.viewer.frames_rendered - f0) / wall}
 
 
 def report(name: str, r: dict) -> None:
     print(f"  {name}: {r['steps']} steps, {r['rate']:.1f} steps/s (target 200), missed deadlines {r['missed']} "
           f"({100 * r['missed'] / max(r['steps'], 1):.2f} %), step time p50 {r['p50']:.2f} / p90 {r['p90']:.2f} / "
           f"p99 {r['p99']:.2f} / max {r['max']:.1f} ms, longest gap between steps {r['max_gap_ms']:.1f} ms "
-          f"(last 1000), sim-vs-wall drift {r['drift_ms']:+.0f} ms, resyncs {r['resyncs']}")
+          f"(last 1000), sim-vs-wall drift {r['drift_ms']:+.0f} ms, resyncs {r['resyncs']}; scene updates "
+          f"{r['scene_hz']:.1f}/s")
 
 
 def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:

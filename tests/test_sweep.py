@@ -143,3 +143,14 @@ def test_map_command_writes_png_and_grid(tmp_path):
                  "--no-progress", "--out", str(tmp_path)]) == 0
     d = np.load(tmp_path / "workspace.npz")
     assert d["stable"].shape == (10, 20) and (tmp_path / "workspace.png").stat().st_size > 5000
+
+
+def test_a_task_that_kills_its_worker_every_time_is_recorded_and_the_rest_finish():
+    from app.engine import TaskFailed, engine, run_tasks
+    from crashers import crash_on
+    results = {}
+    with engine(workers=2) as client:
+        run_tasks(client, crash_on, [(k, v) for k, v in enumerate(["a", "crash", "b", "c"])],
+                  lambda k, r: results.update({k: r}))
+    assert results[0] == "a" and results[2] == "b" and results[3] == "c"
+    assert isinstance(results[1], TaskFailed) and "KilledWorker" in results[1].error
