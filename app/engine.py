@@ -5,7 +5,8 @@
 - ``--cluster tcp://HOST:PORT`` → ``Client(address)`` on an existing scheduler.
 Compiled kernels are warmed once in the driver (fills numba's on-disk cache) and once per worker
 (``client.run``), so no task pays for compilation.  :func:`run_tasks` keeps a bounded number of futures in
-flight and hands each result to a callback as it finishes; Dask retries the tasks of a killed worker.
+flight and hands each result to a callback as it finishes; Dask retries the tasks of a killed worker, and a task
+it gives up on gets one more try on its own before it is reported as failed.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def run_tasks(client, fn: Callable, items: Iterable, on_result: Callable, in_fli
               progress=None) -> None:
     """Submit fn(item) for every (key, item) of ``items`` with at most ``in_flight`` pending; call
     ``on_result(key, result_or_TaskFailed)`` as each finishes (in completion order)."""
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
 
     items = iter(items)
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
@@ -75,21 +76,38 @@ def run_tasks(client, fn: Callable, items: Iterable, on_result: Callable, in_fli
         except StopIteration:
             return False
         fut = client.submit(fn, item, key=f"{fn.__name__}-{key}", pure=False)
-        keys[fut.key] = key
+        keys[fut.key] = (key, item)
         ac.add(fut)
         return True
 
     for _ in range(in_flight):
         if not submit_next():
             break
+    blamed = []  # (key, item) whose worker died while they were on it
     for fut in ac:
-        key = keys.pop(fut.key)
+        key, item = keys.pop(fut.key)
         try:
             result = fut.result()
-        except Exception as exc:  # KilledWorker after allowed-failures, or an error the task did not catch
+        except KilledWorker:
+            blamed.append((key, item))
+            result = None
+        except Exception as exc:  # an error the task did not catch
+            result = TaskFailed(key, f"{type(exc).__name__}: {exc}")
+        fut.release()
+        if result is not None:
+            on_result(key, result)
+            if progress is not None:
+                progress()
+        submit_next()
+    # Dask blames every task that was on a worker when it died, so a task that kills its worker takes innocent
+    # neighbours down with it.  Give each blamed task a second chance alone: only the culprit fails again.
+    for key, item in blamed:
+        fut = client.submit(fn, item, key=f"{fn.__name__}-{key}-alone", pure=False)
+        try:
+            result = fut.result()
+        except Exception as exc:
             result = TaskFailed(key, f"{type(exc).__name__}: {exc}")
         fut.release()
         on_result(key, result)
         if progress is not None:
             progress()
-        submit_next()
