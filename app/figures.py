@@ -139,22 +139,30 @@ def fig7(runs, path) -> str:
     return _save(fig, path)
 
 
+def _sigma_and_error(ax_sigma, ax_error, runs, log_error: bool) -> None:
+    """σ_C and the model tip error of several named runs, one line each, labelled."""
+    for name, res in runs.items():
+        ax_sigma.plot(res.log["time"], res.log["sigma_c"] * MM, label=name)
+        if log_error:
+            ax_error.semilogy(res.log["time"], np.maximum(res.log["error_model"] * MM, 1e-6), label=name)
+        else:
+            ax_error.plot(res.log["time"], res.log["error_model"] * MM, label=name)
+    ax_sigma.set_ylabel("σ_C [mm/N]")
+    ax_error.set_ylabel("tip error [mm]")
+    ax_error.set_xlabel("time [s]")
+    for a in (ax_sigma, ax_error):
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+
+
 def fig8(runs, path) -> str:
     """Paper Fig. 8: σ_C along the torus for α_C = 0, +300, −300; the max/min ratio; tracking error."""
     fig, ax = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
-    for name, res in runs.items():
-        ax[0].plot(res.log["time"], res.log["sigma_c"] * MM, label=name)
-        ax[2].plot(res.log["time"], res.log["error_model"] * MM, label=name)
+    _sigma_and_error(ax[0], ax[2], runs, log_error=False)
     ratio = runs["maximise"].log["sigma_c"] / runs["minimise"].log["sigma_c"]
     ax[1].plot(runs["maximise"].log["time"], ratio, color="k")
-    ax[0].set_ylabel("σ_C [mm/N]")
     ax[1].set_ylabel("σ_C max / σ_C min")
-    ax[2].set_ylabel("tip error [mm]")
-    ax[2].set_xlabel("time [s]")
-    for a in ax:
-        a.grid(alpha=0.3)
-    ax[0].legend(fontsize=8)
-    ax[2].legend(fontsize=8)
+    ax[1].grid(alpha=0.3)
     return _save(fig, path)
 
 
@@ -186,13 +194,5 @@ def fig9(res, path) -> str:
 def sec42(runs, path) -> str:
     """§4.2 (simulated): σ_C while regulating at [50, 0, 100] mm on the Table 4 robot."""
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for name, res in runs.items():
-        ax[0].plot(res.log["time"], res.log["sigma_c"] * MM, label=name)
-        ax[1].semilogy(res.log["time"], np.maximum(res.log["error_model"] * MM, 1e-6), label=name)
-    ax[0].set_ylabel("σ_C [mm/N]")
-    ax[1].set_ylabel("tip error [mm]")
-    ax[1].set_xlabel("time [s]")
-    for a in ax:
-        a.legend(fontsize=8)
-        a.grid(alpha=0.3)
+    _sigma_and_error(ax[0], ax[1], runs, log_error=True)
     return _save(fig, path)

@@ -23,11 +23,11 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from ctr_core import __version__, presets, warm_up
-from ctr_core.controller import G_AC, MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
+from ctr_core.controller import Gains
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
 from ctr_core.plant import LANDING_RULE, Plant
-from ctr_core.simulate import COMPLIANCE_MODES, home
+from ctr_core.simulate import COMPLIANCE_MODES, control_period, home
 from ctr_core.trajectories import Regulation, Torus
 from ctr_core.tubes import LEN
 
@@ -128,6 +128,8 @@ class Session:
         self._snapshot: Snapshot | None = None
         self._step_times = collections.deque(maxlen=2000)
         self._step_stamps = collections.deque(maxlen=1000)
+        self._last_second = collections.deque()  # step stamps of the last second: the loop rate
+        self._rate_hz = 0.0
         self.missed_deadlines = 0
         self.resyncs = 0
         self.priority = "not started"
@@ -178,7 +180,7 @@ class Session:
         return {"steps": self._robot.step, "missed_deadlines": self.missed_deadlines, "resyncs": self.resyncs,
                 "priority": self.priority, "max_gap_ms": gap,
                 "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
-                "loop_rate_hz": self._rate()}
+                "loop_rate_hz": self._rate_hz}
 
     # ------------------------------------------------------------------ public: commands (validate, then enqueue)
     def set_target(self, p, wait: bool = True) -> None:
@@ -384,6 +386,7 @@ class Session:
         self._drain()
         R = self._robot
         if R.paused:
+            self._update_rate(time.perf_counter(), stepped=False)
             self._publish()
             return
         try:
@@ -391,14 +394,27 @@ class Session:
         except Exception as exc:  # keep the last good state and go on
             self.failures += 1
             self.last_error = f"t = {R.time:.3f} s: {exc}"
+            self._update_rate(time.perf_counter(), stepped=False)
             self._publish()
             return
         dt_step = time.perf_counter() - t0
         row[-1] = dt_step
         self.log.append(row)
         self._step_times.append(dt_step)
-        self._step_stamps.append(time.perf_counter())
+        now = time.perf_counter()
+        self._step_stamps.append(now)
+        self._update_rate(now, stepped=True)
         self._publish()
+
+    def _update_rate(self, now: float, stepped: bool) -> None:
+        """Control steps per second over the last second (decays to 0 while paused or failing)."""
+        recent = self._last_second
+        if stepped:
+            recent.append(now)
+        while recent and now - recent[0] > 1.0:
+            recent.popleft()
+        self._rate_hz = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and \
+            recent[-1] > recent[0] else 0.0
 
     def _control_step(self, R: _Robot):
         """One control period: target → WDLS (eq 6) → plant → Euler + clamp.  Commits only if all succeed."""
@@ -414,15 +430,10 @@ class Session:
         else:
             target = R.target
         sign = COMPLIANCE_MODES[R.compliance]
-        mode = (MODE_STABILITY if R.stability_aware else 0) | (MODE_COMPLIANCE if sign else 0)
-        ga = g.to_array()
-        ga[G_AC] = sign * abs(g.aC)
-        code, qdot, info, _ = wdls_step(P, R.q, target, ga, R.limits.to_array(), mode, self.max_step, EMPTY)
-        if code != 0 or not np.all(np.isfinite(qdot)):
-            raise RuntimeError(f"control step failed (code {code}) at q = {R.q.tolist()}")
+        qn, info, ev, _ = control_period(P, R.plant, R.q, target, g.to_array(), R.limits.to_array(),
+                                         R.stability_aware, sign, abs(g.aC), t, self.max_step)
         alpha = info[16:16 + n].copy()
         tip_model = info[0:3].copy()
-        ev = R.plant.update(t, R.q, alpha, info[4], tip_model)
         pq = R.plant.q
         display = R.step % DISPLAY_EVERY == 0 or ev is not None
         phys = kernel(P, pq, self.max_step, 0.0, WANT_COMPLIANCE | (WANT_BACKBONE if display else 0), EMPTY, 1e-6)
@@ -433,15 +444,13 @@ class Session:
             else:
                 m = kernel(P, R.q, self.max_step, 0.0, WANT_BACKBONE, EMPTY, 1e-6)
                 self._bb_model = (m[15].copy(), m[14].copy())
-        qn = R.q + g.dt * qdot
-        qn[n:] = np.clip(qn[n:], R.limits.r_min, R.limits.r_max)
         beta = beta_from_r(P[:, LEN].copy(), R.q[n:])
         err_m = float(np.linalg.norm(tip_model - target))
         err_p = float(np.linalg.norm(R.plant.tip - target))
         row = [t, *R.q, *pq, *alpha, *beta, *target, *tip_model, *R.plant.tip, err_m, err_p, info[4],
                R.plant.stability, phys[13], info[8], info[9], R.stability_aware, sign, g.threshold,
                R.trajectory_name or "", ev is not None, 0.0]
-        self._last = dict(target=target.copy(), tip_model=tip_model, error_model=err_m, error_physical=err_p,
+        self._last = dict(tip_model=tip_model, error_model=err_m, error_physical=err_p,
                           stability=float(info[4]), sigma_c=float(phys[13]), phi_rotation=float(info[8]),
                           phi_translation=float(info[9]), alpha=alpha, beta=beta, q_model=R.q.copy())
         if ev is not None:
@@ -450,16 +459,6 @@ class Session:
         R.time = t + g.dt
         R.step += 1
         return row, ev
-
-    def _rate(self) -> float:
-        s = list(self._step_stamps)
-        if len(s) < 2:
-            return 0.0
-        now = time.perf_counter()
-        recent = [x for x in s if now - x <= 1.0]
-        if len(recent) < 2:
-            return 0.0
-        return (len(recent) - 1) / (recent[-1] - recent[0]) if recent[-1] > recent[0] else 0.0
 
     def _target_now(self, R: _Robot) -> np.ndarray:
         if R.trajectory is None:
@@ -485,7 +484,7 @@ class Session:
             coincident=R.plant.coincident, snaps=tuple(R.snaps), backbone_physical=bb_p[0],
             backbone_physical_s=bb_p[1], backbone_model=None if bb_m is None else bb_m[0],
             backbone_model_s=None if bb_m is None else bb_m[1], tube_ends=last["beta"] + lens,
-            outer_diameters=np.array([t.outer_diameter for t in R.tubes.tubes]), loop_rate_hz=self._rate(),
+            outer_diameters=self._diameters, loop_rate_hz=self._rate_hz,
             step_time_ms=(st[-1] * 1e3 if st else float("nan")), last_error=self.last_error,
             failures=self.failures, log_path=str(self.log.path), log_rows=self.log.rows)
 
@@ -495,7 +494,8 @@ class Session:
         target = self._target_now(R)
         self._bb_phys = (out[15].copy(), out[14].copy())
         self._bb_model = None
-        self._last = dict(target=np.array(target, float), tip_model=out[2].copy(),
+        self._diameters = np.array([t.outer_diameter for t in R.tubes.tubes])
+        self._last = dict(tip_model=out[2].copy(),
                     error_model=float(np.linalg.norm(out[2] - target)),
                     error_physical=float(np.linalg.norm(R.plant.tip - target)), stability=float(out[6]),
                     sigma_c=float(out[13]), phi_rotation=0.0, phi_translation=0.0, alpha=out[4].copy(),

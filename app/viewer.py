@@ -291,6 +291,8 @@ class Viewer:
             self.plot_c.data = (h[:, 0], h[:, 5])
         if self.frames_rendered % 3 == 0:
             self.readout.content = self._readout(snap)
+            self.md_log.content = (f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
+                                   "written to disk as the session runs.")
         self.frames_rendered += 1
 
     def _draw_snaps(self, snap) -> None:
@@ -376,6 +378,4 @@ class Viewer:
         self.md_maps.content = (f"map at r = {np.round(m.r * 1e3, 1).tolist()} mm · {m.stable.mean() * 100:.0f} % "
                                 f"stable · robot at θ = "
                                 f"{np.round(np.degrees(wrap(snap.q_physical[1:3] - snap.q_physical[0])), 0).tolist()}°")
-        self.md_log.content = (f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
-                               "written to disk as the session runs.")
 

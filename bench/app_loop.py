@@ -33,14 +33,12 @@ def measure(app: App, seconds: float) -> dict:
     s.play("torus", duration=seconds)
     f0 = app.viewer.frames_rendered
     m0, st0, w0, t0 = s.missed_deadlines, s.snapshot().step, time.perf_counter(), s.snapshot().time_s
-    times0 = len(s._step_times)
     time.sleep(seconds)
     snap = s.snapshot()
     wall = time.perf_counter() - w0
     steps = snap.step - st0
     recent = np.array(list(s._step_times))[-min(steps, len(s._step_times)):] * 1e3
     stamps = np.array(list(s._step_stamps))
-    del times0
     return {"steps": steps, "missed": s.missed_deadlines - m0, "rate": steps / wall,
             "drift_ms": (wall - (snap.time_s - t0)) * 1e3,
             "p50": float(np.percentile(recent, 50)), "p90": float(np.percentile(recent, 90)),

@@ -21,13 +21,13 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from .controller import MODE_COMPLIANCE, MODE_STABILITY, G_AC, Gains, wdls_step
+from .controller import G_AC, G_DT, MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
 from .plant import LANDING_RULE, Plant
 from .tubes import LEN, as_tube_set
 
-__all__ = ["simulate", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS"]
+__all__ = ["simulate", "control_period", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS"]
 
 COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
 
@@ -44,6 +44,37 @@ def LOG_COLUMNS(n: int) -> list[tuple[str, int]]:
             ("stability_physical", 1), ("sigma_c", 1), ("phi_rotation", 1), ("phi_translation", 1),
             ("norm_qdot_r", 1), ("norm_qdot_s", 1), ("w_s", 1), ("w_s_capped", 1), ("alpha_c", 1),
             ("clamped", 1), ("snap", 1), ("step_time", 1)]
+
+
+class StepFailed(RuntimeError):
+    """The controller could not make a step (invalid joints or a non-finite q̇)."""
+
+
+def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, sign: float, a_c: float, t: float,
+                   max_step: float):
+    """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
+    :func:`simulate` and of the app's real-time Session.
+
+    P: the tube set's kernel parameters; q (2N,) the model joints; target (3,) [m]; g (18,) Gains.to_array(), whose
+    α_C is set here to sign·a_c (sign +1 maximise, −1 minimise, 0 compliance off); lim (2, N) exposed-length limits.
+    Returns (q_next (2N,), info (wdls_step's diagnostics, α at info[16:16+N]), the plant's SnapEvent or None,
+    clamped).  Raises StepFailed, or the plant's RuntimeError (no landing), leaving q as it was.
+    """
+    n = P.shape[0]
+    mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0)
+    g[G_AC] = sign * a_c
+    code, qdot, info, _ = wdls_step(P, q, target, g, lim, mode, max_step, _NO_STEPS)
+    if code != 0 or not np.all(np.isfinite(qdot)):
+        raise StepFailed(f"control step failed at t = {t:.3f} s (code {code})")
+    ev = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
+    qn = q + g[G_DT] * qdot  # explicit Euler
+    r = np.clip(qn[n:], lim[0], lim[1])
+    clamped = bool(np.any(r != qn[n:]))
+    qn[n:] = r
+    return qn, info, ev, clamped
+
+
+_NO_STEPS = np.empty(0, np.int64)
 
 
 @dataclass
@@ -95,8 +126,6 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     lim = limits.to_array()
     P = ts.params
     plant = Plant(ts, q, max_step=max_step)
-    st_in = np.empty(0, np.int64)
-    mode_base = MODE_STABILITY if stability_aware else 0
     a_c = abs(gains.aC)
     failure = None
     wall0 = _time.perf_counter()
@@ -112,24 +141,18 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         if cm not in COMPLIANCE_MODES:
             raise ValueError(f"compliance schedule returned {cm!r}")
         sign = COMPLIANCE_MODES[cm]
-        mode = mode_base | (MODE_COMPLIANCE if sign != 0.0 else 0)
-        g[G_AC] = sign * a_c
-        code, qdot, info, _ = wdls_step(P, q, target, g, lim, mode, max_step, st_in)
-        if code != 0 or not np.all(np.isfinite(qdot)):
-            failure = f"control step failed at t = {t:.3f} s (code {code})"
-            break
-        alpha = info[16:16 + n]
-        tip = info[0:3]
         try:
-            ev = plant.update(t, q, alpha, info[4], tip)
-        except RuntimeError as exc:
+            qn, info, ev, clamped = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
+                                                   max_step)
+        except RuntimeError as exc:  # StepFailed, or a plant that found no landing
             failure = str(exc)
             break
+        tip = info[0:3]
         log["time"][k] = t
         log["target"][k] = target
         log["q_model"][k] = q
         log["q_physical"][k] = plant.q
-        log["alpha"][k] = alpha
+        log["alpha"][k] = info[16:16 + n]
         log["beta"][k] = beta_from_r(P[:, LEN].copy(), q[n:])
         log["tip_model"][k] = tip
         log["tip_physical"][k] = plant.tip
@@ -146,10 +169,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         log["w_s_capped"][k] = info[7]
         log["alpha_c"][k] = g[G_AC] if sign != 0.0 else 0.0
         log["snap"][k] = 1.0 if ev is not None else 0.0
-        qn = q + dt * qdot  # explicit Euler
-        r = np.clip(qn[n:], lo, hi)
-        log["clamped"][k] = 1.0 if np.any(r != qn[n:]) else 0.0
-        qn[n:] = r
+        log["clamped"][k] = 1.0 if clamped else 0.0
         q = qn
         log["step_time"][k] = _time.perf_counter() - t0
         done = k + 1

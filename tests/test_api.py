@@ -3,7 +3,6 @@
 import time
 
 import httpx
-import numpy as np
 import pytest
 
 from app.server import App

@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 
 from conftest import MM, full_overlap_pair, two_tube_c
-from ctr_core import presets, solve
+from ctr_core import solve
 from ctr_core.plant import Plant
 from ctr_core.simulate import simulate
 from ctr_core.trajectories import Torus

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from app import session as session_mod
+import ctr_core.simulate as loop_mod  # the control-period body the Session runs
 from app.session import Session
 from app.session_log import read_csv
 
@@ -60,14 +60,14 @@ def test_a_failing_step_keeps_the_last_good_state(sess, monkeypatch):
     run(sess, 10)
     good = sess.snapshot()
     rows = sess.log.rows
-    real = session_mod.wdls_step
-    monkeypatch.setattr(session_mod, "wdls_step", lambda *a: (_ for _ in ()).throw(FloatingPointError("boom")))
+    real = loop_mod.wdls_step
+    monkeypatch.setattr(loop_mod, "wdls_step", lambda *a: (_ for _ in ()).throw(FloatingPointError("boom")))
     run(sess, 3)
     bad = sess.snapshot()
     assert bad.failures == 3 and "boom" in bad.last_error
     np.testing.assert_array_equal(bad.q_model, good.q_model)
     assert bad.time_s == good.time_s and sess.log.rows == rows  # nothing half-applied, nothing logged
-    monkeypatch.setattr(session_mod, "wdls_step", real)
+    monkeypatch.setattr(loop_mod, "wdls_step", real)
     run(sess, 3)
     assert sess.snapshot().time_s > good.time_s and sess.log.rows == rows + 3
 
