@@ -26,7 +26,8 @@ def warm_up() -> float:
 
     from .controller import MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
     from .maps import relative_angle_map
-    from .plant import follow, land, newton_alpha
+    from .guard import advance, error_hessian
+    from .plant import follow, land, land_chunk, newton_alpha
 
     t0 = time.perf_counter()
     ts = presets.get("table3")
@@ -40,6 +41,13 @@ def warm_up() -> float:
     newton_alpha(ts.params, q[:3], q[3:], st.base_angles, 2e-3)
     follow(ts.params, q[:3], q[3:], st.base_angles, q[3:], st.base_angles, 2e-3)
     land(ts.params, q[:3], q[3:], st.base_angles, q[None, :3], np.ones(3), 2e-3)
+    land_chunk(ts.params, q[:3], q[3:], st.base_angles, q[None, :3], np.ones(3), 2e-3, 0, 1, np.zeros(10),
+               np.zeros(10))
+    p = np.array([0.0, -0.03, 0.04])
+    for mode, aware in ((0, False), (MODE_STABILITY, True), (MODE_STABILITY | MODE_COMPLIANCE, True)):
+        qd = wdls_step(ts.params, q, p, g, lim, mode, 2e-3, empty)[1]
+        advance(ts.params, q, qd, st.stability, p, g, lim, mode, 2e-3, aware)
+    error_hessian(ts.params, q, p, 0.05, 2e-3)
     relative_angle_map(ts, q[3:], resolution=2, compliance=True)
     from .simulate import _fill_sigma_c
     _fill_sigma_c(ts.params, q[None, :].copy(), np.full(1, np.nan), 2e-3)

@@ -27,10 +27,13 @@ from numba import njit
 from .joints import JointLimits
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel
 
-__all__ = ["Gains", "JointLimits", "wdls_step", "StepResult", "MODE_STABILITY", "MODE_COMPLIANCE"]
+__all__ = ["Gains", "GAIN_RANGES", "JointLimits", "wdls_step", "StepResult", "MODE_STABILITY", "MODE_COMPLIANCE",
+           "MODE_PAPER_LIMITS"]
 
 MODE_STABILITY = 1  # instability avoidance objective on (eqs 15–16)
 MODE_COMPLIANCE = 2  # stiffness tuning objective on (eqs 19–20)
+MODE_PAPER_LIMITS = 4  # eq 13 taken literally: the barrier weight acts whichever way a joint moves
+LIMIT_EPS = 1e-9  # [m] an exposed length this close to a limit is at it
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,8 @@ class Gains:
     fd_angle: float = math.radians(0.05)  # centred-difference step for ψ_L [rad]
     fd_length: float = 1e-5  # centred-difference step for r [m]
     dt: float = 0.005  # control period [s]; the commanded speed never overshoots the target within one period
+    psidot_max: float = 6.0 * math.pi  # actuator rate limit for ψ_L [rad/s] (1080°/s; q̇ is scaled down to it)
+    rdot_max: float = 0.1  # actuator rate limit for r [m/s]
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -70,6 +75,13 @@ class Gains:
             raise ValueError(f"e_max ({self.e_max}) must exceed e_min ({self.e_min})")
         if self.fd_angle == 0 or self.fd_length == 0:
             raise ValueError("finite-difference steps must be positive")
+        for name, (lo, hi) in GAIN_RANGES.items():
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ValueError(f"gain {name} = {v:g} is outside its valid range [{lo:g}, {hi:g}]")
+        if not (0.0 < self.psidot_max <= 100.0 and 0.0 < self.rdot_max <= 1.0 and 0.0 < self.dt <= 0.1):
+            raise ValueError("rate limits and dt must be positive (psidot_max <= 100 rad/s, rdot_max <= 1 m/s, "
+                             "dt <= 0.1 s)")
 
     def to_array(self) -> np.ndarray:
         return np.array([getattr(self, f.name) for f in fields(self)], dtype=np.float64)
@@ -78,9 +90,17 @@ class Gains:
         return Gains(**{**asdict(self), **changes})
 
 
+# Valid ranges of the operator-facing gains (SI).  Within them the live loop keeps stepping for any value and any
+# change (the step guard and the rate limits bound what a step can do); outside them a value is refused.  The
+# positive floors keep eq 6's matrix positive definite without the tracking term.
+GAIN_RANGES = {
+    "a0": (0.0, 1e12), "aD": (1e-4, 1e3), "bT": (1e2, 1e12), "bR": (1e-2, 1e7), "aJ": (0.0, 1e5),
+    "aS": (0.0, 1e6), "threshold": (-1.0, 10.0), "aC": (-1e8, 1e8), "kC": (0.0, 1e7),
+}
+
 # indices into Gains.to_array()
 (G_A0, G_AD, G_BT, G_BR, G_AJ, G_AS, G_THR, G_AC, G_KC, G_VMAX, G_VMIN, G_EMAX, G_EMIN, G_RHO, G_CAP, G_FDA,
- G_FDL, G_DT) = range(18)
+ G_FDL, G_DT, G_PSIDOT, G_RDOT) = range(20)
 
 
 # --------------------------------------------------------------------------------------------- the objectives
@@ -119,19 +139,29 @@ def damping_weight(n, g):
 
 
 @njit(cache=True)
-def joint_limit_weight(q, limits, g):
-    """W_J(q) (2N,) diagonal, eqs 12–14: α_J (1 + |∂J/∂q|), J(r) = Σ ¼ (r_max−r_min)² / ((r_max−r)(r−r_min))."""
+def joint_limit_gradient(q, limits):
+    """∂J/∂r_i (N,) of the joint-limit penalty J(r) = Σ ¼ (r_max−r_min)² / ((r_max−r)(r−r_min)) (eq 12) [1/m].
+
+    Eq 12 is infinite at a limit; it is evaluated 1e-6 of the range inside (r is clamped to its limits)."""
     n = limits.shape[1]
-    w = np.full(2 * n, g[G_AJ])
+    dJ = np.empty(n)
     for i in range(n):
         lo, hi, r = limits[0, i], limits[1, i], q[n + i]
-        a = hi - r
-        b = r - lo
-        inset = 1e-6 * (hi - lo)  # eq 12 is infinite at a limit; evaluate it just inside (r is clamped there)
-        a = max(a, inset)
-        b = max(b, inset)
-        dJ = 0.25 * (hi - lo) ** 2 * (b - a) / (a * a * b * b)  # ∂/∂r of ¼Δ²/(ab)
-        w[n + i] = g[G_AJ] * (1.0 + abs(dJ))
+        inset = 1e-6 * (hi - lo)
+        a = max(hi - r, inset)
+        b = max(r - lo, inset)
+        dJ[i] = 0.25 * (hi - lo) ** 2 * (b - a) / (a * a * b * b)  # ∂/∂r of ¼Δ²/(ab)
+    return dJ
+
+
+@njit(cache=True)
+def joint_limit_weight(q, limits, g):
+    """W_J(q) (2N,) diagonal, eqs 12–14: α_J (1 + |∂J/∂r|) for r, α_J for ψ_L (no rotational limits)."""
+    n = limits.shape[1]
+    w = np.full(2 * n, g[G_AJ])
+    dJ = joint_limit_gradient(q, limits)
+    for i in range(n):
+        w[n + i] = g[G_AJ] * (1.0 + abs(dJ[i]))
     return w
 
 
@@ -227,13 +257,75 @@ def _phi(a, b, lo, hi):
 
 
 @njit(cache=True)
+def _solve_law(M0, wJ, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C, paper_limits):
+    """Eq 6 for the three right-hand sides (tracking, stability, compliance) with the joint-limit term applied.
+
+    Paper (``paper_limits``): W_J of eq 13 on every r joint, whichever way it moves.  Default, after Chan & Dubey
+    (1995), whose rule eq 13 follows: the barrier part of W_J only weighs motion *toward* the nearer limit; a joint
+    whose solved rate moves it away gets the plain α_J (otherwise a joint at its limit is frozen there by a
+    weight of ~1e13).  Either way, a joint at a limit that the law pushes further into it is locked (its rate is
+    0 and the others are solved without it: the limit is an active constraint).  Returns
+    (q̇_r, q̇_s, q̇_c, relaxed bits, locked bits)."""
+    m = M0.shape[0]
+    n = m // 2
+    relax = np.zeros(n, dtype=np.bool_)
+    lock = np.zeros(n, dtype=np.bool_)
+    qr = np.zeros(m)
+    qs = np.zeros(m)
+    qc = np.zeros(m)
+    for _ in range(2 * n + 1):
+        M = M0.copy()
+        br = rhs_r.copy()
+        bs = rhs_s.copy()
+        bc = rhs_c.copy()
+        for a in range(m):
+            M[a, a] += g[G_AJ] if (a >= n and relax[a - n]) else wJ[a]
+        for i in range(n):
+            if lock[i]:
+                a = n + i
+                for b in range(m):
+                    M[a, b] = 0.0
+                    M[b, a] = 0.0
+                M[a, a] = 1.0
+                br[a] = 0.0
+                bs[a] = 0.0
+                bc[a] = 0.0
+        qr = _solve_sym(M, br)
+        qs = _solve_sym(M, bs) if want_S else np.zeros(m)
+        qc = _solve_sym(M, bc) if want_C else np.zeros(m)
+        changed = False
+        for i in range(n):
+            if lock[i]:
+                continue
+            a = n + i
+            v = qr[a] + qs[a] + qc[a]
+            r = q[a]
+            if (r <= limits[0, i] + LIMIT_EPS and v < 0.0) or (r >= limits[1, i] - LIMIT_EPS and v > 0.0):
+                lock[i] = True
+                changed = True
+            elif not paper_limits and not relax[i] and v * dJ[i] < 0.0:
+                relax[i] = True
+                changed = True
+        if not changed:
+            break
+    rb = 0
+    lb = 0
+    for i in range(n):
+        if relax[i]:
+            rb += 1 << i
+        if lock[i]:
+            lb += 1 << i
+    return qr, qs, qc, rb, lb
+
+
+@njit(cache=True)
 def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     """One WDLS step at joints q (2N,) towards the tip target p_des (3,) [m] (eq 6).
 
-    Returns (code, qdot (2N,), info (16,), steps) where info holds
+    Returns (code, qdot (2N,), info (16 + N,), steps) where info holds
         [0:3] model tip [m], [3] ‖e‖ [m], [4] S, [5] σ_C [m/N] (nan unless compliance mode), [6] W_S, [7] W_S capped,
         [8] φ_s rotation, [9] φ_s translation (eq 24), [10] ‖q̇_r‖, [11] ‖q̇_s‖, [12] ‖q̇_c‖ (compliance part),
-        [13] min det Ψ, [14] stable flag, [15] unused, [16:16+N] actuator angles α [rad] (the command, §2.5).
+        [13] min det Ψ, [14] stable flag, [15] joint-limit bits (see _solve_law), [16:16+N] actuator angles α [rad] (the command, §2.5).
     ``code`` ≠ 0 means q was invalid (joints.check_joints codes).
     """
     n = P.shape[0]
@@ -266,8 +358,9 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
         rhs_r[a] = g[G_A0] * acc
     wD = damping_weight(n, g)
     wJ = joint_limit_weight(q, limits, g)
+    dJ = joint_limit_gradient(q, limits)
     for a in range(m):
-        M[a, a] += wD[a] + wJ[a]
+        M[a, a] += wD[a]
     rhs_s = np.zeros(m)
     rhs_c = np.zeros(m)
     ws = 0.0
@@ -283,9 +376,8 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
             for a in range(m):
                 M[a, a] += g[G_KC]
                 rhs_c[a] = g[G_KC] * g[G_AC] * gC[a]  # W_C v_C, v_C = α_C ∇σ_C (eqs 19–20)
-    qr = _solve_sym(M, rhs_r)
-    qs = _solve_sym(M, rhs_s) if want_S else np.zeros(m)
-    qc = _solve_sym(M, rhs_c) if want_C else np.zeros(m)
+    qr, qs, qc, relaxed, locked = _solve_law(M, wJ, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C,
+                                             (mode & MODE_PAPER_LIMITS) != 0)
     for a in range(m):
         qdot[a] = qr[a] + qs[a] + qc[a]
     info[0:3] = p_tip
@@ -301,6 +393,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     info[12] = math.sqrt(np.sum(qc * qc))
     info[13] = out[7]
     info[14] = 1.0 if (out[7] > 0.0 and S > 0.0) else 0.0
+    info[15] = relaxed + 8 * locked  # bit i: r_i's eq-13 barrier relaxed (moving away); bit 3+i: r_i locked
     info[16:16 + n] = out[4]
     return code, qdot, info, steps
 

@@ -28,22 +28,52 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .kinematics import DEFAULT_STEP, WANT_STABILITY, _solve_linear, kernel
+from .kinematics import DEFAULT_STEP, WANT_STABILITY, _det, _solve_linear, kernel
 from .tubes import as_tube_set
 
-__all__ = ["Plant", "SnapEvent", "newton_alpha", "follow", "land", "LANDING_RULE"]
+__all__ = ["Plant", "SnapEvent", "newton_alpha", "follow", "land", "land_chunk", "LANDING_RULE", "LAND_BUDGET"]
 
 TOL = 1e-10  # |α(ψ) − α_cmd|_∞ at convergence [rad]
 MAX_ITER = 40
 MAX_NEWTON_STEP = 0.5  # a Newton update is scaled down to at most this norm [rad]
+LAND_BUDGET = 100  # kernel solves of the landing search per control period in the real-time loop (≈ 2 ms)
 JUMP = 0.3  # a continuation sub-step moving ψ_L further than this [rad] has left its branch
 MAX_SPLIT = 6  # up to 2**6 = 64 sub-steps per command
 GRID = math.pi / 4  # multi-start spacing of the relative tip angles [rad]
 SPAN = 8  # ± SPAN · GRID = ± 2π
 SAME_BRANCH = 1e-2  # candidates closer than this [rad] to the branch the robot left are that branch
 LANDING_RULE = ("nearest stable equilibrium (Euclidean in psi_L) with the same actuator angles, other than the "
-                "branch left, ahead in the direction psi_L moved into the fold; multi-start Newton over relative "
-                "tip angles on a pi/4 grid within +-2 pi")
+                "branch left, ahead in the direction psi_L moved into the fold; candidates within +-2 pi of relative "
+                "tip angle: Newton from the pi/4 grid cells that bracket the command (from every grid node if "
+                "none does); searched over successive control periods (at most LAND_BUDGET solves each)")
+
+
+@njit(cache=True)
+def _newton(P, psi0, r, alpha_cmd, h_max):
+    """:func:`newton_alpha` that also returns the number of kernel solves it used (the landing budget's unit)."""
+    n = P.shape[0]
+    q = np.empty(2 * n)
+    q[:n] = psi0
+    q[n:] = r
+    steps = np.empty(0, dtype=np.int64)
+    used = 0
+    for _ in range(MAX_ITER + 1):
+        out = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        used += 1
+        if out[0] != 0:
+            return False, q[:n].copy(), np.nan, np.nan, out[2], used
+        steps = out[17]
+        res = out[4] - alpha_cmd
+        if np.max(np.abs(res)) < TOL:
+            return True, q[:n].copy(), out[6], out[7], out[2], used
+        d = _solve_linear(out[8], res.reshape(n, 1))[:, 0]
+        nd = math.sqrt(np.sum(d * d))
+        if not np.isfinite(nd):
+            break
+        if nd > MAX_NEWTON_STEP:
+            d *= MAX_NEWTON_STEP / nd
+        q[:n] -= d
+    return False, q[:n].copy(), out[6], out[7], out[2], used
 
 
 @njit(cache=True)
@@ -52,27 +82,8 @@ def newton_alpha(P, psi0, r, alpha_cmd, h_max):
 
     Returns (converged, ψ_L (N,), S, min det Ψ, p_tip (3,) [m]) at the last iterate.
     """
-    n = P.shape[0]
-    q = np.empty(2 * n)
-    q[:n] = psi0
-    q[n:] = r
-    steps = np.empty(0, dtype=np.int64)
-    for _ in range(MAX_ITER + 1):
-        out = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
-        if out[0] != 0:
-            return False, q[:n].copy(), np.nan, np.nan, out[2]
-        steps = out[17]
-        res = out[4] - alpha_cmd
-        if np.max(np.abs(res)) < TOL:
-            return True, q[:n].copy(), out[6], out[7], out[2]
-        d = _solve_linear(out[8], res.reshape(n, 1))[:, 0]
-        nd = math.sqrt(np.sum(d * d))
-        if not np.isfinite(nd):
-            break
-        if nd > MAX_NEWTON_STEP:
-            d *= MAX_NEWTON_STEP / nd
-        q[:n] -= d
-    return False, q[:n].copy(), out[6], out[7], out[2]
+    conv, psi, S, md, tip, _used = _newton(P, psi0, r, alpha_cmd, h_max)
+    return conv, psi, S, md, tip
 
 
 @njit(cache=True)
@@ -102,59 +113,276 @@ def follow(P, psi0, r0, alpha0, r1, alpha1, h_max):
 
 
 @njit(cache=True)
-def land(P, psi_from, r, alpha_cmd, exclude, direction, h_max):
-    """Where a snap lands: the stable ψ_L with α(ψ_L, β(r)) = α_cmd nearest to psi_from, farther than
-    SAME_BRANCH from ``exclude`` (k, N) (the branch left) and ahead along ``direction`` (N,) — the way the
-    configuration was moving into the fold, where the vanished energy barrier was.  Candidates behind are used
-    only if none is ahead.  Multi-start Newton over relative tip angles.
+def land_chunk(P, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget, best, best_b):
+    """The widened landing search: Newton from every grid node (ψ_1 fixed, ψ_i + k·GRID for i ≥ 2, |k| ≤ SPAN)
+    from node ``idx`` on, until about ``budget`` kernel solves are spent (the start in progress is finished).
 
-    Returns (found, ψ_L, S, min det Ψ, p_tip).
+    ``best`` (ahead of the fold) and ``best_b`` (behind it), each (7 + N,) = [found, distance, S, min det Ψ,
+    p_tip (3), ψ_L (N)], hold the nearest candidates so far and are updated in place.
+    Returns (next node number, solves used).
     """
     n = P.shape[0]
     side = 2 * SPAN + 1
     total = side ** (n - 1)
-    found = False
-    best_d = np.inf
-    best = (False, psi_from.copy(), np.nan, np.nan, np.zeros(3))
-    found_b = False
-    best_db = np.inf
-    best_b = (False, psi_from.copy(), np.nan, np.nan, np.zeros(3))
+    used = 0
     start = np.empty(n)
-    for idx in range(total):
+    while idx < total and used < budget:
         start[:] = psi_from
         rem = idx
         for i in range(1, n):
             start[i] += ((rem % side) - SPAN) * GRID
             rem //= side
-        conv, psi, S, md, tip = newton_alpha(P, start, r, alpha_cmd, h_max)
-        if not conv or not (S > 0.0) or not (md > 0.0):
-            continue
-        far = True
-        for e in range(exclude.shape[0]):
-            if math.sqrt(np.sum((psi - exclude[e]) ** 2)) < SAME_BRANCH:
-                far = False
-        if not far:
-            continue
-        d = math.sqrt(np.sum((psi - psi_from) ** 2))
-        if np.sum((psi - psi_from) * direction) > 0.0:
-            if d < best_d:
-                best_d = d
-                found = True
-                best = (True, psi, S, md, tip)
-        elif d < best_db:
-            best_db = d
-            found_b = True
-            best_b = (True, psi, S, md, tip)
-    if found:
-        return best
-    if found_b:
-        return best_b
-    return False, psi_from.copy(), np.nan, np.nan, np.zeros(3)
+        idx += 1
+        conv, psi, S, md, tip, its = _newton(P, start, r, alpha_cmd, h_max)
+        used += its
+        _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b)
+    return idx, used
 
+
+@njit(cache=True)
+def grid_alpha(P, psi_from, r, h_max, idx, budget, out):
+    """Actuator angles α (N,) at the multi-start grid nodes (ψ_1 fixed, ψ_i + k·GRID for i ≥ 2, |k| ≤ SPAN), from
+    node ``idx`` on, one stability solve each, at most ``budget``; rows of ``out`` (side**(N-1), N) are filled
+    (NaN where the pose is invalid).  Returns the next node number."""
+    n = P.shape[0]
+    side = 2 * SPAN + 1
+    total = side ** (n - 1)
+    q = np.empty(2 * n)
+    q[n:] = r
+    used = 0
+    steps = np.empty(0, dtype=np.int64)
+    while idx < total and used < budget:
+        q[:n] = psi_from
+        rem = idx
+        for i in range(1, n):
+            q[i] += ((rem % side) - SPAN) * GRID
+            rem //= side
+        o = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        if o[0] == 0:
+            out[idx, :] = o[4]
+            steps = o[17]
+        else:
+            out[idx, :] = np.nan
+        used += 1
+        idx += 1
+    return idx
+
+
+@njit(cache=True)
+def bracket(psi_from, alpha_grid, alpha_cmd):
+    """Newton starts (k, N) from the grid simplices whose image contains the commanded relative actuator angles.
+
+    The grid cells over the relative tip angles are split into Kuhn simplices (d! per cell, d = N − 1); on each,
+    α − α_1 is interpolated linearly, and where the commanded α_cmd − α_cmd,1 lies inside, the interpolated ψ_L
+    (shifted by the rigid rotation that matches α_1) is a start.  Relative actuator angles depend on the relative
+    tip angles only, and α is unwrapped, so windings are separate points of the grid."""
+    n = psi_from.shape[0]
+    d = n - 1
+    side = 2 * SPAN + 1
+    cells = (side - 1) ** d
+    # permutations of 0..d-1 (Heap's algorithm), one Kuhn simplex each
+    nperm = 1
+    for k in range(2, d + 1):
+        nperm *= k
+    perms = np.empty((nperm, d), dtype=np.int64)
+    cur = np.arange(d)
+    c = np.zeros(d, dtype=np.int64)
+    perms[0] = cur
+    k = 1
+    i = 0
+    while i < d and k < nperm:
+        if c[i] < i:
+            if i % 2 == 0:
+                cur[0], cur[i] = cur[i], cur[0]
+            else:
+                cur[c[i]], cur[i] = cur[i], cur[c[i]]
+            perms[k] = cur
+            k += 1
+            c[i] += 1
+            i = 0
+        else:
+            c[i] = 0
+            i += 1
+    target = np.empty(d)
+    for j in range(d):
+        target[j] = alpha_cmd[j + 1] - alpha_cmd[0]
+    starts = np.empty((0, n))
+    found = []
+    corner = np.empty(d, dtype=np.int64)
+    vert = np.empty((d + 1, d), dtype=np.int64)
+    phi = np.empty((d + 1, d))
+    a1 = np.empty(d + 1)
+    M = np.empty((d, d))
+    for cell in range(cells):
+        rem = cell
+        for j in range(d):
+            corner[j] = rem % (side - 1)
+            rem //= side - 1
+        for pmt in range(nperm):
+            ok = True
+            for v in range(d + 1):
+                for j in range(d):
+                    vert[v, j] = corner[j]
+                if v > 0:
+                    for w in range(v):
+                        vert[v, perms[pmt, w]] += 1
+                node = 0
+                mul = 1
+                for j in range(d):
+                    node += vert[v, j] * mul
+                    mul *= side
+                if not np.isfinite(alpha_grid[node, 0]):
+                    ok = False
+                    break
+                a1[v] = alpha_grid[node, 0]
+                for j in range(d):
+                    phi[v, j] = alpha_grid[node, j + 1] - alpha_grid[node, 0]
+            if not ok:
+                continue
+            for j in range(d):
+                for v in range(d):
+                    M[j, v] = phi[v + 1, j] - phi[0, j]
+            rhs = (target - phi[0]).reshape(d, 1)
+            if abs(_det(M.copy(), d)) < 1e-14:
+                continue
+            lam = _solve_linear(M.copy(), rhs)[:, 0]
+            s = 0.0
+            inside = True
+            for v in range(d):
+                s += lam[v]
+                if lam[v] < -1e-9:
+                    inside = False
+            if not inside or s > 1.0 + 1e-9:
+                continue
+            w0 = 1.0 - s
+            st = np.empty(n)
+            st[0] = psi_from[0]
+            alpha1 = w0 * a1[0]
+            for v in range(d):
+                alpha1 += lam[v] * a1[v + 1]
+            for j in range(d):
+                x = w0 * vert[0, j]
+                for v in range(d):
+                    x += lam[v] * vert[v + 1, j]
+                st[j + 1] = psi_from[j + 1] + (x - SPAN) * GRID
+            st += alpha_cmd[0] - alpha1  # the rigid rotation that matches α_1
+            found.append(st)
+    if len(found):
+        starts = np.empty((len(found), n))
+        for k in range(len(found)):
+            starts[k] = found[k]
+    return starts
+
+
+@njit(cache=True)
+def refine(P, starts, r, alpha_cmd, exclude, psi_from, direction, h_max, idx, budget, best, best_b):
+    """Newton (:func:`newton_alpha`) from ``starts`` (k, N) number ``idx`` on, within about ``budget`` solves,
+    keeping the nearest stable candidates ahead / behind the fold in ``best`` / ``best_b`` (see land_chunk).
+    Returns (next start number, solves used)."""
+    used = 0
+    while idx < starts.shape[0] and used < budget:
+        conv, psi, S, md, tip, its = _newton(P, starts[idx], r, alpha_cmd, h_max)
+        idx += 1
+        used += its
+        _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b)
+    return idx, used
+
+
+@njit(cache=True)
+def _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b):
+    if not conv or not (S > 0.0) or not (md > 0.0):
+        return
+    for e in range(exclude.shape[0]):
+        if math.sqrt(np.sum((psi - exclude[e]) ** 2)) < SAME_BRANCH:
+            return
+    d = math.sqrt(np.sum((psi - psi_from) ** 2))
+    slot = best if np.sum((psi - psi_from) * direction) > 0.0 else best_b
+    if slot[0] == 0.0 or d < slot[1]:
+        slot[0] = 1.0
+        slot[1] = d
+        slot[2] = S
+        slot[3] = md
+        slot[4:7] = tip
+        slot[7:] = psi
+
+
+def land(P, psi_from, r, alpha_cmd, exclude, direction, h_max):
+    """Where a snap lands: the stable ψ_L with α(ψ_L, β(r)) = α_cmd nearest to psi_from, farther than
+    SAME_BRANCH from ``exclude`` (k, N) (the branch left) and ahead along ``direction`` (N,) — the way the
+    configuration was moving into the fold, where the vanished energy barrier was.  Candidates behind are used
+    only if none is ahead.  The whole search at once (the Plant spreads it over control periods): see _Search.
+
+    Returns (found, ψ_L, S, min det Ψ, p_tip).
+    """
+    search = _Search(psi_from, r, alpha_cmd, exclude, direction)
+    while not search.step(P, h_max, budget=10**9):
+        pass
+    return search.result()
+
+
+class _Search:
+    """A landing search, resumable across control periods.  Candidates are the solutions of α(ψ_L, β) = α_cmd
+    within ±2π of ψ_from in the relative tip angles:
+
+    1. α on the π/4 grid of relative tip angles (one solve per node, :func:`grid_alpha`);
+    2. Newton from every grid simplex whose image brackets the command (:func:`bracket`, :func:`refine`);
+    3. only if that finds no stable candidate: Newton from every grid node (:func:`land_chunk`, the widened search).
+    """
+
+    def __init__(self, psi_from, r, alpha_cmd, exclude, direction):
+        n = len(psi_from)
+        self.psi_from = np.array(psi_from, dtype=np.float64)
+        self.r = np.array(r, dtype=np.float64)
+        self.alpha_cmd = np.array(alpha_cmd, dtype=np.float64)
+        self.exclude = np.array(exclude, dtype=np.float64).reshape(-1, n)
+        self.direction = np.array(direction, dtype=np.float64)
+        self.best = np.zeros(7 + n)
+        self.best_b = np.zeros(7 + n)
+        self.total = (2 * SPAN + 1) ** (n - 1)
+        self.grid = np.full((self.total, n), np.nan)
+        self.phase = 0
+        self.idx = 0
+        self.starts = None
+
+    def step(self, P, h_max, budget) -> bool:
+        """Spend about ``budget`` kernel solves; True when the search is over."""
+        spent = 0
+        while spent < budget:
+            left = budget - spent
+            if self.phase == 0:
+                i0 = self.idx
+                self.idx = grid_alpha(P, self.psi_from, self.r, h_max, self.idx, left, self.grid)
+                spent += self.idx - i0
+                if self.idx >= self.total:
+                    self.starts = bracket(self.psi_from, self.grid, self.alpha_cmd)
+                    self.phase, self.idx = 1, 0
+            elif self.phase == 1:
+                self.idx, used = refine(P, self.starts, self.r, self.alpha_cmd, self.exclude, self.psi_from,
+                                        self.direction, h_max, self.idx, left, self.best, self.best_b)
+                spent += used
+                if self.idx >= len(self.starts):
+                    if self.best[0] or self.best_b[0]:
+                        return True
+                    self.phase, self.idx = 2, 0  # nothing bracketed: widen to Newton from every grid node
+            else:
+                self.idx, used = land_chunk(P, self.psi_from, self.r, self.alpha_cmd, self.exclude,
+                                            self.direction, h_max, self.idx, left, self.best, self.best_b)
+                spent += used
+                if self.idx >= self.total:
+                    return True
+        return False
+
+    def result(self):
+        """(found, ψ_L, S, min det Ψ, p_tip) of the landing: the nearest candidate ahead, else behind."""
+        for slot in (self.best, self.best_b):
+            if slot[0]:
+                return True, slot[7:].copy(), float(slot[2]), float(slot[3]), slot[4:7].copy()
+        return False, self.psi_from.copy(), np.nan, np.nan, np.zeros(3)
 
 @dataclass(frozen=True)
 class SnapEvent:
-    """One snap: when, from which configuration to which (q = [ψ_L (rad), r (m)]), and the tip jump [m]."""
+    """One snap: when the branch ended and when the robot had landed [s], from which configuration to which
+    (q = [ψ_L (rad), r (m)]; ``q_after`` is the landing at the actuator command of ``time``), the tip jump [m]."""
 
     time: float
     q_before: np.ndarray
@@ -162,6 +390,7 @@ class SnapEvent:
     tip_before: np.ndarray
     tip_after: np.ndarray
     stability_after: float
+    landed_time: float = math.nan
     rule: str = LANDING_RULE
 
     @property
@@ -176,9 +405,10 @@ class SnapEvent:
         return wrap(self.q_before), wrap(self.q_after)
 
     def to_dict(self) -> dict:
-        return {"time_s": self.time, "q_before": self.q_before.tolist(), "q_after": self.q_after.tolist(),
-                "tip_before_mm": (self.tip_before * 1e3).tolist(), "tip_after_mm": (self.tip_after * 1e3).tolist(),
-                "tip_jump_mm": self.tip_jump * 1e3, "stability_after": self.stability_after, "rule": self.rule}
+        return {"time_s": self.time, "landed_time_s": self.landed_time, "q_before": self.q_before.tolist(),
+                "q_after": self.q_after.tolist(), "tip_before_mm": (self.tip_before * 1e3).tolist(),
+                "tip_after_mm": (self.tip_after * 1e3).tolist(), "tip_jump_mm": self.tip_jump * 1e3,
+                "stability_after": self.stability_after, "rule": self.rule}
 
 
 @dataclass
@@ -187,11 +417,20 @@ class Plant:
 
     Call :meth:`update` once per control step with the model's joints, its actuator angles α (N,) [rad] and its S.
     ``q`` is the physical configuration [ψ_L^phys, r], ``tip`` its tip [m], ``stability`` its S.
+
+    A snap takes time: the landing search (:func:`land`) spends at most ``budget`` kernel solves per control
+    period (``LAND_BUDGET``, about 2 ms, so a snap step fits the 5 ms period), and the robot is *in transit*
+    (``snapping``; drawn where it left its branch) until the search is over.  It then lands at the actuator command
+    of the moment the branch ended and follows its new branch to the present command.  The count of solves is
+    deterministic, so a run gives the same snaps live and offline.  ``budget=None`` searches in one call.  If no
+    landing exists at that command, the search starts again at the present one (``landing_retries`` counts it):
+    the robot stays in transit, the loop goes on.
     """
 
     tubes: object
     q0: np.ndarray
     max_step: float = DEFAULT_STEP
+    budget: int | None = None
     events: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -206,31 +445,37 @@ class Plant:
         self.tip = out[2].copy()
         self.stability = float(out[6])
         self.coincident = True
+        self.landing_retries = 0
         self._n = n
+        self._search: _Search | None = None
+        self._snap_from = None
+
+    @property
+    def snapping(self) -> bool:
+        """True while a snap is in transit (the landing search is running)."""
+        return self._search is not None
 
     def update(self, time: float, q_model: np.ndarray, alpha_cmd: np.ndarray, stability_model: float,
                tip_model: np.ndarray) -> SnapEvent | None:
-        """Move the physical robot to the command (α_cmd, β(r_model)); return the snap event if it snapped."""
+        """Move the physical robot to the command (α_cmd, β(r_model)); return the snap event when one lands."""
         n = self._n
         r = np.asarray(q_model[n:], dtype=np.float64)
         alpha_cmd = np.asarray(alpha_cmd, dtype=np.float64)
-        if self.coincident:
-            if stability_model > 0.0:
-                self.q = np.array(q_model, dtype=np.float64)
-                self.alpha, self.tip, self.stability = alpha_cmd.copy(), np.array(tip_model), float(stability_model)
-                return None
-            # the model crossed S = 0: the branch ended between the last step and this one
-            before = self.q.copy()
-            tip_before = self.tip.copy()
-            ok, psi_old, S_old, md_old, _ = newton_alpha(self._P, before[:n], r, alpha_cmd, self.max_step)
-            exclude = [before[:n], np.asarray(q_model[:n], float)]
-            if ok and S_old > 0 and md_old > 0:
-                exclude.append(psi_old)
-            start = np.asarray(q_model[:n], dtype=np.float64)
-            direction = start - before[:n]
-        else:
+        if self._search is not None or not self.coincident:
             return self.command(time, r, alpha_cmd, q_model)
-        return self._snap(time, before, tip_before, start, r, alpha_cmd, exclude, direction)
+        if stability_model > 0.0:
+            self.q = np.array(q_model, dtype=np.float64)
+            self.alpha, self.tip, self.stability = alpha_cmd.copy(), np.array(tip_model), float(stability_model)
+            return None
+        # the model crossed S = 0: the branch ended between the last step and this one
+        before = self.q.copy()
+        ok, psi_old, S_old, md_old, _ = newton_alpha(self._P, before[:n], r, alpha_cmd, self.max_step)
+        exclude = [before[:n], np.asarray(q_model[:n], float)]
+        if ok and S_old > 0 and md_old > 0:
+            exclude.append(psi_old)
+        start = np.asarray(q_model[:n], dtype=np.float64)
+        return self._begin_snap(time, before, self.tip.copy(), start, r, alpha_cmd, exclude, start - before[:n],
+                                q_model)
 
     def command(self, time: float, r: np.ndarray, alpha_cmd: np.ndarray, q_model: np.ndarray | None = None
                 ) -> SnapEvent | None:
@@ -244,6 +489,8 @@ class Plant:
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(alpha_cmd))) or r.shape != (n,) or \
                 alpha_cmd.shape != (n,):
             raise ValueError(f"actuator command needs {n} finite angles and {n} finite lengths")
+        if self._search is not None:
+            return self._continue_landing(time, r, alpha_cmd, q_model)
         ok, psi, S, md, tip = follow(self._P, self.q[:n], self.q[n:], self.alpha, r, alpha_cmd, self.max_step)
         if ok:
             self.q = np.r_[psi, r]
@@ -251,23 +498,45 @@ class Plant:
             if q_model is not None and np.allclose(self.q, q_model, rtol=0.0, atol=1e-9):
                 self.coincident = True
             return None
-        self.coincident = False
         # the last good configuration is the boundary of the branch; the robot leaves it
         tip_before = tip if np.all(np.isfinite(tip)) else self.tip.copy()
-        ev = self._snap(time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi], psi - self.q[:n])
-        if q_model is not None and np.max(np.abs(self.q - q_model)) < 1e-7:
-            self.coincident = True  # it landed on the model's own equilibrium: they coincide again
-        return ev
+        return self._begin_snap(time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi],
+                                psi - self.q[:n], q_model)
 
-    def _snap(self, time, before, tip_before, start, r, alpha_cmd, exclude, direction) -> SnapEvent:
-        found, psi, S, md, tip = land(self._P, start, r, alpha_cmd, np.array(exclude),
-                                      np.asarray(direction, dtype=np.float64), self.max_step)
-        if not found:
-            raise RuntimeError(f"the physical robot lost its branch at t = {time:.3f} s and no stable "
-                               f"configuration with the commanded actuator angles was found")
-        self.q = np.r_[psi, r]
-        self.alpha, self.tip, self.stability = alpha_cmd.copy(), tip, float(S)
+    def resync(self) -> np.ndarray:
+        """The physical configuration as a robot with tip sensing would measure it (2N,), for the model to take;
+        afterwards plant and model coincide.  Not while a snap is in transit (ValueError)."""
+        if self._search is not None:
+            raise ValueError("the robot is snapping; re-sync once it has landed")
+        self.coincident = True
+        return self.q.copy()
+
+    def _begin_snap(self, time, before, tip_before, start, r, alpha_cmd, exclude, direction, q_model):
         self.coincident = False
-        ev = SnapEvent(float(time), before, self.q.copy(), tip_before, tip.copy(), float(S))
+        self._search = _Search(start, r, alpha_cmd, exclude, direction)
+        self._snap_from = (float(time), np.array(before, dtype=np.float64), np.array(tip_before, dtype=np.float64))
+        self.q = self._snap_from[1].copy()  # in transit: drawn where it left its branch
+        self.tip = self._snap_from[2].copy()
+        return self._continue_landing(time, r, alpha_cmd, q_model)
+
+    def _continue_landing(self, time, r, alpha_cmd, q_model) -> SnapEvent | None:
+        search = self._search
+        if not search.step(self._P, self.max_step, 10**9 if self.budget is None else self.budget):
+            return None
+        self._search = None
+        found, psi, S, md, tip = search.result()
+        t0, before, tip_before = self._snap_from
+        if not found:  # nowhere to land at that command: look again at the present one
+            self.landing_retries += 1
+            self._search = _Search(search.psi_from, r, alpha_cmd, search.exclude, search.direction)
+            return None
+        self.q = np.r_[psi, search.r]
+        self.alpha, self.tip, self.stability = search.alpha_cmd.copy(), tip, float(S)
+        ev = SnapEvent(t0, before, self.q.copy(), tip_before, tip.copy(), float(S), float(time))
         self.events.append(ev)
+        if not (np.array_equal(search.r, r) and np.array_equal(search.alpha_cmd, alpha_cmd)):
+            later = self.command(time, r, alpha_cmd, q_model)  # on along the new branch to the present command
+            ev = later or ev
+        if q_model is not None and self._search is None and np.max(np.abs(self.q - q_model)) < 1e-7:
+            self.coincident = True  # it landed on the model's own equilibrium: they coincide again
         return ev

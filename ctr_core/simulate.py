@@ -3,7 +3,9 @@
 Per step k at time t_k = k·dt:
   1. the controller solves the model at q_k (tip, S, α_k = the actuator command, J, gradients) and gives q̇_k;
   2. the plant moves to (α_k, β(r_k)) and may snap (plant.py);
-  3. q_{k+1} = q_k + dt q̇_k (explicit Euler), r clamped to the joint limits (controller-notes.md).
+  3. q_{k+1} = q_k + s q̇_k (explicit Euler) with s ≤ dt chosen by the step guard (guard.py: rate limits, no
+     step into instability in aware mode, no overshoot), r within the joint limits; the reach monitor (reach.py)
+     judges whether the target can be reached and escapes the symmetric saddle at home.
 Row k of the log describes the robot at t_k.  The robot starts at home (ψ_L = 0, r = 20 mm) unless told.
 
 Summary errors: the run begins with an approach from home to the path; ``approach_time_s`` is the first time the
@@ -22,12 +24,15 @@ import numpy as np
 from numba import njit
 
 from .controller import G_AC, G_DT, MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
+from .guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
-from .plant import LANDING_RULE, Plant
+from .plant import LAND_BUDGET, LANDING_RULE, Plant
+from .reach import Monitor
 from .tubes import LEN, as_tube_set
 
-__all__ = ["simulate", "control_period", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS"]
+__all__ = ["simulate", "control_period", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS",
+           "reach_limit"]
 
 COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
 
@@ -43,7 +48,8 @@ def LOG_COLUMNS(n: int) -> list[tuple[str, int]]:
             ("tip_model", 3), ("tip_physical", 3), ("error_model", 1), ("error_physical", 1), ("stability", 1),
             ("stability_physical", 1), ("sigma_c", 1), ("phi_rotation", 1), ("phi_translation", 1),
             ("norm_qdot_r", 1), ("norm_qdot_s", 1), ("w_s", 1), ("w_s_capped", 1), ("alpha_c", 1),
-            ("clamped", 1), ("snap", 1), ("step_time", 1)]
+            ("clamped", 1), ("snap", 1), ("snapping", 1), ("guard", 1), ("reachable", 1), ("out_of_reach", 1),
+            ("step_time", 1)]
 
 
 class StepFailed(RuntimeError):
@@ -51,27 +57,40 @@ class StepFailed(RuntimeError):
 
 
 def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, sign: float, a_c: float, t: float,
-                   max_step: float):
+                   max_step: float, monitor: Monitor | None = None, resync: bool = False):
     """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
     :func:`simulate` and of the app's real-time Session.
 
-    P: the tube set's kernel parameters; q (2N,) the model joints; target (3,) [m]; g (18,) Gains.to_array(), whose
+    P: the tube set's kernel parameters; q (2N,) the model joints; target (3,) [m]; g (20,) Gains.to_array(), whose
     α_C is set here to sign·a_c (sign +1 maximise, −1 minimise, 0 compliance off); lim (2, N) exposed-length limits.
+    The step from q is chosen by :func:`ctr_core.guard.advance` (rate limits, stability guard in aware mode, no
+    overshoot); ``monitor`` (:class:`ctr_core.reach.Monitor`) adds the saddle escape and judges reach;
+    ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing).
     Returns (q_next (2N,), info (wdls_step's diagnostics, α at info[16:16+N]), the plant's SnapEvent or None,
-    clamped).  Raises StepFailed, or the plant's RuntimeError (no landing), leaving q as it was.
+    guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
     mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0)
     g[G_AC] = sign * a_c
     code, qdot, info, _ = wdls_step(P, q, target, g, lim, mode, max_step, _NO_STEPS)
-    if code != 0 or not np.all(np.isfinite(qdot)):
-        raise StepFailed(f"control step failed at t = {t:.3f} s (code {code})")
+    if code != 0:
+        raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(code, -1, n, q)}")
     ev = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
-    qn = q + g[G_DT] * qdot  # explicit Euler
-    r = np.clip(qn[n:], lim[0], lim[1])
-    clamped = bool(np.any(r != qn[n:]))
-    qn[n:] = r
-    return qn, info, ev, clamped
+    if monitor is not None:
+        kick = monitor.escape(P, q, target, float(info[3]), max_step)
+        if kick is not None:
+            qdot = qdot + kick / g[G_DT]
+    qn, _fraction, flags = advance(P, q, qdot, info[4], target, g, lim, mode, max_step, stability_aware)
+    if resync and ev is not None and not plant.snapping:
+        qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
+    if monitor is not None:
+        monitor.observe(q, qn, target, float(info[3]))
+    return qn, info, ev, flags
+
+
+def reach_limit(limits: JointLimits) -> float:
+    """Σ r_max [m]: no tip is farther from the base than the longest backbone."""
+    return float(np.sum(limits.r_max))
 
 
 _NO_STEPS = np.empty(0, np.int64)
@@ -91,7 +110,8 @@ class SimResult:
 def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: float | None = None,
              stability_aware: bool = True, compliance: str | Callable[[float], str] = "off",
              gains: Gains | None = None, limits: JointLimits | None = None, q0=None,
-             max_step: float = DEFAULT_STEP, progress: Callable[[float], None] | None = None) -> SimResult:
+             max_step: float = DEFAULT_STEP, progress: Callable[[float], None] | None = None,
+             resync: bool = False, land_budget: int | None = LAND_BUDGET) -> SimResult:
     """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
 
     ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
@@ -125,7 +145,8 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     g = gains.to_array()
     lim = limits.to_array()
     P = ts.params
-    plant = Plant(ts, q, max_step=max_step)
+    plant = Plant(ts, q, max_step=max_step, budget=land_budget)
+    monitor = Monitor(reach_limit(limits))
     a_c = abs(gains.aC)
     failure = None
     wall0 = _time.perf_counter()
@@ -142,9 +163,9 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
             raise ValueError(f"compliance schedule returned {cm!r}")
         sign = COMPLIANCE_MODES[cm]
         try:
-            qn, info, ev, clamped = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
-                                                   max_step)
-        except RuntimeError as exc:  # StepFailed, or a plant that found no landing
+            qn, info, ev, flags = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
+                                                 max_step, monitor, resync)
+        except StepFailed as exc:
             failure = str(exc)
             break
         tip = info[0:3]
@@ -169,7 +190,11 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         log["w_s_capped"][k] = info[7]
         log["alpha_c"][k] = g[G_AC] if sign != 0.0 else 0.0
         log["snap"][k] = 1.0 if ev is not None else 0.0
-        log["clamped"][k] = 1.0 if clamped else 0.0
+        log["snapping"][k] = 1.0 if plant.snapping else 0.0
+        log["clamped"][k] = 1.0 if flags & CLAMPED else 0.0
+        log["guard"][k] = flags
+        log["reachable"][k] = 1.0 if monitor.reachable else 0.0
+        log["out_of_reach"][k] = monitor.out_of_reach
         q = qn
         log["step_time"][k] = _time.perf_counter() - t0
         done = k + 1
@@ -181,6 +206,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     if done:  # σ_C of the steps the controller did not need it for (compliance off), so every row has it
         _fill_sigma_c(P, log["q_model"], log["sigma_c"], max_step)
     summary = _summarise(log, plant.events, done, wall, gains, failure)
+    summary["landing_retries"] = plant.landing_retries
     config = {"tubes": ts.name, "stability_aware": stability_aware,
               "compliance": compliance if isinstance(compliance, str) else "schedule",
               "gains": asdict(gains), "r_min_mm": [v * 1e3 for v in limits.r_min],
@@ -200,6 +226,10 @@ def approach_index(err: np.ndarray, tol: float = 2e-3) -> int:
     """First step at which the model tip is within ``tol`` [m] of the target (the end of the approach)."""
     idx = np.flatnonzero(err < tol)
     return int(idx[0]) if idx.size else len(err)
+
+
+def _count(flags: np.ndarray, bit: int) -> int:
+    return int(np.sum((np.nan_to_num(flags).astype(np.int64) & bit) != 0))
 
 
 def _summarise(log, events, steps, wall, gains, failure) -> dict:
@@ -228,6 +258,12 @@ def _summarise(log, events, steps, wall, gains, failure) -> dict:
         "final_sigma_c_mm_per_n": float(fin[-1]) * 1e3 if fin.size else float("nan"),
         "w_s_capped_steps": int(np.nansum(log["w_s_capped"])),
         "clamped_steps": int(np.nansum(log["clamped"])),
+        "guard_shortened_steps": _count(log["guard"], SHORTENED),
+        "guard_held_steps": _count(log["guard"], HELD),
+        "overshoot_cut_steps": _count(log["guard"], OVERSHOOT),
+        "rate_limited_steps": _count(log["guard"], RATE_LIMITED),
+        "reachable": bool(log["reachable"][-1]) if steps else None,
+        "out_of_reach_mm": float(log["out_of_reach"][-1]) * 1e3 if steps else None,
         "steps": int(steps),
         "median_step_ms": float(np.median(log["step_time"])) * 1e3 if steps else float("nan"),
         "wall_time_s": wall,

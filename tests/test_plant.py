@@ -33,7 +33,7 @@ def test_two_tube_fold_snap_matches_closed_form():
     assert math.pi < alpha_fold < 3.3  # the branch through θ_L < π ends beyond α = π
 
     r = np.array([0.0, length])  # β = (0, 0)
-    plant = Plant(ts, np.r_[0.0, 2.0, r])
+    plant = Plant(ts, np.r_[0.0, 2.0, r], budget=None)  # land within the call that leaves the branch
     plant.coincident = False  # drive the actuators directly
     da = 1e-3
     alpha = plant.alpha.copy()
@@ -96,12 +96,19 @@ def test_unaware_torus_snaps_where_model_stability_crosses_zero(table3):
     assert res.snaps[0].time == pytest.approx(L["time"][first])  # declared when the model's S crosses 0
     assert np.all(L["error_physical"][:first] == L["error_model"][:first])  # identical until then
     for ev in res.snaps:
-        k = int(round(ev.time / 0.005))
+        k = int(round(ev.time / 0.005))  # the branch ended here; the landing search spans a few periods
+        kl = int(round(ev.landed_time / 0.005))
+        assert k < kl <= k + 10  # a snap in transit lasts at most 50 ms
         st = solve(table3, ev.q_after, jacobian=False, compliance=False)
-        np.testing.assert_allclose(st.base_angles, L["alpha"][k], atol=1e-9)  # same actuator angles
+        np.testing.assert_allclose(st.base_angles, L["alpha"][k], atol=1e-9)  # landed at that command
         assert st.stability > 0 and st.stable
-        np.testing.assert_allclose(st.tip_position, L["tip_physical"][k], atol=1e-12)
-        assert ev.tip_jump > 1 * MM
+        assert np.all(L["snapping"][k:kl] == 1) and L["snapping"][kl] == 0
+        np.testing.assert_allclose(L["tip_physical"][k:kl], np.tile(ev.tip_before, (kl - k, 1)), atol=1e-12)
+        # on landing it follows its new branch to the present command: same actuators as the model's
+        now = solve(table3, L["q_physical"][kl], jacobian=False, compliance=False)
+        np.testing.assert_allclose(now.base_angles, L["alpha"][kl], atol=1e-9)
+        np.testing.assert_allclose(now.tip_position, L["tip_physical"][kl], atol=1e-12)
+        assert now.stable and ev.tip_jump > 1 * MM
     # after the snap the physical robot is elsewhere while the model still believes it tracks
     assert np.min(L["error_physical"][-20:]) > 10 * np.max(L["error_model"][-20:])
 

@@ -1,0 +1,190 @@
+"""Per-period guarantees of the closed loop: what one explicit-Euler step of the WDLS law may do.
+
+The law (eq 6) gives a joint rate q̇ at q; the loop moves to q + s q̇ with s = dt = 5 ms.  Taken literally that
+step can jump across S = 0 (a snap in stability-aware mode), cross a joint limit, or overshoot the law's own rest
+point and buzz between two configurations.  :func:`advance` chooses s ∈ [0, dt] instead:
+
+1. **Rate limits.** q̇ is scaled down uniformly (its direction kept) until |ψ̇_i| ≤ ψ̇_max and |ṙ_i| ≤ ṙ_max
+   (``Gains.psidot_max``, ``Gains.rdot_max``): actuators have a top speed, and no gain can command more.
+2. **Stability guard** (stability-aware mode).  The step is taken only if the configuration it leads to, and the
+   one halfway there, are stable — S > 0 and det Ψ(s) > 0 at every node (no conjugate point) — and, whenever the
+   current S is above S*, above S* too (from an unstable model, left by unaware mode, a step must raise S).  Otherwise s is halved, up to ``HALVINGS`` times; if no step is safe, the
+   robot holds (s = 0).  While the physical robot coincides with the model (always, unless it snapped while
+   stability-unaware and was not re-synced) this means it never snaps.
+3. **No overshoot.**  Along its own direction u the law's rate is φ(s) = ⟨u, q̇(q + s u)⟩ / ⟨u, u⟩ (the metric of
+   the damping weights, eq 11).  If it has reversed at the candidate (φ(s) < −``PHI_TOL``·φ(0)), the step has
+   passed the rest point of the law on that line; it is cut to the secant estimate of that rest point,
+   s φ(0) / (φ(0) − φ(s)).  This removes the period-2 motion a stiff objective (a joint-limit barrier, W_S near
+   S*) otherwise excites when the target is out of reach.
+4. r stays within its limits (clamped; the law already locks a joint it pushes into a limit).
+
+:func:`error_hessian` supports the saddle escape of :class:`ctr_core.simulate.Monitor`: at the symmetric home
+pose, targets in its plane are a critical point of the tracking error where the law commands no rotation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .controller import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR, wdls_step
+from .kinematics import WANT_STABILITY, kernel
+
+__all__ = ["advance", "error_hessian", "half_sq_error", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
+           "NONFINITE_RATE", "CLAMPED"]
+
+HALVINGS = 5  # the stability guard tries s = dt, dt/2, … dt/32, then holds
+PHI_TOL = 0.25  # reversal of the law's rate (relative) that counts as an overshoot
+# bits of advance()'s flags
+RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE, CLAMPED = 1, 2, 4, 8, 16, 32
+_EMPTY = np.empty(0, np.int64)
+
+
+@njit(cache=True)
+def _candidate(q, u, s, lim):
+    n = q.shape[0] // 2
+    qc = q + s * u
+    for i in range(n):
+        qc[n + i] = min(max(qc[n + i], lim[0, i]), lim[1, i])
+    return qc
+
+
+@njit(cache=True)
+def _clamps(q, u, s, lim):
+    n = q.shape[0] // 2
+    for i in range(n):
+        r = q[n + i] + s * u[n + i]
+        if r < lim[0, i] or r > lim[1, i]:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _safe(P, q, h_max, S_now, thr):
+    """Is q stable (S > 0, no conjugate point) and above S* if the present S is?  From an unstable model
+    (S_now ≤ 0, possible after switching from unaware mode) a step is safe if it raises S.  Returns (ok, S)."""
+    out = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    S = out[6]
+    if out[0] != 0 or not np.isfinite(S):
+        return False, S
+    if not (S_now > 0.0):
+        return S > S_now, S
+    if not (S > 0.0) or not (out[7] > 0.0):
+        return False, S
+    if S_now > thr and not (S > thr):
+        return False, S
+    return True, S
+
+
+@njit(cache=True)
+def _metric(a, b, n, g):
+    acc = 0.0
+    for i in range(2 * n):
+        acc += a[i] * b[i] * (g[G_BR] if i < n else g[G_BT])
+    return acc
+
+
+@njit(cache=True)
+def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
+    """The next joints from q (2N,) and the law's rate q̇ (2N,) at q (module docstring, steps 1–4).
+
+    ``S_now`` is S at q, ``target`` (3,) [m] the target the law was evaluated for, ``mode`` its wdls_step mode.
+    Returns (q_next (2N,), s/dt ∈ [0, 1], flags (bits RATE_LIMITED, SHORTENED, HELD, OVERSHOOT,
+    NONFINITE_RATE, CLAMPED)).
+    """
+    n = q.shape[0] // 2
+    flags = 0
+    dt = g[G_DT]
+    for a in range(2 * n):
+        if not np.isfinite(qdot[a]):
+            return q.copy(), 0.0, HELD | NONFINITE_RATE
+    scale = 1.0
+    for i in range(n):
+        if abs(qdot[i]) * scale > g[G_PSIDOT]:
+            scale = g[G_PSIDOT] / abs(qdot[i])
+        if abs(qdot[n + i]) * scale > g[G_RDOT]:
+            scale = g[G_RDOT] / abs(qdot[n + i])
+    if scale < 1.0:
+        flags |= RATE_LIMITED
+    u = qdot * scale
+    if _metric(u, u, n, g) == 0.0:
+        return _candidate(q, u, 0.0, lim), 0.0, flags
+    s = dt
+    thr = g[G_THR]
+    if aware:
+        ok = False
+        for _ in range(HALVINGS + 1):
+            ok_end, _S = _safe(P, _candidate(q, u, s, lim), h_max, S_now, thr)
+            if ok_end:
+                ok_mid, _S = _safe(P, _candidate(q, u, 0.5 * s, lim), h_max, S_now, thr)
+                if ok_mid:
+                    ok = True
+                    break
+            s *= 0.5
+            flags |= SHORTENED
+        if not ok:
+            return q.copy(), 0.0, flags | HELD
+    qc = _candidate(q, u, s, lim)
+    code, qd_c, _info, _st = wdls_step(P, qc, target, g, lim, mode, h_max, _EMPTY)
+    finite = code == 0
+    for a in range(2 * n):
+        if not np.isfinite(qd_c[a]):
+            finite = False
+    if finite:
+        uu = _metric(u, u, n, g)
+        phi0 = _metric(u, qdot, n, g) / uu
+        phi = _metric(u, qd_c, n, g) / uu
+        if phi < -PHI_TOL * phi0:
+            s2 = s * phi0 / (phi0 - phi)
+            if aware:
+                ok2, _S = _safe(P, _candidate(q, u, s2, lim), h_max, S_now, thr)
+                if not ok2:
+                    s2 = 0.5 * s  # checked above as the midpoint of the accepted step
+            s = s2
+            flags |= OVERSHOOT
+            qc = _candidate(q, u, s, lim)
+    if _clamps(q, u, s, lim):
+        flags |= CLAMPED
+    return qc, s / dt, flags
+
+
+@njit(cache=True)
+def half_sq_error(P, q, target, h_max):
+    out = kernel(P, q, h_max, 0.0, 0, _EMPTY, 1e-6)
+    if out[0] != 0:
+        return np.nan
+    e = out[2] - target
+    return 0.5 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+
+
+@njit(cache=True)
+def error_hessian(P, q, target, h, h_max):
+    """f = ½‖p_tip(q) − p_des‖² [m²], its gradient (N,) and Hessian (N, N) over the tip angles ψ_L at fixed r, by
+    central differences with step h [rad] (1 + 2N² tip solves).  Used to tell a saddle (a direction of negative
+    curvature) from a minimum of the tracking error."""
+    n = q.shape[0] // 2
+    f0 = half_sq_error(P, q, target, h_max)
+    grad = np.zeros(n)
+    H = np.zeros((n, n))
+    fp = np.zeros(n)
+    fm = np.zeros(n)
+    for i in range(n):
+        qq = q.copy()
+        qq[i] += h
+        fp[i] = half_sq_error(P, qq, target, h_max)
+        qq[i] -= 2 * h
+        fm[i] = half_sq_error(P, qq, target, h_max)
+        grad[i] = (fp[i] - fm[i]) / (2 * h)
+        H[i, i] = (fp[i] - 2 * f0 + fm[i]) / (h * h)
+    for i in range(n):
+        for j in range(i + 1, n):
+            acc = 0.0
+            for si in (-1.0, 1.0):
+                for sj in (-1.0, 1.0):
+                    qq = q.copy()
+                    qq[i] += si * h
+                    qq[j] += sj * h
+                    acc += si * sj * half_sq_error(P, qq, target, h_max)
+            H[i, j] = acc / (4 * h * h)
+            H[j, i] = H[i, j]
+    return f0, grad, H

@@ -1,0 +1,90 @@
+"""Settling, reach and the saddle escape: what the closed loop learns over several control periods.
+
+A target is **out of reach** when the model robot has settled (its joints still for ``WINDOW`` periods: every
+|Δψ_i| < 0.01° and |Δr_i| < 0.001 mm per period) farther than ``REACH_TOL`` from it, or at once when the target is
+farther from the base than the longest possible backbone (Σ r_max: the arc length from the plate to the tip is
+Σ r).  Then ``reachable`` is False and ``out_of_reach`` is the model's remaining error [m]; the robot stays where
+it settled, the closest point the controller can get to.  Reach is re-judged as soon as the robot moves again.
+
+**Saddle escape.**  At the home pose (all ψ_L = 0) the tubes curve in one plane, and a target in that plane is a
+critical point of the tracking error ½‖e‖² over ψ_L: by symmetry the law (eq 6) commands no rotation and the robot
+settles short of a target that a rotated configuration reaches.  Before a settled robot is declared out of reach,
+the Hessian of ½‖e‖² over ψ_L (at fixed r) is checked: if it has a direction of negative curvature along which the
+gradient is negligible (a saddle, not a minimum), ψ_L is displaced by ``KICK`` along it (the sign that lowers the
+error), through the step guard, and the law goes on from there.  At most ``MAX_KICKS`` per target.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .guard import error_hessian, half_sq_error
+
+__all__ = ["Monitor", "WINDOW", "REACH_TOL", "STILL_PSI", "STILL_R", "KICK", "MAX_KICKS"]
+
+WINDOW = 50  # periods (0.25 s at dt = 5 ms) of still joints that make the robot settled
+STILL_PSI = math.radians(0.01)  # [rad] per period
+STILL_R = 1e-6  # [m] per period
+REACH_TOL = 1e-5  # [m] a settled robot farther than this from the target cannot get closer
+KICK = 0.05  # [rad] saddle-escape displacement of ψ_L (also the Hessian's difference step)
+MAX_KICKS = 3  # saddle escapes per target
+TARGET_MOVED = 1e-4  # [m] a target that moved more than this is a new target
+
+
+@dataclass
+class Monitor:
+    """Per-loop bookkeeping; ``reach_max`` = Σ r_max [m].  Call :meth:`escape` before each step's guard and
+    :meth:`observe` after it."""
+
+    reach_max: float
+    still: int = 0
+    kicks: int = 0
+    tested: bool = False  # the present settled state was already found to be no saddle
+    reachable: bool = True
+    out_of_reach: float = 0.0  # [m]
+    _target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+
+    def _new_target(self, target: np.ndarray) -> None:
+        if not np.all(np.abs(target - self._target) <= TARGET_MOVED):
+            self._target = np.array(target, dtype=np.float64)
+            self.kicks = 0
+            self.still = 0
+            self.tested = False
+
+    def escape(self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float) -> np.ndarray | None:
+        """A displacement of q (2N,) [rad, m] off a saddle of the tracking error, or None (module docstring)."""
+        self._new_target(target)
+        if self.still < WINDOW or error <= REACH_TOL or self.kicks >= MAX_KICKS or self.tested:
+            return None
+        n = q.shape[0] // 2
+        f0, grad, H = error_hessian(P, q, target, KICK, h_max)
+        w, V = np.linalg.eigh(H)
+        self.tested = True
+        if not np.all(np.isfinite(w)) or not w[0] < 0.0 or np.linalg.norm(grad) >= 0.5 * abs(w[0]) * KICK:
+            return None  # a minimum over ψ_L (or a slope the law is already following): not a saddle
+        d = np.zeros_like(q)
+        d[:n] = KICK * V[:, 0]
+        if half_sq_error(P, q - d, target, h_max) < half_sq_error(P, q + d, target, h_max):
+            d = -d
+        self.kicks += 1
+        self.still = 0
+        self.tested = False
+        return d
+
+    def observe(self, q: np.ndarray, q_next: np.ndarray, target: np.ndarray, error: float) -> None:
+        """Account one period from q to q_next (2N,) with the model's error [m] at q."""
+        self._new_target(target)
+        n = q.shape[0] // 2
+        dq = np.abs(q_next - q)
+        if np.all(dq[:n] < STILL_PSI) and np.all(dq[n:] < STILL_R):
+            self.still += 1
+        else:
+            self.still = 0
+            self.tested = False
+        certain = float(np.linalg.norm(target)) > self.reach_max
+        settled_away = self.still > WINDOW and error > REACH_TOL  # one period after escape() had its look
+        self.reachable = not (certain or settled_away)
+        self.out_of_reach = float(error) if not self.reachable else 0.0
