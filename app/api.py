@@ -16,6 +16,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field
 
 from ctr_core import __version__
+from ctr_core.controller import GAIN_RANGES
 
 from .session import GAIN_NAMES, Session
 
@@ -37,21 +38,29 @@ class Mode(BaseModel):
     model_config = ConfigDict(extra="forbid")
     stability_aware: bool | None = None
     compliance: Literal["off", "max", "min"] | None = None
-    threshold: float | None = Field(default=None, allow_inf_nan=False)
+    threshold: float | None = Field(default=None, allow_inf_nan=False, ge=GAIN_RANGES["threshold"][0],
+                                    le=GAIN_RANGES["threshold"][1])
+    auto_resync: bool | None = Field(default=None, description="after each snap, the model takes the physical "
+                                                               "robot's state (tip sensing)")
+
+
+def _gain_field(name: str):
+    lo, hi = GAIN_RANGES[name]
+    return Field(default=None, allow_inf_nan=False, ge=lo, le=hi, description=f"valid range [{lo:g}, {hi:g}]")
 
 
 class GainsIn(BaseModel):
-    """Any subset of the Table 1 gains (SI)."""
+    """Any subset of the Table 1 gains (SI), each within its valid range."""
 
     model_config = ConfigDict(extra="forbid")
-    a0: float | None = Field(default=None, allow_inf_nan=False)
-    aD: float | None = Field(default=None, allow_inf_nan=False)
-    bT: float | None = Field(default=None, allow_inf_nan=False)
-    bR: float | None = Field(default=None, allow_inf_nan=False)
-    aJ: float | None = Field(default=None, allow_inf_nan=False)
-    aS: float | None = Field(default=None, allow_inf_nan=False)
-    aC: float | None = Field(default=None, allow_inf_nan=False)
-    kC: float | None = Field(default=None, allow_inf_nan=False)
+    a0: float | None = _gain_field("a0")
+    aD: float | None = _gain_field("aD")
+    bT: float | None = _gain_field("bT")
+    bR: float | None = _gain_field("bR")
+    aJ: float | None = _gain_field("aJ")
+    aS: float | None = _gain_field("aS")
+    aC: float | None = _gain_field("aC")
+    kC: float | None = _gain_field("kC")
 
 
 class TrajectoryIn(BaseModel):
@@ -103,6 +112,12 @@ def state_json(session: Session) -> dict:
         "paused": s.paused,
         "trajectory": s.trajectory,
         "coincident": s.coincident,
+        "reachable": s.reachable,
+        "out_of_reach_mm": s.out_of_reach * 1e3,
+        "snapping": s.snapping,
+        "held": s.held,
+        "auto_resync": s.auto_resync,
+        "guard_flags": s.guard,
         "snaps": len(s.snaps),
         "snap_events": [e.to_dict() for e in s.snaps],
         "loop": session.loop_stats(),
@@ -149,7 +164,8 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.put("/api/mode")
     def put_mode(m: Mode):
-        session.set_mode(stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold)
+        session.set_mode(stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold,
+                         auto_resync=m.auto_resync)
         return state_json(session)
 
     @api.put("/api/gains")
@@ -184,6 +200,12 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
     @api.post("/api/reset")
     def post_reset():
         session.reset()
+        return state_json(session)
+
+    @api.post("/api/resync")
+    def post_resync():
+        """The model takes the physical robot's measured state (after a snap), so tracking resumes."""
+        session.resync()
         return state_json(session)
 
     @api.post("/api/home")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 
@@ -94,7 +95,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
-                   gains=gains, limits=presets.limits(args.preset))
+                   gains=gains, limits=presets.limits(args.preset), resync=getattr(args, "resync", False))
     write_log_csv(res, out / "log.csv")
     (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
                                                   "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,
@@ -106,6 +107,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     print(f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
           f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
           f"{s['mean_physical_error_mm']:.3f} mm, final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N")
+    if not s["reachable"]:
+        print(f"the target is out of reach: the robot settled {s['out_of_reach_mm']:.3f} mm from it")
     print(f"wrote {out / 'log.csv'}, {out / 'summary.json'}, {out / 'overview.png'}")
     if s["failed"]:
         print(f"ctr-teleop: run stopped early: {s['failed']}", file=sys.stderr)
@@ -143,6 +146,8 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--z-offset", type=float, default=55.0, help="torus z_off [mm]")
     s.add_argument("--duration", type=float, default=None, help="seconds (default 10)")
     s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
+    s.add_argument("--resync", action="store_true",
+                   help="after each snap the model takes the physical robot's state (tip sensing)")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -250,8 +255,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_NEGATIVE_LIST = re.compile(r"^-[0-9.][0-9.,eE+-]*$")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--point -3,0,60`` → ``--point=-3,0,60``: argparse would read a leading '-' as an option."""
+    out: list[str] = []
+    for a in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.match(a):
+            out[-1] = f"{out[-1]}={a}"
+        else:
+            out.append(a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.func(args)
     except ValueError as exc:

@@ -22,12 +22,14 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from ctr_core import __version__, presets, warm_up
-from ctr_core.controller import Gains
+from ctr_core import __version__, presets, solve, warm_up
+from ctr_core.controller import GAIN_RANGES, Gains
+from ctr_core.guard import HELD, NONFINITE_RATE
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
-from ctr_core.plant import LANDING_RULE, Plant
-from ctr_core.simulate import COMPLIANCE_MODES, control_period, home
+from ctr_core.plant import LAND_BUDGET, LANDING_RULE, Plant
+from ctr_core.reach import Monitor
+from ctr_core.simulate import COMPLIANCE_MODES, control_period, home, reach_limit
 from ctr_core.trajectories import Regulation, Torus
 from ctr_core.tubes import LEN
 
@@ -37,6 +39,7 @@ CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronise
 DISPLAY_EVERY = 5  # backbones for drawing every 5th step: 40 Hz at dt = 5 ms
 EMPTY = np.empty(0, np.int64)
 GAIN_NAMES = ("a0", "aD", "bT", "bR", "aJ", "aS", "aC", "kC")  # the Table 1 gains the GUI and API expose
+TARGET_BOX = 2.0  # targets are accepted within ± this many times the longest backbone (Σ r_max) on each axis
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,12 @@ class Snapshot:
     failures: int
     log_path: str
     log_rows: int
+    reachable: bool = True
+    out_of_reach: float = 0.0  # [m] the model's remaining error when the target is out of reach, else 0
+    snapping: bool = False  # a snap in transit (the plant's landing search is running)
+    guard: int = 0  # the step guard's flags of the last step (ctr_core.guard)
+    auto_resync: bool = False
+    held: bool = False  # after Reset: held at home until the next target, trajectory or Home
 
 
 @dataclass
@@ -102,7 +111,10 @@ class _Robot:
     paused: bool = False
     time: float = 0.0
     step: int = 0
-    snaps: list = field(default_factory=list)
+    monitor: Monitor | None = None
+    auto_resync: bool = False
+    held: bool = False
+    guard: int = 0
 
 
 def _finite_vector(v, n, what):
@@ -144,9 +156,11 @@ class Session:
     # ------------------------------------------------------------------ construction (control thread or init)
     def _new_robot(self, preset, gains, aware, compliance) -> _Robot:
         tubes = presets.get(preset)
+        limits = presets.limits(preset)
         q = home(tubes.n)
-        plant = Plant(tubes, q, max_step=self.max_step)
-        return _Robot(preset, tubes, presets.limits(preset), q, plant, plant.tip.copy(), gains, aware, compliance)
+        plant = Plant(tubes, q, max_step=self.max_step, budget=LAND_BUDGET)
+        return _Robot(preset, tubes, limits, q, plant, plant.tip.copy(), gains, aware, compliance,
+                      monitor=Monitor(reach_limit(limits)))
 
     def _open_log(self) -> None:
         if self.log is not None:
@@ -183,29 +197,53 @@ class Session:
                 "loop_rate_hz": self._rate_hz}
 
     # ------------------------------------------------------------------ public: commands (validate, then enqueue)
+    def target_box(self) -> float:
+        """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
+        return TARGET_BOX * reach_limit(self._robot.limits)
+
     def set_target(self, p, wait: bool = True) -> None:
-        """Operator target p (3,) [m] in the base frame (ends trajectory playback)."""
+        """Operator target p (3,) [m] in the base frame (ends trajectory playback).
+
+        Any finite target within ± :meth:`target_box` on each axis is accepted, reachable or not: the robot does
+        its best and the snapshot says whether it can get there (``reachable``, ``out_of_reach``)."""
         p = _finite_vector(p, 3, "target")
-        reach = float(self._robot.tubes.params[0, LEN])
-        if np.linalg.norm(p) > reach:
-            raise ValueError(f"target {np.round(p * 1e3, 1).tolist()} mm is {np.linalg.norm(p) * 1e3:.0f} mm from "
-                             f"the base, farther than the innermost tube is long ({reach * 1e3:.0f} mm)")
+        box = self.target_box()
+        if np.max(np.abs(p)) > box:
+            raise ValueError(f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
+                             f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)")
 
         def apply(R):
             R.target = p
             R.trajectory, R.trajectory_name = None, None
+            R.held = False
+        self._submit(apply, wait)
+
+    def resync(self, wait: bool = True) -> None:
+        """Make the model take the physical robot's measured state (as a robot with tip sensing would): after a
+        snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""
+        if self._robot.plant.snapping:
+            raise ValueError("the robot is snapping; re-sync once it has landed")
+
+        def apply(R):
+            if R.plant.snapping:
+                self.last_error = "re-sync refused: the robot was snapping"
+                return
+            R.q = R.plant.resync()
+            self._initial_last(R)
         self._submit(apply, wait)
 
     def set_mode(self, stability_aware: bool | None = None, compliance: str | None = None,
-                 threshold: float | None = None, wait: bool = True) -> None:
-        if stability_aware is not None and not isinstance(stability_aware, (bool, np.bool_)):
-            raise ValueError(f"stability_aware must be true or false, got {stability_aware!r}")
+                 threshold: float | None = None, auto_resync: bool | None = None, wait: bool = True) -> None:
+        for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync)):
+            if v is not None and not isinstance(v, (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {v!r}")
         if compliance is not None and compliance not in COMPLIANCE_MODES:
             raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
         if threshold is not None:
             threshold = float(_finite_vector([threshold], 1, "threshold")[0])
-            if not -1.0 <= threshold <= 10.0:
-                raise ValueError(f"threshold S* must lie in [-1, 10], got {threshold}")
+            lo, hi = GAIN_RANGES["threshold"]
+            if not lo <= threshold <= hi:
+                raise ValueError(f"threshold S* must lie in [{lo:g}, {hi:g}], got {threshold}")
 
         def apply(R):
             if stability_aware is not None:
@@ -214,6 +252,8 @@ class Session:
                 R.compliance = compliance
             if threshold is not None:
                 R.gains = R.gains.replace(threshold=threshold)
+            if auto_resync is not None:
+                R.auto_resync = bool(auto_resync)
         self._submit(apply, wait)
 
     def set_gains(self, wait: bool = True, **changes) -> Gains:
@@ -239,6 +279,7 @@ class Session:
             self._robot = self._new_robot(name, R.gains, R.stability_aware, R.compliance)
             self._robot.time = R.time
             self._robot.step = R.step
+            self._robot.auto_resync = R.auto_resync
             self._open_log()
         self._submit(apply, wait)
 
@@ -259,13 +300,15 @@ class Session:
             raise ValueError(f"trajectory kind must be 'torus' or 'regulation', got {kind!r}")
         if traj.duration <= 0 or not math.isfinite(traj.duration) or traj.duration > 3600:
             raise ValueError("trajectory duration must be in (0, 3600] s")
-        reach = float(self._robot.tubes.params[0, LEN])
+        box = self.target_box()
         pts = np.array([traj(t) for t in np.linspace(0, traj.duration, 64)])
-        if np.max(np.linalg.norm(pts, axis=1)) > reach:
-            raise ValueError("the trajectory leaves the reach of the innermost tube")
+        if np.max(np.abs(pts)) > box:
+            raise ValueError(f"the trajectory leaves the accepted box of ±{box * 1e3:.0f} mm per axis")
 
         def apply(R):
             R.trajectory, R.trajectory_name, R.trajectory_t0 = traj, kind, R.time
+            R.held = False
+            R.monitor = Monitor(reach_limit(R.limits))  # a fresh start, as simulate() makes
         self._submit(apply, wait)
 
     def stop_trajectory(self, wait: bool = True) -> None:
@@ -281,18 +324,22 @@ class Session:
         self._submit(apply, wait)
 
     def reset(self, wait: bool = True) -> None:
-        """Put the robot back at home (ψ_L = 0, r = 20 mm) with the present settings; clears snaps."""
+        """Put the robot back at home (ψ_L = 0, r = 20 mm) with the present settings; clears snaps.  It is held
+        there exactly (the law's null-space terms would otherwise move it) until the next target, trajectory or
+        Home, so a trajectory played after Reset starts from the same state as ``simulate``'s."""
         def apply(R):
             new = self._new_robot(R.preset, R.gains, R.stability_aware, R.compliance)
             new.time, new.step = R.time, R.step
+            new.auto_resync, new.held = R.auto_resync, True
             self._robot = new
         self._submit(apply, wait)
 
     def home(self, wait: bool = True) -> None:
         """Drive the tip back to the home tip position under the controller (the robot moves; nothing jumps)."""
         tubes = self._robot.tubes
-        out = kernel(tubes.params, home(tubes.n), self.max_step, 0.0, 0, EMPTY, 1e-6)
-        self.set_target(out[2].copy(), wait)
+        tip = solve(tubes, home(tubes.n), jacobian=False, compliance=False, backbone=False,
+                    max_step=self.max_step).tip_position
+        self.set_target(tip, wait)
 
     # ------------------------------------------------------------------ the loop
     def start(self) -> None:
@@ -417,7 +464,7 @@ class Session:
             recent[-1] > recent[0] else 0.0
 
     def _control_step(self, R: _Robot):
-        """One control period: target → WDLS (eq 6) → plant → Euler + clamp.  Commits only if all succeed."""
+        """One control period: target → WDLS (eq 6) → plant → guarded Euler step.  Commits only if all succeed."""
         n = R.tubes.n
         P = R.tubes.params
         g = R.gains
@@ -430,8 +477,16 @@ class Session:
         else:
             target = R.target
         sign = COMPLIANCE_MODES[R.compliance]
-        qn, info, ev, _ = control_period(P, R.plant, R.q, target, g.to_array(), R.limits.to_array(),
-                                         R.stability_aware, sign, abs(g.aC), t, self.max_step)
+        qn, info, ev, flags = control_period(P, R.plant, R.q, target, g.to_array(), R.limits.to_array(),
+                                             R.stability_aware, sign, abs(g.aC), t, self.max_step, R.monitor,
+                                             R.auto_resync)
+        if R.held:  # after Reset: stay exactly at home until the operator gives the next command
+            qn = R.q.copy()
+            flags |= HELD
+        if flags & NONFINITE_RATE:
+            self.failures += 1
+            self.last_error = f"t = {t:.3f} s: the control law gave a non-finite rate; the robot held still"
+        R.guard = int(flags)
         alpha = info[16:16 + n].copy()
         tip_model = info[0:3].copy()
         pq = R.plant.q
@@ -449,12 +504,11 @@ class Session:
         err_p = float(np.linalg.norm(R.plant.tip - target))
         row = [t, *R.q, *pq, *alpha, *beta, *target, *tip_model, *R.plant.tip, err_m, err_p, info[4],
                R.plant.stability, phys[13], info[8], info[9], R.stability_aware, sign, g.threshold,
-               R.trajectory_name or "", ev is not None, 0.0]
+               R.trajectory_name or "", ev is not None, R.monitor.reachable, R.monitor.out_of_reach,
+               R.plant.snapping, int(flags), 0.0]
         self._last = dict(tip_model=tip_model, error_model=err_m, error_physical=err_p,
                           stability=float(info[4]), sigma_c=float(phys[13]), phi_rotation=float(info[8]),
                           phi_translation=float(info[9]), alpha=alpha, beta=beta, q_model=R.q.copy())
-        if ev is not None:
-            R.snaps.append(ev)
         R.q = qn
         R.time = t + g.dt
         R.step += 1
@@ -481,12 +535,14 @@ class Session:
             stability_physical=R.plant.stability, sigma_c=last["sigma_c"], phi_rotation=last["phi_rotation"],
             phi_translation=last["phi_translation"], stability_aware=R.stability_aware, compliance=R.compliance,
             threshold=R.gains.threshold, gains=R.gains, paused=R.paused, trajectory=R.trajectory_name,
-            coincident=R.plant.coincident, snaps=tuple(R.snaps), backbone_physical=bb_p[0],
+            coincident=R.plant.coincident, snaps=tuple(R.plant.events), backbone_physical=bb_p[0],
             backbone_physical_s=bb_p[1], backbone_model=None if bb_m is None else bb_m[0],
             backbone_model_s=None if bb_m is None else bb_m[1], tube_ends=last["beta"] + lens,
             outer_diameters=self._diameters, loop_rate_hz=self._rate_hz,
             step_time_ms=(st[-1] * 1e3 if st else float("nan")), last_error=self.last_error,
-            failures=self.failures, log_path=str(self.log.path), log_rows=self.log.rows)
+            failures=self.failures, log_path=str(self.log.path), log_rows=self.log.rows,
+            reachable=R.monitor.reachable, out_of_reach=R.monitor.out_of_reach, snapping=R.plant.snapping,
+            guard=R.guard, auto_resync=R.auto_resync, held=R.held)
 
     def _initial_last(self, R: _Robot) -> None:
         P = R.tubes.params

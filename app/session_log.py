@@ -28,7 +28,8 @@ def columns(n: int) -> list[str]:
     cols += [f"alpha_{i}" for i in range(n)] + [f"beta_{i}" for i in range(n)]
     cols += [f"target_{a}" for a in "xyz"] + [f"tip_model_{a}" for a in "xyz"] + [f"tip_physical_{a}" for a in "xyz"]
     cols += ["error_model", "error_physical", "stability", "stability_physical", "sigma_c", "phi_rotation",
-             "phi_translation", "stability_aware", "compliance", "threshold", "trajectory", "snap", "step_time_s"]
+             "phi_translation", "stability_aware", "compliance", "threshold", "trajectory", "snap", "reachable",
+             "out_of_reach_m", "snapping", "guard_flags", "step_time_s"]
     return cols
 
 

@@ -13,9 +13,11 @@ point and buzz between two configurations.  :func:`advance` chooses s ∈ [0, dt
    stability-unaware and was not re-synced) this means it never snaps.
 3. **No overshoot.**  Along its own direction u the law's rate is φ(s) = ⟨u, q̇(q + s u)⟩ / ⟨u, u⟩ (the metric of
    the damping weights, eq 11).  If it has reversed at the candidate (φ(s) < −``PHI_TOL``·φ(0)), the step has
-   passed the rest point of the law on that line; it is cut to the secant estimate of that rest point,
-   s φ(0) / (φ(0) − φ(s)).  This removes the period-2 motion a stiff objective (a joint-limit barrier, W_S near
-   S*) otherwise excites when the target is out of reach.
+   passed the rest point of the law on that line; s is cut to the secant estimate of that rest point,
+   s φ(0) / (φ(0) − φ(s)), but at least halved, and checked again (``OVERSHOOT_TRIES`` law evaluations; if the law
+   still reverses, q is that rest point and the robot holds).  This removes the period-2 (and longer) motion that
+   a stiff or switching law — a joint-limit barrier, W_S near S*, a Jacobian that turns within 0.1 mm out of
+   reach — otherwise excites when the target is out of reach.
 4. r stays within its limits (clamped; the law already locks a joint it pushes into a limit).
 
 :func:`error_hessian` supports the saddle escape of :class:`ctr_core.simulate.Monitor`: at the symmetric home
@@ -30,11 +32,12 @@ from numba import njit
 from .controller import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR, wdls_step
 from .kinematics import WANT_STABILITY, kernel
 
-__all__ = ["advance", "error_hessian", "half_sq_error", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
+__all__ = ["advance", "error_hessian", "half_sq_error", "stability_at", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
            "NONFINITE_RATE", "CLAMPED"]
 
 HALVINGS = 5  # the stability guard tries s = dt, dt/2, … dt/32, then holds
 PHI_TOL = 0.25  # reversal of the law's rate (relative) that counts as an overshoot
+OVERSHOOT_TRIES = 5  # law evaluations of the no-overshoot search per step
 # bits of advance()'s flags
 RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE, CLAMPED = 1, 2, 4, 8, 16, 32
 _EMPTY = np.empty(0, np.int64)
@@ -124,28 +127,40 @@ def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
             flags |= SHORTENED
         if not ok:
             return q.copy(), 0.0, flags | HELD
-    qc = _candidate(q, u, s, lim)
-    code, qd_c, _info, _st = wdls_step(P, qc, target, g, lim, mode, h_max, _EMPTY)
-    finite = code == 0
-    for a in range(2 * n):
-        if not np.isfinite(qd_c[a]):
-            finite = False
-    if finite:
-        uu = _metric(u, u, n, g)
-        phi0 = _metric(u, qdot, n, g) / uu
+    uu = _metric(u, u, n, g)
+    phi0 = _metric(u, qdot, n, g) / uu
+    checked = s  # the step the stability guard accepted (its half was checked too)
+    for _ in range(OVERSHOOT_TRIES):
+        code, qd_c, _info, _st = wdls_step(P, _candidate(q, u, s, lim), target, g, lim, mode, h_max, _EMPTY)
+        finite = code == 0
+        for a in range(2 * n):
+            if not np.isfinite(qd_c[a]):
+                finite = False
+        if not finite:
+            break
         phi = _metric(u, qd_c, n, g) / uu
-        if phi < -PHI_TOL * phi0:
-            s2 = s * phi0 / (phi0 - phi)
-            if aware:
-                ok2, _S = _safe(P, _candidate(q, u, s2, lim), h_max, S_now, thr)
-                if not ok2:
-                    s2 = 0.5 * s  # checked above as the midpoint of the accepted step
-            s = s2
-            flags |= OVERSHOOT
-            qc = _candidate(q, u, s, lim)
+        if phi >= -PHI_TOL * phi0:
+            break
+        flags |= OVERSHOOT
+        s = min(s * phi0 / (phi0 - phi), 0.5 * s)  # the secant estimate of the rest point, at least a halving
+    else:
+        s = 0.0  # the law reverses however short the step: q is a rest point of the law on this line
+        flags |= HELD
+    if aware and 0.0 < s < checked and s != 0.5 * checked:
+        ok, _S = _safe(P, _candidate(q, u, s, lim), h_max, S_now, thr)
+        if not ok:
+            s = 0.5 * checked
+    qc = _candidate(q, u, s, lim)
     if _clamps(q, u, s, lim):
         flags |= CLAMPED
     return qc, s / dt, flags
+
+
+@njit(cache=True)
+def stability_at(P, q, h_max):
+    """S at q (NaN for an invalid pose); a stability-only solve."""
+    out = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    return out[6] if out[0] == 0 else np.nan
 
 
 @njit(cache=True)

@@ -11,7 +11,11 @@ critical point of the tracking error ½‖e‖² over ψ_L: by symmetry the law 
 settles short of a target that a rotated configuration reaches.  Before a settled robot is declared out of reach,
 the Hessian of ½‖e‖² over ψ_L (at fixed r) is checked: if it has a direction of negative curvature along which the
 gradient is negligible (a saddle, not a minimum), ψ_L is displaced by ``KICK`` along it (the sign that lowers the
-error), through the step guard, and the law goes on from there.  At most ``MAX_KICKS`` per target.
+error), through the step guard, and the law goes on from there.  At most ``MAX_KICKS`` per target.  Which way out
+of a saddle ends where cannot be known locally; with several directions of negative curvature the escape takes,
+stability-aware, the one along which S stays highest over a ``PROBE`` rotation (toward stability: at home on
+Table 3 the steepest direction leads into the W_S barrier 27 mm short of (0, 0, 60), the next one reaches it),
+and stability-unaware the steepest.
 """
 
 from __future__ import annotations
@@ -21,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .guard import error_hessian, half_sq_error
+from .guard import error_hessian, half_sq_error, stability_at
 
-__all__ = ["Monitor", "WINDOW", "REACH_TOL", "STILL_PSI", "STILL_R", "KICK", "MAX_KICKS"]
+__all__ = ["Monitor", "WINDOW", "REACH_TOL", "STILL_PSI", "STILL_R", "KICK", "MAX_KICKS", "PROBE"]
 
 WINDOW = 50  # periods (0.25 s at dt = 5 ms) of still joints that make the robot settled
 STILL_PSI = math.radians(0.01)  # [rad] per period
@@ -31,6 +35,7 @@ STILL_R = 1e-6  # [m] per period
 REACH_TOL = 1e-5  # [m] a settled robot farther than this from the target cannot get closer
 KICK = 0.05  # [rad] saddle-escape displacement of ψ_L (also the Hessian's difference step)
 MAX_KICKS = 3  # saddle escapes per target
+PROBE = math.radians(20.0)  # [rad] rotation along an escape direction at which aware mode compares S
 TARGET_MOVED = 1e-4  # [m] a target that moved more than this is a new target
 
 
@@ -54,7 +59,8 @@ class Monitor:
             self.still = 0
             self.tested = False
 
-    def escape(self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float) -> np.ndarray | None:
+    def escape(self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float,
+               aware: bool = False) -> np.ndarray | None:
         """A displacement of q (2N,) [rad, m] off a saddle of the tracking error, or None (module docstring)."""
         self._new_target(target)
         if self.still < WINDOW or error <= REACH_TOL or self.kicks >= MAX_KICKS or self.tested:
@@ -65,8 +71,15 @@ class Monitor:
         self.tested = True
         if not np.all(np.isfinite(w)) or not w[0] < 0.0 or np.linalg.norm(grad) >= 0.5 * abs(w[0]) * KICK:
             return None  # a minimum over ψ_L (or a slope the law is already following): not a saddle
+        ways = [k for k in range(n) if w[k] < 0.0 and np.linalg.norm(grad) < 0.5 * abs(w[k]) * KICK]
+        if aware and len(ways) > 1:
+            def lowest_s(k):
+                probe = np.zeros_like(q)
+                probe[:n] = PROBE * V[:, k]
+                return min(stability_at(P, q + probe, h_max), stability_at(P, q - probe, h_max))
+            ways.sort(key=lambda k: -lowest_s(k))
         d = np.zeros_like(q)
-        d[:n] = KICK * V[:, 0]
+        d[:n] = KICK * V[:, ways[0]]
         if half_sq_error(P, q - d, target, h_max) < half_sq_error(P, q + d, target, h_max):
             d = -d
         self.kicks += 1

@@ -77,7 +77,7 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
         raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(code, -1, n, q)}")
     ev = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
     if monitor is not None:
-        kick = monitor.escape(P, q, target, float(info[3]), max_step)
+        kick = monitor.escape(P, q, target, float(info[3]), max_step, stability_aware)
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
     qn, _fraction, flags = advance(P, q, qdot, info[4], target, g, lim, mode, max_step, stability_aware)
