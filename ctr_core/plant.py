@@ -345,14 +345,17 @@ class _Search:
         self.starts = None
 
     def step(self, P, h_max, budget) -> bool:
-        """Spend about ``budget`` kernel solves; True when the search is over."""
+        """Spend about ``budget`` kernel solves (``last_spent``: how many; a Newton run in progress is finished, so
+        at most budget + MAX_ITER + 1); True when the search is over."""
         spent = 0
+        self.last_spent = 0
         while spent < budget:
             left = budget - spent
             if self.phase == 0:
                 i0 = self.idx
                 self.idx = grid_alpha(P, self.psi_from, self.r, h_max, self.idx, left, self.grid)
                 spent += self.idx - i0
+                self.last_spent = spent
                 if self.idx >= self.total:
                     self.starts = bracket(self.psi_from, self.grid, self.alpha_cmd)
                     self.phase, self.idx = 1, 0
@@ -360,6 +363,7 @@ class _Search:
                 self.idx, used = refine(P, self.starts, self.r, self.alpha_cmd, self.exclude, self.psi_from,
                                         self.direction, h_max, self.idx, left, self.best, self.best_b)
                 spent += used
+                self.last_spent = spent
                 if self.idx >= len(self.starts):
                     if self.best[0] or self.best_b[0]:
                         return True
@@ -368,6 +372,7 @@ class _Search:
                 self.idx, used = land_chunk(P, self.psi_from, self.r, self.alpha_cmd, self.exclude,
                                             self.direction, h_max, self.idx, left, self.best, self.best_b)
                 spent += used
+                self.last_spent = spent
                 if self.idx >= self.total:
                     return True
         return False
