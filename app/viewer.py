@@ -29,6 +29,8 @@ GAIN_LABELS = {"a0": "α_0 tracking", "aD": "α_D damping", "bT": "b_T transl. d
                "aJ": "α_J joint limits", "aS": "α_S stability", "aC": "|α_C| compliance", "kC": "k_C compliance"}
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
 TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
+TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
+TARGET_OUT = (250, 180, 0)
 
 
 class Viewer:
@@ -41,6 +43,8 @@ class Viewer:
         self.heatmaps = Heatmaps()
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._dragging = False
+        self._drag_noticed = False
+        self._reach_noticed = False
         self._syncing = False
         self._synced: dict = {}
         self._stop = threading.Event()
@@ -74,19 +78,26 @@ class Viewer:
         snap = self.session.snapshot()
         self.gizmo = sc.add_transform_controls("/target", scale=0.025, disable_rotations=True, depth_test=False,
                                                position=tuple(snap.target))
-        sc.add_icosphere("/target/ball", radius=0.0015, color=(230, 30, 30), cast_shadow=False,
-                         receive_shadow=False)
+        self._target_ball = sc.add_icosphere("/target/ball", radius=0.0015, color=TARGET_OK, cast_shadow=False,
+                                             receive_shadow=False)
 
         @self.gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
             phase = getattr(event, "phase", "update")
+            if phase == "start" or not self._dragging:
+                self._drag_noticed = False  # a new drag: it may give one notice
             self._dragging = phase != "end"
             p = np.asarray(event.target.position, dtype=np.float64)
             self.events.append((time.perf_counter(), f"gizmo-{phase}", p.copy()))
             try:
                 self.session.set_target(p, wait=False)
             except ValueError as exc:
-                self._notify(event.client, "Target refused", str(exc), "red")
+                if not self._drag_noticed:  # one drag, at most one notice
+                    self._drag_noticed = True
+                    self._notify(event.client, "Target refused", str(exc), "red")
+        self._target_ball_colour = TARGET_OK
+        self._reach_marker = sc.add_icosphere("/reach", radius=0.0012, color=(250, 180, 0), cast_shadow=False,
+                                              receive_shadow=False, visible=False)
         self._tube_handles: list = []
         self._ghost_handles: list = []
         self._path = sc.add_spline_catmull_rom("/path", points=np.zeros((2, 3)), color=(200, 60, 60),
@@ -126,7 +137,7 @@ class Viewer:
         s = self.session
         snap = s.snapshot()
         g.configure_theme(control_width="large")
-        g.add_markdown("**ctr-teleop** — drag the red gizmo to move the tip target")
+        g.add_markdown("**ctr-teleop** — drag the gizmo's arrows to move the tip target (red ball)")
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
             self.readout = g.add_markdown("…")
@@ -141,7 +152,12 @@ class Viewer:
                 self.dd_preset = g.add_dropdown("Preset", presets.names(), initial_value=snap.preset)
                 self.btn_pause = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
                 self.btn_home = g.add_button("Home", icon=viser.Icon.HOME, hint="drive the tip back to home")
-                self.btn_reset = g.add_button("Reset", icon=viser.Icon.REFRESH, hint="put the robot at home")
+                self.btn_reset = g.add_button("Reset", icon=viser.Icon.REFRESH,
+                                              hint="put the robot at home and hold it there until the next command")
+                self.btn_resync = g.add_button("Re-sync model to robot", icon=viser.Icon.REFRESH_DOT,
+                                               hint="after a snap: the model takes the physical robot's state "
+                                                    "(as tip sensing would), so tracking resumes")
+                self.cb_resync = g.add_checkbox("Re-sync after each snap", snap.auto_resync)
             with g.add_folder("Trajectory"):
                 self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
                 self.vec_point = g.add_vector3("Regulation point (mm)", (1.0, 1.0, 55.0), step=0.5)
@@ -204,6 +220,8 @@ class Viewer:
         self.btn_home.on_click(guarded(lambda e: s.home(wait=False)))
         self.btn_reset.on_click(guarded(lambda e: s.reset(wait=False)))
         self.btn_stop.on_click(guarded(lambda e: s.stop_trajectory(wait=False)))
+        self.btn_resync.on_click(guarded(lambda e: s.resync(wait=False)))
+        self.cb_resync.on_update(guarded(lambda e: s.set_mode(auto_resync=bool(self.cb_resync.value), wait=False)))
 
         def play(e):
             dur = float(self.num_dur.value)
@@ -278,6 +296,7 @@ class Viewer:
                     h.visible = ghost
             if not self._dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
                 self.gizmo.position = tuple(snap.target)
+            self._draw_reach(snap)
             self._target_trail.append(snap.target.astype(np.float32))
             self._target_line.points = np.array(self._target_trail, dtype=np.float32)
             self._draw_snaps(snap)
@@ -294,6 +313,23 @@ class Viewer:
             self.md_log.content = (f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
                                    "written to disk as the session runs.")
         self.frames_rendered += 1
+
+    def _draw_reach(self, snap) -> None:
+        """Target amber and a marker at the closest reach while the target is out of reach; one notice each time."""
+        colour = TARGET_OK if snap.reachable else TARGET_OUT
+        if colour != self._target_ball_colour:
+            self._target_ball.color = colour
+            self._target_ball_colour = colour
+        if not snap.reachable:
+            self._reach_marker.position = tuple(snap.tip_model)
+            if not self._reach_noticed:
+                self._reach_noticed = True
+                self._notify(None, "Out of reach", f"the robot cannot get closer than "
+                             f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got", "yellow")
+        else:
+            self._reach_noticed = False
+        if self._reach_marker.visible == snap.reachable:
+            self._reach_marker.visible = not snap.reachable
 
     def _draw_snaps(self, snap) -> None:
         if len(snap.snaps) < self._n_snaps_drawn or snap.preset != self._snaps_preset:  # reset cleared them
@@ -332,10 +368,11 @@ class Viewer:
         A handle is set only when the snapshot's value *changed* since the last sync: comparing handle and snapshot
         instead would undo a click whose command the control thread has not applied yet.
         """
-        values = {"aware": snap.stability_aware, "comp": COMPLIANCE_LABELS[snap.compliance], "thr": snap.threshold,
+        values = {"aware": snap.stability_aware, "resync": snap.auto_resync,
+                  "comp": COMPLIANCE_LABELS[snap.compliance], "thr": snap.threshold,
                   "preset": snap.preset, **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
                   "pause": "Resume" if snap.paused else "Pause"}
-        handles = {"aware": self.cb_aware, "comp": self.dd_comp, "thr": self.num_thr, "preset": self.dd_preset,
+        handles = {"aware": self.cb_aware, "resync": self.cb_resync, "comp": self.dd_comp, "thr": self.num_thr, "preset": self.dd_preset,
                    **{f"gain:{k}": h for k, h in self.num_gains.items()}}
         self._syncing = True
         try:
@@ -355,7 +392,11 @@ class Viewer:
         err = f" — **{snap.last_error}**" if snap.last_error else ""
         mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + \
             (f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else "")
-        traj = snap.trajectory or "free teleoperation"
+        traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
+        if not snap.reachable:
+            err += f"  \n**target out of reach**: settled {snap.out_of_reach * 1e3:.2f} mm from it"
+        if snap.snapping:
+            err += "  \n**snapping** (the robot is in transit)"
         return (f"t = {snap.time_s:.2f} s · {traj} · {mode}{' · **paused**' if snap.paused else ''}  \n"
                 f"S = {snap.stability:.3f} (S* = {snap.threshold:g}) · physical S = {snap.stability_physical:.3f}  \n"
                 f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N  \n"

@@ -95,10 +95,78 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
     return to_server, to_motion
 
 
+def _log_since(app: App, row0: int):
+    from app.session_log import read_csv
+    _, cols, rows = read_csv(app.session.log.csv_bytes())
+    return cols, rows[row0:]
+
+
+def random_operator(app: App, seconds: float, seed: int = 1) -> dict:
+    """An impatient operator while the loop runs in real time: every 0.1–1.5 s a random target (reachable or
+    not), S* in [0, 3], a gain anywhere in its valid range, a compliance mode, Home or Reset; aware throughout."""
+    from ctr_core.controller import GAIN_RANGES, Gains
+    s = app.session
+    rng = np.random.default_rng(seed)
+    s.reset()
+    s.set_mode(stability_aware=True, compliance="off", threshold=0.0)
+    row0, m0, snaps0 = s.log.rows, s.missed_deadlines, len(s.snapshot().snaps)
+    t_end = time.perf_counter() + seconds
+    names = ["a0", "aD", "bT", "bR", "aJ", "aS", "aC", "kC"]
+    commands = 0
+    while time.perf_counter() < t_end:
+        what = rng.choice(["target", "target", "far", "threshold", "gain", "mode", "home", "reset"])
+        if what == "target":
+            s.set_target(rng.uniform([-40, -40, 20], [40, 40, 100]) * 1e-3)
+        elif what == "far":
+            s.set_target(rng.uniform([-200, -200, -50], [200, 200, 230]) * 1e-3)
+        elif what == "threshold":
+            s.set_mode(threshold=float(rng.uniform(0, 3)))
+        elif what == "gain":
+            name = str(rng.choice(names))
+            lo, hi = GAIN_RANGES[name]
+            v = float(10 ** rng.uniform(np.log10(max(lo, 1e-3)), np.log10(hi)))
+            s.set_gains(**{name: v * (rng.choice([-1, 1]) if name == "aC" else 1)})
+        elif what == "mode":
+            s.set_mode(compliance=str(rng.choice(["off", "max", "min"])))
+        elif what == "home":
+            s.home()
+        else:
+            s.reset()
+            s.set_gains(**{n: getattr(Gains(), n) for n in names})
+        commands += 1
+        time.sleep(float(rng.uniform(0.1, 1.5)))
+    s.set_gains(**{n: getattr(Gains(), n) for n in names})
+    cols, rows = _log_since(app, row0)
+    st = rows[:, cols.index("step_time_s")] * 1e3
+    snap = s.snapshot()
+    return {"steps": len(rows), "commands": commands, "p50": float(np.percentile(st, 50)),
+            "p99": float(np.percentile(st, 99)), "max": float(st.max()), "late": s.missed_deadlines - m0,
+            "snaps": len(snap.snaps) - snaps0 if snap.snaps else 0, "failures": snap.failures,
+            "min_S": float(np.min(rows[:, cols.index("stability")]))}
+
+
+def snap_steps(app: App) -> dict:
+    """The unaware torus (2 snaps): the slowest control step while a snap is searched and landed."""
+    s = app.session
+    s.set_mode(stability_aware=False, compliance="off", threshold=0.0)
+    s.reset()
+    row0 = s.log.rows
+    s.play("torus", duration=10.0)
+    time.sleep(10.5)
+    cols, rows = _log_since(app, row0)
+    s.set_mode(stability_aware=True)
+    st = rows[:, cols.index("step_time_s")] * 1e3
+    during = (rows[:, cols.index("snapping")] > 0) | (rows[:, cols.index("snap")] > 0)
+    return {"snaps": len(s.snapshot().snaps), "snap_steps": int(during.sum()),
+            "max_snap_ms": float(st[during].max()) if during.any() else float("nan"),
+            "max_other_ms": float(st[~during].max()), "p99_ms": float(np.percentile(st, 99))}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--drags", type=int, default=5)
+    ap.add_argument("--operator-seconds", type=float, default=60.0)
     args = ap.parse_args(argv)
     if not chromium_available():
         sys.exit("needs Debian chromium at /usr/bin/chromium (apt-get install chromium)")
@@ -123,6 +191,15 @@ def main(argv=None):
                           f"{statistics.median(srv) * 1e3:.0f} ms (max {max(srv) * 1e3:.0f}); page → robot tip "
                           f"moving median {statistics.median(mot) * 1e3:.0f} ms (max {max(mot) * 1e3:.0f}); "
                           f"server → motion median {statistics.median(np.subtract(mot, srv)) * 1e3:.0f} ms")
+                op = random_operator(app, args.operator_seconds)
+                print(f"random operator, {args.operator_seconds:g} s, 1 chromium, aware: {op['commands']} commands, "
+                      f"{op['steps']} steps, step time p50 {op['p50']:.2f} / p99 {op['p99']:.2f} / max "
+                      f"{op['max']:.1f} ms, late steps {op['late']}, snaps {op['snaps']}, failures "
+                      f"{op['failures']}, min S {op['min_S']:.3f}")
+                sn = snap_steps(app)
+                print(f"unaware torus: {sn['snaps']} snaps over {sn['snap_steps']} steps in transit; slowest snap "
+                      f"step {sn['max_snap_ms']:.2f} ms (period 5 ms), slowest other step {sn['max_other_ms']:.2f} ms, "
+                      f"p99 {sn['p99_ms']:.2f} ms")
         finally:
             app.stop()
 

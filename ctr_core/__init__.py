@@ -26,8 +26,8 @@ def warm_up() -> float:
 
     from .controller import MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
     from .maps import relative_angle_map
-    from .guard import advance, error_hessian
-    from .plant import follow, land, land_chunk, newton_alpha
+    from .guard import advance, error_hessian, half_sq_error, stability_at
+    from .plant import bracket, follow, grid_alpha, land, land_chunk, newton_alpha, refine
 
     t0 = time.perf_counter()
     ts = presets.get("table3")
@@ -43,11 +43,18 @@ def warm_up() -> float:
     land(ts.params, q[:3], q[3:], st.base_angles, q[None, :3], np.ones(3), 2e-3)
     land_chunk(ts.params, q[:3], q[3:], st.base_angles, q[None, :3], np.ones(3), 2e-3, 0, 1, np.zeros(10),
                np.zeros(10))
+    grid = np.full((289, 3), np.nan)
+    grid_alpha(ts.params, q[:3], q[3:], 2e-3, 0, 289, grid)
+    starts = bracket(q[:3], grid, st.base_angles)
+    refine(ts.params, np.vstack([starts, q[None, :3]]), q[3:], st.base_angles, q[None, :3], q[:3], np.ones(3),
+           2e-3, 0, 1, np.zeros(10), np.zeros(10))
     p = np.array([0.0, -0.03, 0.04])
     for mode, aware in ((0, False), (MODE_STABILITY, True), (MODE_STABILITY | MODE_COMPLIANCE, True)):
         qd = wdls_step(ts.params, q, p, g, lim, mode, 2e-3, empty)[1]
         advance(ts.params, q, qd, st.stability, p, g, lim, mode, 2e-3, aware)
     error_hessian(ts.params, q, p, 0.05, 2e-3)
+    half_sq_error(ts.params, q, p, 2e-3)
+    stability_at(ts.params, q, 2e-3)
     relative_angle_map(ts, q[3:], resolution=2, compliance=True)
     from .simulate import _fill_sigma_c
     _fill_sigma_c(ts.params, q[None, :].copy(), np.full(1, np.nan), 2e-3)
