@@ -95,7 +95,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
-                   gains=gains, limits=presets.limits(args.preset), resync=getattr(args, "resync", False))
+                   gains=gains, limits=presets.limits(args.preset), resync=args.resync)
     write_log_csv(res, out / "log.csv")
     (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
                                                   "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,

@@ -257,14 +257,15 @@ def _phi(a, b, lo, hi):
 
 
 @njit(cache=True)
-def _solve_law(M0, wJ, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C, paper_limits):
+def _solve_law(M0, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C, paper_limits):
     """Eq 6 for the three right-hand sides (tracking, stability, compliance) with the joint-limit term applied.
 
     Paper (``paper_limits``): W_J of eq 13 on every r joint, whichever way it moves.  Default, after Chan & Dubey
     (1995), whose rule eq 13 follows: the barrier part of W_J only weighs motion *toward* the nearer limit; a joint
     whose solved rate moves it away gets the plain α_J (otherwise a joint at its limit is frozen there by a
     weight of ~1e13).  Either way, a joint at a limit that the law pushes further into it is locked (its rate is
-    0 and the others are solved without it: the limit is an active constraint).  Returns
+    0 and the others are solved without it: the limit is an active constraint).  ``dJ`` (N,) is
+    :func:`joint_limit_gradient`; W_J = α_J (1 + |dJ|) as in :func:`joint_limit_weight`.  Returns
     (q̇_r, q̇_s, q̇_c, relaxed bits, locked bits)."""
     m = M0.shape[0]
     n = m // 2
@@ -279,7 +280,8 @@ def _solve_law(M0, wJ, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C, pa
         bs = rhs_s.copy()
         bc = rhs_c.copy()
         for a in range(m):
-            M[a, a] += g[G_AJ] if (a >= n and relax[a - n]) else wJ[a]
+            barrier = a >= n and not relax[a - n]
+            M[a, a] += g[G_AJ] * (1.0 + abs(dJ[a - n])) if barrier else g[G_AJ]
         for i in range(n):
             if lock[i]:
                 a = n + i
@@ -357,7 +359,6 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
             acc += J[k, a] * xd[k]
         rhs_r[a] = g[G_A0] * acc
     wD = damping_weight(n, g)
-    wJ = joint_limit_weight(q, limits, g)
     dJ = joint_limit_gradient(q, limits)
     for a in range(m):
         M[a, a] += wD[a]
@@ -376,7 +377,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
             for a in range(m):
                 M[a, a] += g[G_KC]
                 rhs_c[a] = g[G_KC] * g[G_AC] * gC[a]  # W_C v_C, v_C = α_C ∇σ_C (eqs 19–20)
-    qr, qs, qc, relaxed, locked = _solve_law(M, wJ, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C,
+    qr, qs, qc, relaxed, locked = _solve_law(M, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C,
                                              (mode & MODE_PAPER_LIMITS) != 0)
     for a in range(m):
         qdot[a] = qr[a] + qs[a] + qc[a]
@@ -393,7 +394,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     info[12] = math.sqrt(np.sum(qc * qc))
     info[13] = out[7]
     info[14] = 1.0 if (out[7] > 0.0 and S > 0.0) else 0.0
-    info[15] = relaxed + 8 * locked  # bit i: r_i's eq-13 barrier relaxed (moving away); bit 3+i: r_i locked
+    info[15] = relaxed + (locked << n)  # bit i: r_i's eq-13 barrier relaxed (moving away); bit N+i: r_i locked
     info[16:16 + n] = out[4]
     return code, qdot, info, steps
 

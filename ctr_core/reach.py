@@ -67,11 +67,16 @@ class Monitor:
             return None
         n = q.shape[0] // 2
         f0, grad, H = error_hessian(P, q, target, KICK, h_max)
-        w, V = np.linalg.eigh(H)
         self.tested = True
-        if not np.all(np.isfinite(w)) or not w[0] < 0.0 or np.linalg.norm(grad) >= 0.5 * abs(w[0]) * KICK:
-            return None  # a minimum over ψ_L (or a slope the law is already following): not a saddle
-        ways = [k for k in range(n) if w[k] < 0.0 and np.linalg.norm(grad) < 0.5 * abs(w[k]) * KICK]
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(grad))):
+            return None  # a neighbour of q is not a valid pose
+        w, V = np.linalg.eigh(H)
+        # directions of negative curvature along which the slope is negligible: none means a minimum over ψ_L
+        # (or a slope the law is already following), not a saddle
+        slope = float(np.linalg.norm(grad))
+        ways = [k for k in range(n) if np.isfinite(w[k]) and w[k] < 0.0 and slope < 0.5 * abs(w[k]) * KICK]
+        if not ways:
+            return None
         if aware and len(ways) > 1:
             def lowest_s(k):
                 probe = np.zeros_like(q)

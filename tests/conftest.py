@@ -25,6 +25,21 @@ def full_overlap_pair(length):
                     tube("T2", length=length, straight_length=0.0, curvature=30.0)))
 
 
+@pytest.fixture
+def sess(tmp_path):
+    """A table3 Session whose loop is not running: tests step it with run_steps()."""
+    from app.session import Session
+    s = Session("table3", tmp_path)
+    yield s
+    s.stop()
+
+
+def run_steps(session, steps: int) -> None:
+    """Run ``steps`` control periods of a Session in the caller's thread."""
+    for _ in range(steps):
+        session.step_once()
+
+
 @pytest.fixture(scope="session")
 def table3():
     return presets.get("table3")

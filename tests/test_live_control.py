@@ -12,8 +12,8 @@ import pytest
 
 from app.cli import main as cli_main
 from app.server import App
-from app.session import Session
 from app.session_log import read_csv
+from conftest import run_steps
 from ctr_core import presets, solve
 from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, wdls_step
 from ctr_core.guard import HELD, SHORTENED, advance
@@ -25,16 +25,8 @@ MM = 1e-3
 DT = 0.005
 
 
-@pytest.fixture
-def sess(tmp_path):
-    s = Session("table3", tmp_path)
-    yield s
-    s.stop()
-
-
 def run(s, seconds):
-    for _ in range(int(round(seconds / DT))):
-        s.step_once()
+    run_steps(s, int(round(seconds / DT)))
 
 
 def log_rows(s):

@@ -4,20 +4,8 @@ import numpy as np
 import pytest
 
 import ctr_core.simulate as loop_mod  # the control-period body the Session runs
-from app.session import Session
 from app.session_log import read_csv
-
-
-@pytest.fixture
-def sess(tmp_path):
-    s = Session("table3", tmp_path)
-    yield s
-    s.stop()
-
-
-def run(s, steps):
-    for _ in range(steps):
-        s.step_once()
+from conftest import run_steps as run
 
 
 def test_session_starts_at_home_and_tracks_a_target(sess):
