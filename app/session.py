@@ -18,7 +18,7 @@ import os
 import queue
 import threading
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
 from ctr_core.plant import LAND_BUDGET, LANDING_RULE, Plant
 from ctr_core.reach import Monitor
-from ctr_core.simulate import COMPLIANCE_MODES, control_period, home, reach_limit
+from ctr_core.simulate import COMPLIANCE_MODES, ModelCache, control_period, home, reach_limit
 from ctr_core.trajectories import Regulation, Torus
 from ctr_core.tubes import LEN
 
@@ -115,6 +115,7 @@ class _Robot:
     auto_resync: bool = False
     held: bool = False
     guard: int = 0
+    cache: ModelCache = field(default_factory=ModelCache)
 
 
 def _finite_vector(v, n, what):
@@ -479,7 +480,7 @@ class Session:
         sign = COMPLIANCE_MODES[R.compliance]
         qn, info, ev, flags = control_period(P, R.plant, R.q, target, g.to_array(), R.limits.to_array(),
                                              R.stability_aware, sign, abs(g.aC), t, self.max_step, R.monitor,
-                                             R.auto_resync)
+                                             R.auto_resync, R.cache)
         if R.held:  # after Reset: stay exactly at home until the operator gives the next command
             qn = R.q.copy()
             flags |= HELD

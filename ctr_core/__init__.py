@@ -24,7 +24,7 @@ def warm_up() -> float:
 
     import numpy as np
 
-    from .controller import MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
+    from .controller import MODE_COMPLIANCE, MODE_STABILITY, Gains, evaluate_model, law, wdls_step
     from .maps import relative_angle_map
     from .guard import advance, error_hessian, half_sq_error, stability_at
     from .plant import bracket, follow, grid_alpha, land, land_chunk, newton_alpha, refine
@@ -50,8 +50,9 @@ def warm_up() -> float:
            2e-3, 0, 1, np.zeros(10), np.zeros(10))
     p = np.array([0.0, -0.03, 0.04])
     for mode, aware in ((0, False), (MODE_STABILITY, True), (MODE_STABILITY | MODE_COMPLIANCE, True)):
-        qd = wdls_step(ts.params, q, p, g, lim, mode, 2e-3, empty)[1]
-        advance(ts.params, q, qd, st.stability, p, g, lim, mode, 2e-3, aware)
+        ev = evaluate_model(ts.params, q, g, mode, 2e-3, empty)
+        qd = law(ev, q, p, g, lim, mode)[0]
+        advance(ts.params, q, ev, qd, p, g, lim, mode, 2e-3, aware)
     error_hessian(ts.params, q, p, 0.05, 2e-3)
     half_sq_error(ts.params, q, p, 2e-3)
     stability_at(ts.params, q, 2e-3)

@@ -27,7 +27,7 @@ from numba import njit
 from .joints import JointLimits
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel
 
-__all__ = ["Gains", "GAIN_RANGES", "JointLimits", "wdls_step", "StepResult", "MODE_STABILITY", "MODE_COMPLIANCE",
+__all__ = ["Gains", "GAIN_RANGES", "JointLimits", "wdls_step", "evaluate_model", "law", "StepResult", "MODE_STABILITY", "MODE_COMPLIANCE",
            "MODE_PAPER_LIMITS"]
 
 MODE_STABILITY = 1  # instability avoidance objective on (eqs 15–16)
@@ -321,29 +321,36 @@ def _solve_law(M0, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C, paper_
 
 
 @njit(cache=True)
-def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
-    """One WDLS step at joints q (2N,) towards the tip target p_des (3,) [m] (eq 6).
+def evaluate_model(P, q, g, mode, h_max, steps_in):
+    """The model's part of a WDLS step at joints q (2N,): everything eq 6 needs that does not depend on the target
+    or on the gains (one J (+C) solve and, for the stability / compliance objectives, the 12 perturbed solves).
 
-    Returns (code, qdot (2N,), info (16 + N,), steps) where info holds
-        [0:3] model tip [m], [3] ‖e‖ [m], [4] S, [5] σ_C [m/N] (nan unless compliance mode), [6] W_S, [7] W_S capped,
-        [8] φ_s rotation, [9] φ_s translation (eq 24), [10] ‖q̇_r‖, [11] ‖q̇_s‖, [12] ‖q̇_c‖ (compliance part),
-        [13] min det Ψ, [14] stable flag, [15] joint-limit bits (see _solve_law), [16:16+N] actuator angles α [rad] (the command, §2.5).
-    ``code`` ≠ 0 means q was invalid (joints.check_joints codes).
+    Returns ``ev`` = (code, p_tip (3,) [m], S, min det Ψ, J (6, 2N) hybrid base frame, α (N,) [rad], σ_C [m/N]
+    (NaN unless compliance mode), ∇S (2N,), ∇σ_C (2N,), RK4 step counts).  Only g's finite-difference steps are
+    used.  ``code`` ≠ 0 means q was invalid (joints.check_joints codes).
     """
     n = P.shape[0]
     want_S = (mode & MODE_STABILITY) != 0
     want_C = (mode & MODE_COMPLIANCE) != 0
     what = WANT_JACOBIAN | WANT_STABILITY | (WANT_COMPLIANCE if want_C else 0)
     out = kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
+    gS = np.zeros(2 * n)
+    gC = np.zeros(2 * n)
+    if out[0] == 0 and (want_S or want_C):
+        gS, gC = fd_gradients(P, q, h_max, out[17], g, want_S, want_C, out[6], out[13])
+    return out[0], out[2], out[6], out[7], out[10], out[4], out[13], gS, gC, out[17]
+
+
+@njit(cache=True)
+def law(ev, q, p_des, g, limits, mode):
+    """Eq 6 at joints q (2N,) towards the tip target p_des (3,) [m] from the model evaluation ``ev`` at q
+    (:func:`evaluate_model`, which must be valid: code 0).  Returns (q̇ (2N,), info (16 + N,)) as wdls_step."""
+    code, p_tip, S, min_det, J, alpha, sigma_c, gS, gC, steps = ev
+    n = alpha.shape[0]
+    want_S = (mode & MODE_STABILITY) != 0
+    want_C = (mode & MODE_COMPLIANCE) != 0
     info = np.full(16 + n, np.nan)
     qdot = np.zeros(2 * n)
-    code = out[0]
-    steps = out[17]
-    if code != 0:
-        return code, qdot, info, steps
-    p_tip = out[2]
-    S = out[6]
-    J = out[10]
     xd, ne = tracking_velocity(p_tip, p_des, g)
     m = 2 * n
     M = np.zeros((m, m))
@@ -366,17 +373,15 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     rhs_c = np.zeros(m)
     ws = 0.0
     capped = False
-    if want_S or want_C:
-        gS, gC = fd_gradients(P, q, h_max, steps, g, want_S, want_C, S, out[13])
-        if want_S:
-            ws, capped = stability_weight(S, g)
-            for a in range(m):
-                M[a, a] += ws
-                rhs_s[a] = ws * g[G_AS] * gS[a]  # W_S v_S, v_S = α_S ∇S (eq 16)
-        if want_C:
-            for a in range(m):
-                M[a, a] += g[G_KC]
-                rhs_c[a] = g[G_KC] * g[G_AC] * gC[a]  # W_C v_C, v_C = α_C ∇σ_C (eqs 19–20)
+    if want_S:
+        ws, capped = stability_weight(S, g)
+        for a in range(m):
+            M[a, a] += ws
+            rhs_s[a] = ws * g[G_AS] * gS[a]  # W_S v_S, v_S = α_S ∇S (eq 16)
+    if want_C:
+        for a in range(m):
+            M[a, a] += g[G_KC]
+            rhs_c[a] = g[G_KC] * g[G_AC] * gC[a]  # W_C v_C, v_C = α_C ∇σ_C (eqs 19–20)
     qr, qs, qc, relaxed, locked = _solve_law(M, dJ, q, limits, g, rhs_r, rhs_s, rhs_c, want_S, want_C,
                                              (mode & MODE_PAPER_LIMITS) != 0)
     for a in range(m):
@@ -384,7 +389,7 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     info[0:3] = p_tip
     info[3] = ne
     info[4] = S
-    info[5] = out[13] if want_C else np.nan
+    info[5] = sigma_c if want_C else np.nan
     info[6] = ws
     info[7] = 1.0 if capped else 0.0
     info[8] = _phi(qs, qr, 0, n)
@@ -392,11 +397,31 @@ def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
     info[10] = math.sqrt(np.sum(qr * qr))
     info[11] = math.sqrt(np.sum(qs * qs))
     info[12] = math.sqrt(np.sum(qc * qc))
-    info[13] = out[7]
-    info[14] = 1.0 if (out[7] > 0.0 and S > 0.0) else 0.0
+    info[13] = min_det
+    info[14] = 1.0 if (min_det > 0.0 and S > 0.0) else 0.0
     info[15] = relaxed + (locked << n)  # bit i: r_i's eq-13 barrier relaxed (moving away); bit N+i: r_i locked
-    info[16:16 + n] = out[4]
-    return code, qdot, info, steps
+    info[16:16 + n] = alpha
+    return qdot, info
+
+
+@njit(cache=True)
+def wdls_step(P, q, p_des, g, limits, mode, h_max, steps_in):
+    """One WDLS step at joints q (2N,) towards the tip target p_des (3,) [m] (eq 6): :func:`evaluate_model`
+    then :func:`law`.
+
+    Returns (code, qdot (2N,), info (16 + N,), steps) where info holds
+        [0:3] model tip [m], [3] ‖e‖ [m], [4] S, [5] σ_C [m/N] (nan unless compliance mode), [6] W_S, [7] W_S capped,
+        [8] φ_s rotation, [9] φ_s translation (eq 24), [10] ‖q̇_r‖, [11] ‖q̇_s‖, [12] ‖q̇_c‖ (compliance part),
+        [13] min det Ψ, [14] stable flag, [15] joint-limit bits (see _solve_law),
+        [16:16+N] actuator angles α [rad] (the command, §2.5).
+    ``code`` ≠ 0 means q was invalid (joints.check_joints codes).
+    """
+    n = P.shape[0]
+    ev = evaluate_model(P, q, g, mode, h_max, steps_in)
+    if ev[0] != 0:
+        return ev[0], np.zeros(2 * n), np.full(16 + n, np.nan), ev[9]
+    qdot, info = law(ev, q, p_des, g, limits, mode)
+    return ev[0], qdot, info, ev[9]
 
 
 @dataclass

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .controller import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR, wdls_step
+from .controller import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR, evaluate_model, law
 from .kinematics import WANT_STABILITY, kernel
 
 __all__ = ["advance", "error_hessian", "half_sq_error", "stability_at", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
@@ -88,19 +88,22 @@ def _metric(a, b, n, g):
 
 
 @njit(cache=True)
-def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
-    """The next joints from q (2N,) and the law's rate q̇ (2N,) at q (module docstring, steps 1–4).
+def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
+    """The next joints from q (2N,), the model evaluation ``ev`` at q (controller.evaluate_model) and the law's
+    rate q̇ (2N,) there (module docstring, steps 1–4).  ``target`` (3,) [m] is the target the law was evaluated
+    for, ``mode`` its mode.
 
-    ``S_now`` is S at q, ``target`` (3,) [m] the target the law was evaluated for, ``mode`` its wdls_step mode.
-    Returns (q_next (2N,), s/dt ∈ [0, 1], flags (bits RATE_LIMITED, SHORTENED, HELD, OVERSHOOT,
-    NONFINITE_RATE, CLAMPED)).
+    Returns (q_next (2N,), s/dt ∈ [0, 1], flags (bits RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE,
+    CLAMPED), the model evaluation at q_next if one was made there (else ``ev``), and whether it is at q_next) —
+    the next period can then use it instead of solving the same model again.
     """
     n = q.shape[0] // 2
     flags = 0
     dt = g[G_DT]
+    S_now = ev[2]
     for a in range(2 * n):
         if not np.isfinite(qdot[a]):
-            return q.copy(), 0.0, HELD | NONFINITE_RATE
+            return q.copy(), 0.0, HELD | NONFINITE_RATE, ev, True
     scale = 1.0
     for i in range(n):
         if abs(qdot[i]) * scale > g[G_PSIDOT]:
@@ -111,7 +114,7 @@ def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
         flags |= RATE_LIMITED
     u = qdot * scale
     if _metric(u, u, n, g) == 0.0:
-        return _candidate(q, u, 0.0, lim), 0.0, flags
+        return q.copy(), 0.0, flags, ev, True
     s = dt
     thr = g[G_THR]
     if aware:
@@ -126,13 +129,21 @@ def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
             s *= 0.5
             flags |= SHORTENED
         if not ok:
-            return q.copy(), 0.0, flags | HELD
+            return q.copy(), 0.0, flags | HELD, ev, True
     uu = _metric(u, u, n, g)
     phi0 = _metric(u, qdot, n, g) / uu
     checked = s  # the step the stability guard accepted (its half was checked too)
+    ev_next = ev
+    ev_s = -1.0  # the step at which ev_next was evaluated
     for _ in range(OVERSHOOT_TRIES):
-        code, qd_c, _info, _st = wdls_step(P, _candidate(q, u, s, lim), target, g, lim, mode, h_max, _EMPTY)
-        finite = code == 0
+        qc = _candidate(q, u, s, lim)
+        ev_c = evaluate_model(P, qc, g, mode, h_max, _EMPTY)
+        if ev_c[0] != 0:
+            break
+        ev_next = ev_c
+        ev_s = s
+        qd_c, _info = law(ev_c, qc, target, g, lim, mode)
+        finite = True
         for a in range(2 * n):
             if not np.isfinite(qd_c[a]):
                 finite = False
@@ -146,14 +157,16 @@ def advance(P, q, qdot, S_now, target, g, lim, mode, h_max, aware):
     else:
         s = 0.0  # the law reverses however short the step: q is a rest point of the law on this line
         flags |= HELD
+        ev_next = ev
+        ev_s = 0.0
     if aware and 0.0 < s < checked and s != 0.5 * checked:
         ok, _S = _safe(P, _candidate(q, u, s, lim), h_max, S_now, thr)
         if not ok:
             s = 0.5 * checked
-    qc = _candidate(q, u, s, lim)
+    qc = _candidate(q, u, s, lim) if s > 0.0 else q.copy()
     if _clamps(q, u, s, lim):
         flags |= CLAMPED
-    return qc, s / dt, flags
+    return qc, s / dt, flags, ev_next, ev_s == s
 
 
 @njit(cache=True)

@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from .controller import G_AC, G_DT, MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
+from .controller import G_AC, G_DT, G_FDA, G_FDL, MODE_COMPLIANCE, MODE_STABILITY, Gains, evaluate_model, law
 from .guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
@@ -31,7 +31,7 @@ from .plant import LAND_BUDGET, LANDING_RULE, Plant
 from .reach import Monitor
 from .tubes import LEN, as_tube_set
 
-__all__ = ["simulate", "control_period", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS",
+__all__ = ["simulate", "control_period", "ModelCache", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS",
            "reach_limit"]
 
 COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
@@ -56,8 +56,35 @@ class StepFailed(RuntimeError):
     """The controller could not make a step (invalid joints or a non-finite q̇)."""
 
 
+class ModelCache:
+    """The model evaluated (controller.evaluate_model) at the joints the last period arrived at: the step guard
+    evaluates it there to check the step, so the next period need not solve the same model again.  It is used
+    only for the very same joints, tube set, objectives and finite-difference steps; results are identical."""
+
+    def __init__(self) -> None:
+        self._P = None  # held, not an id(): a freed tube set's id can be reused by a new one
+        self._key = None
+        self._ev = None
+
+    @staticmethod
+    def _make_key(q, mode, g, max_step):
+        return q.tobytes(), int(mode), float(g[G_FDA]), float(g[G_FDL]), float(max_step)
+
+    def get(self, P, q, mode, g, max_step):
+        if P is self._P and self._key == self._make_key(q, mode, g, max_step):
+            return self._ev
+        return None
+
+    def put(self, P, q, mode, g, max_step, ev) -> None:
+        if ev is None:
+            self._P, self._key, self._ev = None, None, None
+        else:
+            self._P, self._key, self._ev = P, self._make_key(q, mode, g, max_step), ev
+
+
 def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, sign: float, a_c: float, t: float,
-                   max_step: float, monitor: Monitor | None = None, resync: bool = False):
+                   max_step: float, monitor: Monitor | None = None, resync: bool = False,
+                   cache: ModelCache | None = None):
     """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
     :func:`simulate` and of the app's real-time Session.
 
@@ -65,27 +92,35 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
     α_C is set here to sign·a_c (sign +1 maximise, −1 minimise, 0 compliance off); lim (2, N) exposed-length limits.
     The step from q is chosen by :func:`ctr_core.guard.advance` (rate limits, stability guard in aware mode, no
     overshoot); ``monitor`` (:class:`ctr_core.reach.Monitor`) adds the saddle escape and judges reach;
-    ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing).
+    ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing); ``cache``
+    carries the guard's model evaluation at q_next over to the next period.
     Returns (q_next (2N,), info (wdls_step's diagnostics, α at info[16:16+N]), the plant's SnapEvent or None,
     guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
     mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0)
     g[G_AC] = sign * a_c
-    code, qdot, info, _ = wdls_step(P, q, target, g, lim, mode, max_step, _NO_STEPS)
-    if code != 0:
-        raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(code, -1, n, q)}")
-    ev = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
+    ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
+    if ev is None:
+        ev = evaluate_model(P, q, g, mode, max_step, _NO_STEPS)
+    if ev[0] != 0:
+        raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(ev[0], -1, n, q)}")
+    qdot, info = law(ev, q, target, g, lim, mode)
+    snap = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
     if monitor is not None:
         kick = monitor.escape(P, q, target, float(info[3]), max_step, stability_aware)
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
-    qn, _fraction, flags = advance(P, q, qdot, info[4], target, g, lim, mode, max_step, stability_aware)
-    if resync and ev is not None and not plant.snapping:
+    qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step,
+                                                     stability_aware)
+    if resync and snap is not None and not plant.snapping:
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
+        at_next = False
+    if cache is not None:
+        cache.put(P, qn, mode, g, max_step, ev_next if at_next else None)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info[3]))
-    return qn, info, ev, flags
+    return qn, info, snap, flags
 
 
 def reach_limit(limits: JointLimits) -> float:
@@ -147,6 +182,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     P = ts.params
     plant = Plant(ts, q, max_step=max_step, budget=land_budget)
     monitor = Monitor(reach_limit(limits))
+    cache = ModelCache()
     a_c = abs(gains.aC)
     failure = None
     wall0 = _time.perf_counter()
@@ -164,7 +200,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         sign = COMPLIANCE_MODES[cm]
         try:
             qn, info, ev, flags = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
-                                                 max_step, monitor, resync)
+                                                 max_step, monitor, resync, cache)
         except StepFailed as exc:
             failure = str(exc)
             break

@@ -15,7 +15,7 @@ from app.server import App
 from app.session_log import read_csv
 from conftest import run_steps
 from ctr_core import presets, solve
-from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, wdls_step
+from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, evaluate_model, wdls_step
 from ctr_core.guard import HELD, SHORTENED, advance
 from ctr_core.plant import LAND_BUDGET, MAX_ITER, _Search
 from ctr_core.simulate import simulate
@@ -63,12 +63,16 @@ def test_guard_never_steps_across_s_zero(table3):
     g = Gains().to_array()
     lim = presets.limits("table3").to_array()
     target = res.log["target"][k]
-    qn, frac, flags = advance(table3.params, q, qdot, S[k], target, g, lim, MODE_STABILITY, 2e-3, True)
+    e = np.empty(0, np.int64)
+    ev = evaluate_model(table3.params, q, g, MODE_STABILITY, 2e-3, e)
+    assert ev[2] == S[k]
+    qn, frac, flags, _, _ = advance(table3.params, q, ev, qdot, target, g, lim, MODE_STABILITY, 2e-3, True)
     st = solve(table3, qn, jacobian=False, compliance=False, backbone=False)
     assert flags & (SHORTENED | HELD) and frac < 1.0
     assert st.stability > 0 and st.stable
     # stability-unaware, the same step is taken whole: the guard only acts in aware mode
-    qu, fu, _ = advance(table3.params, q, qdot, S[k], target, g, lim, 0, 2e-3, False)
+    ev0 = evaluate_model(table3.params, q, g, 0, 2e-3, e)
+    qu, fu, _, _, _ = advance(table3.params, q, ev0, qdot, target, g, lim, 0, 2e-3, False)
     assert solve(table3, qu, jacobian=False, compliance=False, backbone=False).stability <= 0
 
 
@@ -342,3 +346,28 @@ def test_random_operator_aware_never_snaps(sess):
     assert rows.shape[0] == steps  # one row per period: the loop never stopped
     assert np.all(rows[:, cols.index("stability")] > 0) and np.all(rows[:, cols.index("stability_physical")] > 0)
     assert np.all(np.isfinite(rows[:, cols.index("q_model_0"):cols.index("q_model_0") + 6]))
+
+
+def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
+    """control_period with a ModelCache (the guard's evaluation at q_next reused next period) gives bit-identical
+    joints to evaluating every period afresh, and does reuse it."""
+    from ctr_core.plant import Plant
+    from ctr_core.simulate import ModelCache, control_period, home
+    g = Gains().to_array()
+    lim = presets.limits("table3").to_array()
+    traj = Torus()
+    runs = []
+    for cache in (None, ModelCache()):
+        q = home(3)
+        plant = Plant(table3, q)
+        qs = []
+        hits = 0
+        for k in range(300):
+            if cache is not None and cache.get(table3.params, q, MODE_STABILITY, g, 2e-3) is not None:
+                hits += 1
+            q, info, _, _ = control_period(table3.params, plant, q, traj(k * DT), g, lim, True, 0.0, 300.0, k * DT,
+                                           2e-3, None, False, cache)
+            qs.append(q)
+        runs.append((np.array(qs), hits))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[1][1] > 250  # nearly every period reuses the guard's evaluation

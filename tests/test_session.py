@@ -48,14 +48,14 @@ def test_a_failing_step_keeps_the_last_good_state(sess, monkeypatch):
     run(sess, 10)
     good = sess.snapshot()
     rows = sess.log.rows
-    real = loop_mod.wdls_step
-    monkeypatch.setattr(loop_mod, "wdls_step", lambda *a: (_ for _ in ()).throw(FloatingPointError("boom")))
+    real = loop_mod.law
+    monkeypatch.setattr(loop_mod, "law", lambda *a: (_ for _ in ()).throw(FloatingPointError("boom")))
     run(sess, 3)
     bad = sess.snapshot()
     assert bad.failures == 3 and "boom" in bad.last_error
     np.testing.assert_array_equal(bad.q_model, good.q_model)
     assert bad.time_s == good.time_s and sess.log.rows == rows  # nothing half-applied, nothing logged
-    monkeypatch.setattr(loop_mod, "wdls_step", real)
+    monkeypatch.setattr(loop_mod, "law", real)
     run(sess, 3)
     assert sess.snapshot().time_s > good.time_s and sess.log.rows == rows + 3
 
