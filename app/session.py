@@ -119,8 +119,9 @@ class _Robot:
 
 
 def _finite_vector(v, n, what):
+    """A float64 copy of v (n,) (the caller's array is neither kept nor aliased), or ValueError."""
     try:
-        a = np.asarray(v, dtype=np.float64)
+        a = np.array(v, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"{what} must be {n} numbers, got {v!r}") from None
     if a.shape != (n,) or not np.all(np.isfinite(a)):

@@ -371,3 +371,10 @@ def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
         runs.append((np.array(qs), hits))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[1][1] > 250  # nearly every period reuses the guard's evaluation
+
+
+def test_a_target_is_copied_not_aliased(sess):
+    p = np.array([5, -25, 50]) * MM
+    sess.set_target(p)
+    p[:] = 0.0  # the caller reuses its array: the robot's target must not change
+    np.testing.assert_allclose(sess.snapshot().target, np.array([5, -25, 50]) * MM)
