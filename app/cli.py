@@ -95,7 +95,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
-                   gains=gains, limits=presets.limits(args.preset), resync=args.resync)
+                   gains=gains, limits=presets.limits(args.preset), resync=args.resync,
+                   paper_limits=args.paper_limits)
     write_log_csv(res, out / "log.csv")
     (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
                                                   "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,
@@ -148,6 +149,8 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
     s.add_argument("--resync", action="store_true",
                    help="after each snap the model takes the physical robot's state (tip sensing)")
+    s.add_argument("--paper-limits", action="store_true",
+                   help="eq 13's joint-limit weight taken literally (as reproduce does) instead of only toward a limit")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -45,33 +45,38 @@ def fig9_schedule(t: float) -> str:
 
 
 def _plan():
-    """(key, callable → SimResult, steps) for every run, in order."""
+    """(key, callable → SimResult, steps) for every run, in order.  Every run uses the paper's joint-limit weight
+    (eq 13 literally; the live app weighs only motion toward a limit, which changes Fig. 9's maximise phase)."""
+
+    def sim(*args, **kw):
+        return simulate(*args, paper_limits=True, **kw)
+
     t3, ts = presets.get("table3"), presets.get("table3-stiffness")
     t4 = presets.get("table4")
     lim3, lim4 = presets.limits("table3"), presets.limits("table4")
     torus = Torus()
-    plan = [("fig4a_unaware", lambda p: simulate(t3, torus, stability_aware=False, limits=lim3, progress=p), 2000),
-            ("fig4b_aware", lambda p: simulate(t3, torus, stability_aware=True, limits=lim3, progress=p), 2000),
-            ("regulation_aware", lambda p: simulate(t3, Regulation(tuple(torus(0.0)), 3.0), limits=lim3,
+    plan = [("fig4a_unaware", lambda p: sim(t3, torus, stability_aware=False, limits=lim3, progress=p), 2000),
+            ("fig4b_aware", lambda p: sim(t3, torus, stability_aware=True, limits=lim3, progress=p), 2000),
+            ("regulation_aware", lambda p: sim(t3, Regulation(tuple(torus(0.0)), 3.0), limits=lim3,
                                                     progress=p), 600)]
     for thr in THRESHOLDS[1:]:
         plan.append((f"fig7_threshold_{thr:g}",
-                     lambda p, thr=thr: simulate(t3, torus, gains=Gains(threshold=thr), limits=lim3, progress=p),
+                     lambda p, thr=thr: sim(t3, torus, gains=Gains(threshold=thr), limits=lim3, progress=p),
                      2000))
     for name, mode in (("nominal", "off"), ("maximise", "max"), ("minimise", "min")):
-        plan.append((f"fig8_{name}", lambda p, mode=mode: simulate(ts, torus, stability_aware=False,
+        plan.append((f"fig8_{name}", lambda p, mode=mode: sim(ts, torus, stability_aware=False,
                                                                    compliance=mode, limits=lim3, progress=p), 2000))
-    plan.append(("fig9_switching", lambda p: simulate(ts, Regulation(FIG9_POINT, 40.0), stability_aware=False,
+    plan.append(("fig9_switching", lambda p: sim(ts, Regulation(FIG9_POINT, 40.0), stability_aware=False,
                                                       compliance=fig9_schedule, limits=lim3, progress=p), 8000))
     reg4 = Regulation(SEC42_POINT, SEC42_DURATION)
     for name, mode in (("nominal", "off"), ("minimised", "min"), ("maximised", "max")):
-        plan.append((f"sec42_{name}", lambda p, mode=mode: simulate(t4, reg4, stability_aware=False,
+        plan.append((f"sec42_{name}", lambda p, mode=mode: sim(t4, reg4, stability_aware=False,
                                                                     compliance=mode, limits=lim4, progress=p),
                      6000))
     for travel in TRAVELS_MM[:-1]:  # r_max = 100 mm is the default run above
         lim = JointLimits(lim4.r_min, (travel * 1e-3,) * 3)
         plan.append((f"sec42_maximised_travel_{travel:g}",
-                     lambda p, lim=lim: simulate(t4, reg4, stability_aware=False, compliance="max", limits=lim,
+                     lambda p, lim=lim: sim(t4, reg4, stability_aware=False, compliance="max", limits=lim,
                                                  progress=p), 6000))
     return plan
 
@@ -216,8 +221,11 @@ def _report(N: dict, wall: float) -> str:
         "for comparison only and were not used to tune anything.",
         "",
         "Setup: Table 1 and 2 gains (SI), dt = 5 ms, explicit Euler, r clamped to [1, 40] mm (Table 3 robots), "
-        "RK4 step ≤ 2 mm, no curvature smoothing. Start at home (ψ_L = 0, r = 20 mm). Snap landing rule: "
-        f"{N['landing_rule']}.",
+        "RK4 step ≤ 2 mm, no curvature smoothing, the joint-limit weight of eq 13 taken literally (the live app "
+        "weighs only motion toward a limit, after Chan & Dubey, so that a joint can leave a limit; that rule "
+        "changes Fig. 9's maximise phase). Start at home (ψ_L = 0, r = 20 mm). "
+        f"Snap landing rule: {N['landing_rule']}. A snap is in transit while its landing is searched, the robot "
+        "drawn where it left its branch, which enters Fig. 4a's physical error.",
         "",
         "| result | ours | paper | note |",
         "|---|---|---|---|",

@@ -45,7 +45,7 @@ SAME_BRANCH = 1e-2  # candidates closer than this [rad] to the branch the robot 
 LANDING_RULE = ("nearest stable equilibrium (Euclidean in psi_L) with the same actuator angles, other than the "
                 "branch left, ahead in the direction psi_L moved into the fold; candidates within +-2 pi of relative "
                 "tip angle: Newton from the pi/4 grid cells that bracket the command (from every grid node if "
-                "none does); searched over successive control periods (at most LAND_BUDGET solves each)")
+                f"none does); searched over successive control periods (at most {LAND_BUDGET} solves each)")
 
 
 @njit(cache=True)

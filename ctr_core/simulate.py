@@ -23,7 +23,8 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from .controller import G_AC, G_DT, G_FDA, G_FDL, MODE_COMPLIANCE, MODE_STABILITY, Gains, evaluate_model, law
+from .controller import (G_AC, G_DT, G_FDA, G_FDL, MODE_COMPLIANCE, MODE_PAPER_LIMITS, MODE_STABILITY, Gains,
+                         evaluate_model, law)
 from .guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
@@ -84,7 +85,7 @@ class ModelCache:
 
 def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, sign: float, a_c: float, t: float,
                    max_step: float, monitor: Monitor | None = None, resync: bool = False,
-                   cache: ModelCache | None = None):
+                   cache: ModelCache | None = None, paper_limits: bool = False):
     """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
     :func:`simulate` and of the app's real-time Session.
 
@@ -93,12 +94,14 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
     The step from q is chosen by :func:`ctr_core.guard.advance` (rate limits, stability guard in aware mode, no
     overshoot); ``monitor`` (:class:`ctr_core.reach.Monitor`) adds the saddle escape and judges reach;
     ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing); ``cache``
-    carries the guard's model evaluation at q_next over to the next period.
+    carries the guard's model evaluation at q_next over to the next period; ``paper_limits`` uses eq 13's
+    joint-limit weight literally instead of only toward a limit (controller._solve_law).
     Returns (q_next (2N,), info (wdls_step's diagnostics, α at info[16:16+N]), the plant's SnapEvent or None,
     guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
-    mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0)
+    mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0) | \
+        (MODE_PAPER_LIMITS if paper_limits else 0)
     g[G_AC] = sign * a_c
     ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
     if ev is None:
@@ -146,12 +149,13 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
              stability_aware: bool = True, compliance: str | Callable[[float], str] = "off",
              gains: Gains | None = None, limits: JointLimits | None = None, q0=None,
              max_step: float = DEFAULT_STEP, progress: Callable[[float], None] | None = None,
-             resync: bool = False, land_budget: int | None = LAND_BUDGET) -> SimResult:
+             resync: bool = False, land_budget: int | None = LAND_BUDGET, paper_limits: bool = False) -> SimResult:
     """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
 
     ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
     of these (Fig. 9 switches it).  ``limits`` default to r ∈ [1, 40] mm.  ``progress`` is called with the
-    fraction done.  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
+    fraction done.  ``resync``: the model takes the physical robot's state after each snap.  ``paper_limits``: eq 13's
+    joint-limit weight literally (``reproduce`` uses it), else only toward a limit.  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
     control step, a plant that finds no landing), it stops there: the log keeps every step already made and
     ``summary["failed"]`` says why.
     """
@@ -200,7 +204,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         sign = COMPLIANCE_MODES[cm]
         try:
             qn, info, ev, flags = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
-                                                 max_step, monitor, resync, cache)
+                                                 max_step, monitor, resync, cache, paper_limits)
         except StepFailed as exc:
             failure = str(exc)
             break
@@ -247,7 +251,8 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
               "compliance": compliance if isinstance(compliance, str) else "schedule",
               "gains": asdict(gains), "r_min_mm": [v * 1e3 for v in limits.r_min],
               "r_max_mm": [v * 1e3 for v in limits.r_max], "dt_s": dt, "duration_s": duration,
-              "rk4_max_step_m": max_step, "landing_rule": LANDING_RULE}
+              "rk4_max_step_m": max_step, "landing_rule": LANDING_RULE,
+              "joint_limit_weight": "eq 13 literally" if paper_limits else "eq 13 toward a limit only (Chan & Dubey)"}
     return SimResult(log, list(plant.events), summary, config)
 
 

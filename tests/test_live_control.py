@@ -378,3 +378,12 @@ def test_a_target_is_copied_not_aliased(sess):
     sess.set_target(p)
     p[:] = 0.0  # the caller reuses its array: the robot's target must not change
     np.testing.assert_allclose(sess.snapshot().target, np.array([5, -25, 50]) * MM)
+
+
+def test_simulate_can_run_the_papers_joint_limit_law(table3):
+    """reproduce runs eq 13 literally; the option reaches the law (a run that leaves r at its limit differs)."""
+    traj = Regulation((0.0, -45e-3, 60e-3), 1.5)  # drives r_3 toward its upper limit
+    paper = simulate(table3, traj, paper_limits=True)
+    ours = simulate(table3, traj)
+    assert paper.config["joint_limit_weight"] == "eq 13 literally" and "Chan" in ours.config["joint_limit_weight"]
+    assert not np.array_equal(paper.log["q_model"], ours.log["q_model"])
