@@ -61,17 +61,12 @@ def _parse_point(text: str) -> tuple[float, float, float]:
     return tuple(v * 1e-3 for v in vals)
 
 
-def write_log_csv(res, path) -> None:
-    """One row per control step; columns named with units (SI inside the log)."""
-    from ctr_core.simulate import LOG_COLUMNS
+def write_log_csv(res, path, trajectory: str) -> None:
+    """One row per control step in the session log's schema (ctr_core/logschema.py), with the run's
+    configuration as metadata."""
+    from ctr_core import __version__, logschema
 
-    n = res.log["alpha"].shape[1]
-    names, blocks = [], []
-    for name, w in LOG_COLUMNS(n):
-        a = res.log[name]
-        blocks.append(a.reshape(len(a), -1))
-        names += [name] if w == 1 else [f"{name}_{i}" for i in range(w)]
-    np.savetxt(path, np.hstack(blocks), delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+    logschema.write_csv(path, res.log, {"version": __version__, **res.config}, text={"trajectory": trajectory})
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -97,12 +92,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
                    gains=gains, limits=presets.limits(args.preset), resync=args.resync,
                    paper_limits=args.paper_limits)
-    write_log_csv(res, out / "log.csv")
+    write_log_csv(res, out / "log.csv", args.trajectory)
     (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
                                                   "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,
                                                  default=float))
-    from . import figures
-    figures.run_overview(res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, "
+    from .paper import plotting
+    plotting.run_overview(res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, "
                                                     f"compliance {args.compliance}")
     s = res.summary
     print(f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
@@ -120,14 +115,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from ctr_core import presets
 
-    from .server import serve
+    from .live.server import serve
 
     presets.get(args.preset)
     return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce
+    from .paper import reproduce
 
     N = reproduce(args.out, progress_bar=not args.no_progress)
     print(f"reproduced in {N['total_wall_time_s']:.1f} s; see {args.out}/report.md")
@@ -156,7 +151,7 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from ctr_core import presets
 
-    from .sweep import sweep
+    from .studies.sweep import sweep
 
     presets.get(args.preset)
     if args.trajectory == "regulate" and args.point is None:
@@ -178,7 +173,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_map(args: argparse.Namespace) -> int:
     from ctr_core import presets
 
-    from .bigmap import compute, write
+    from .studies.bigmap import compute, write
 
     presets.get(args.preset)
     r = tuple(v * 1e-3 for v in args.r) if args.r is not None else (0.02, 0.02, 0.02)

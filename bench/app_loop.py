@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from app.server import App  # noqa: E402
+from app.live.server import App  # noqa: E402
 from browser import browser_page, chromium_available, open_viewer, project, wait_until  # noqa: E402
 
 
@@ -96,7 +96,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
 
 
 def _log_since(app: App, row0: int):
-    from app.session_log import read_csv
+    from ctr_core.logschema import read_csv
     _, cols, rows = read_csv(app.session.log.csv_bytes())
     return cols, rows[row0:]
 

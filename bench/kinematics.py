@@ -27,7 +27,7 @@ from ctr_core.joints import beta_from_r  # noqa: E402
 
 # ------------------------------------------------------------------------------------------------- baseline
 class Baseline:
-    """The model of mechanics.md §2–5 written plainly with numpy and solve_ivp (no compilation, no tricks)."""
+    """The model of docs/model.md §2–5 written plainly with numpy and solve_ivp (no compilation, no tricks)."""
 
     def __init__(self, tubes, rtol=1e-8, atol=1e-11):
         self.n = len(tubes)

@@ -71,7 +71,7 @@ def main(argv=None):
     print(f"  baseline (numpy/solve_ivp step, aware): {b / args.baseline_steps * 1e3:.1f} ms/step over "
           f"{args.baseline_steps} steps -> estimated {est:.0f} s for 2000 steps; ratio {est / aware_wall:.0f}x")
     if not args.no_reproduce:
-        from app.reproduce import reproduce
+        from app.paper import reproduce
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             reproduce(d, progress_bar=False)

@@ -16,8 +16,8 @@ import sys
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from app.engine import engine, run_tasks  # noqa: E402
-from app.sweep import run_case, run_id  # noqa: E402
+from app.studies.engine import engine, run_tasks  # noqa: E402
+from app.studies.sweep import run_case, run_id  # noqa: E402
 from ctr_core import warm_up  # noqa: E402
 
 BASE = {"preset": "table3", "trajectory": "torus", "controller": "aware", "threshold": 0.0, "compliance": "off",

@@ -28,16 +28,16 @@ def _grid(P, r, th2, th3, want_c, h_max):
     q = np.zeros(2 * n)
     q[n:] = r
     what = WANT_COMPLIANCE if want_c else WANT_STABILITY
-    steps = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)[17]
+    steps = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6).steps
     for a in range(th2.shape[0]):
         for b in range(th3.shape[0]):
             q[1] = th2[a]
             q[2] = th3[b]
-            out = kernel(P, q, h_max, 0.0, what, steps, 1e-6)
-            S[a, b] = out[6]
-            stable[a, b] = out[6] > 0.0 and out[7] > 0.0
+            sol = kernel(P, q, h_max, 0.0, what, steps, 1e-6)
+            S[a, b] = sol.S
+            stable[a, b] = sol.S > 0.0 and sol.min_det > 0.0
             if want_c:
-                sig[a, b] = out[13]
+                sig[a, b] = sol.sigma_c
     return S, stable, sig
 
 
@@ -55,16 +55,16 @@ def _workspace(P, lo, hi, count, seed, R_edges, z_edges, h_max):
             q[i] = np.random.uniform(-np.pi, np.pi)
         for i in range(n):
             q[n + i] = np.random.uniform(lo[i], hi[i])
-        out = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
-        if out[0] != 0:
+        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
+        if sol.code != 0:
             continue
-        p = out[2]
+        p = sol.tip_position
         R = math.sqrt(p[0] * p[0] + p[1] * p[1])
         a = np.searchsorted(R_edges, R) - 1
         b = np.searchsorted(z_edges, p[2]) - 1
         if a < 0 or a >= nR or b < 0 or b >= nz:
             continue
-        if out[6] > 0.0 and out[7] > 0.0:
+        if sol.S > 0.0 and sol.min_det > 0.0:
             stable[a, b] += 1
         else:
             unstable[a, b] += 1

@@ -5,7 +5,7 @@ The controller integrates a *model* q = [ψ_L, r] and sends the actuators (α, �
 (α, β) there can be several such equilibria (Fig. 5): one stable branch ends where S = det ∂α/∂ψ_L reaches 0
 (a fold), and past it the robot snaps to another stable equilibrium with the same actuator angles (§3.1.3).
 
-Rules (controller-notes.md):
+Rules (docs/plant.md):
 
 * While the plant coincides with the model, it *is* the model; a snap is declared when the model's S crosses 0
   (the paper's convention), because the model itself has then walked onto the unstable branch.
@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .kinematics import DEFAULT_STEP, WANT_STABILITY, _det, _solve_linear, kernel
+from .kinematics import DEFAULT_STEP, WANT_STABILITY, kernel
+from .kinematics.linalg import det, solve_linear
 from .tubes import as_tube_set
 
 __all__ = ["Plant", "SnapEvent", "newton_alpha", "follow", "land", "land_chunk", "LANDING_RULE", "LAND_BUDGET"]
@@ -58,22 +59,22 @@ def _newton(P, psi0, r, alpha_cmd, h_max):
     steps = np.empty(0, dtype=np.int64)
     used = 0
     for _ in range(MAX_ITER + 1):
-        out = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
         used += 1
-        if out[0] != 0:
-            return False, q[:n].copy(), np.nan, np.nan, out[2], used
-        steps = out[17]
-        res = out[4] - alpha_cmd
+        if sol.code != 0:
+            return False, q[:n].copy(), np.nan, np.nan, sol.tip_position, used
+        steps = sol.steps
+        res = sol.alpha - alpha_cmd
         if np.max(np.abs(res)) < TOL:
-            return True, q[:n].copy(), out[6], out[7], out[2], used
-        d = _solve_linear(out[8], res.reshape(n, 1))[:, 0]
+            return True, q[:n].copy(), sol.S, sol.min_det, sol.tip_position, used
+        d = solve_linear(sol.A, res.reshape(n, 1))[:, 0]
         nd = math.sqrt(np.sum(d * d))
         if not np.isfinite(nd):
             break
         if nd > MAX_NEWTON_STEP:
             d *= MAX_NEWTON_STEP / nd
         q[:n] -= d
-    return False, q[:n].copy(), out[6], out[7], out[2], used
+    return False, q[:n].copy(), sol.S, sol.min_det, sol.tip_position, used
 
 
 @njit(cache=True)
@@ -157,10 +158,10 @@ def grid_alpha(P, psi_from, r, h_max, idx, budget, out):
         for i in range(1, n):
             q[i] += ((rem % side) - SPAN) * GRID
             rem //= side
-        o = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
-        if o[0] == 0:
-            out[idx, :] = o[4]
-            steps = o[17]
+        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        if sol.code == 0:
+            out[idx, :] = sol.alpha
+            steps = sol.steps
         else:
             out[idx, :] = np.nan
         used += 1
@@ -243,9 +244,9 @@ def bracket(psi_from, alpha_grid, alpha_cmd):
                 for v in range(d):
                     M[j, v] = phi[v + 1, j] - phi[0, j]
             rhs = (target - phi[0]).reshape(d, 1)
-            if abs(_det(M.copy(), d)) < 1e-14:
+            if abs(det(M.copy(), d)) < 1e-14:
                 continue
-            lam = _solve_linear(M.copy(), rhs)[:, 0]
+            lam = solve_linear(M.copy(), rhs)[:, 0]
             s = 0.0
             inside = True
             for v in range(d):
@@ -443,12 +444,12 @@ class Plant:
         self._P = self.tubes.params
         self.q = np.array(self.q0, dtype=np.float64)
         n = self.tubes.n
-        out = kernel(self._P, self.q, self.max_step, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
-        if out[0] != 0:
+        sol = kernel(self._P, self.q, self.max_step, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
+        if sol.code != 0:
             raise ValueError("plant start pose is invalid")
-        self.alpha = out[4].copy()
-        self.tip = out[2].copy()
-        self.stability = float(out[6])
+        self.alpha = sol.alpha.copy()
+        self.tip = sol.tip_position.copy()
+        self.stability = float(sol.S)
         self.coincident = True
         self.landing_retries = 0
         self._n = n

@@ -3,8 +3,8 @@
 Per step k at time t_k = k·dt:
   1. the controller solves the model at q_k (tip, S, α_k = the actuator command, J, gradients) and gives q̇_k;
   2. the plant moves to (α_k, β(r_k)) and may snap (plant.py);
-  3. q_{k+1} = q_k + s q̇_k (explicit Euler) with s ≤ dt chosen by the step guard (guard.py: rate limits, no
-     step into instability in aware mode, no overshoot), r within the joint limits; the reach monitor (reach.py)
+  3. q_{k+1} = q_k + s q̇_k (explicit Euler) with s ≤ dt chosen by the step guard (controller/guard.py: rate limits, no
+     step into instability in aware mode, no overshoot), r within the joint limits; the reach monitor (controller/reach.py)
      judges whether the target can be reached and escapes the symmetric saddle at home.
 Row k of the log describes the robot at t_k.  The robot starts at home (ψ_L = 0, r = 20 mm) unless told.
 
@@ -23,13 +23,14 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from .controller import (G_AC, G_DT, G_FDA, G_FDL, MODE_COMPLIANCE, MODE_PAPER_LIMITS, MODE_STABILITY, Gains,
-                         evaluate_model, law)
-from .guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
+from . import logschema
+from .controller.gains import G_AC, G_DT, G_FDA, G_FDL, Gains
+from .controller.guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
+from .controller.reach import Monitor
+from .controller.wdls import MODE_COMPLIANCE, MODE_PAPER_LIMITS, MODE_STABILITY, evaluate_model, law
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
 from .plant import LAND_BUDGET, LANDING_RULE, Plant
-from .reach import Monitor
 from .tubes import LEN, as_tube_set
 
 __all__ = ["simulate", "control_period", "ModelCache", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS",
@@ -44,13 +45,8 @@ def home(n: int = 3) -> np.ndarray:
 
 
 def LOG_COLUMNS(n: int) -> list[tuple[str, int]]:
-    """(name, width) of the log arrays, in order."""
-    return [("time", 1), ("target", 3), ("q_model", 2 * n), ("q_physical", 2 * n), ("alpha", n), ("beta", n),
-            ("tip_model", 3), ("tip_physical", 3), ("error_model", 1), ("error_physical", 1), ("stability", 1),
-            ("stability_physical", 1), ("sigma_c", 1), ("phi_rotation", 1), ("phi_translation", 1),
-            ("norm_qdot_r", 1), ("norm_qdot_s", 1), ("w_s", 1), ("w_s_capped", 1), ("alpha_c", 1),
-            ("clamped", 1), ("snap", 1), ("snapping", 1), ("guard", 1), ("reachable", 1), ("out_of_reach", 1),
-            ("step_time", 1)]
+    """(key, width) of the numeric log arrays, in order (ctr_core/logschema.py; the text column is left out)."""
+    return [(c.key, c.size(n)) for c in logschema.COLUMNS if not c.text]
 
 
 class StepFailed(RuntimeError):
@@ -58,7 +54,7 @@ class StepFailed(RuntimeError):
 
 
 class ModelCache:
-    """The model evaluated (controller.evaluate_model) at the joints the last period arrived at: the step guard
+    """The model evaluated (controller.wdls.evaluate_model) at the joints the last period arrived at: the step guard
     evaluates it there to check the step, so the next period need not solve the same model again.  It is used
     only for the very same joints, tube set, objectives and finite-difference steps; results are identical."""
 
@@ -91,13 +87,12 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
 
     P: the tube set's kernel parameters; q (2N,) the model joints; target (3,) [m]; g (20,) Gains.to_array(), whose
     α_C is set here to sign·a_c (sign +1 maximise, −1 minimise, 0 compliance off); lim (2, N) exposed-length limits.
-    The step from q is chosen by :func:`ctr_core.guard.advance` (rate limits, stability guard in aware mode, no
-    overshoot); ``monitor`` (:class:`ctr_core.reach.Monitor`) adds the saddle escape and judges reach;
+    The step from q is chosen by :func:`ctr_core.controller.guard.advance` (rate limits, stability guard in aware
+    mode, no overshoot); ``monitor`` (:class:`ctr_core.controller.reach.Monitor`) adds the saddle escape and judges reach;
     ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing); ``cache``
     carries the guard's model evaluation at q_next over to the next period; ``paper_limits`` uses eq 13's
-    joint-limit weight literally instead of only toward a limit (controller._solve_law).
-    Returns (q_next (2N,), info (wdls_step's diagnostics, α at info[16:16+N]), the plant's SnapEvent or None,
-    guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
+    joint-limit weight literally instead of only toward a limit (controller.wdls.solve_with_limits).
+    Returns (q_next (2N,), the law's StepInfo at q, the plant's SnapEvent or None, guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
     mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0) | \
@@ -106,12 +101,12 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
     ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
     if ev is None:
         ev = evaluate_model(P, q, g, mode, max_step, _NO_STEPS)
-    if ev[0] != 0:
-        raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(ev[0], -1, n, q)}")
+    if ev.code != 0:
+        raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(ev.code, -1, n, q)}")
     qdot, info = law(ev, q, target, g, lim, mode)
-    snap = plant.update(t, q, info[16:16 + n], info[4], info[0:3])
+    snap = plant.update(t, q, info.alpha, info.S, info.tip)
     if monitor is not None:
-        kick = monitor.escape(P, q, target, float(info[3]), max_step, stability_aware)
+        kick = monitor.escape(P, q, target, float(info.error), max_step, stability_aware)
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
     qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step,
@@ -122,7 +117,7 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
     if cache is not None:
         cache.put(P, qn, mode, g, max_step, ev_next if at_next else None)
     if monitor is not None:
-        monitor.observe(q, qn, target, float(info[3]))
+        monitor.observe(q, qn, target, float(info.error))
     return qn, info, snap, flags
 
 
@@ -136,7 +131,7 @@ _NO_STEPS = np.empty(0, np.int64)
 
 @dataclass
 class SimResult:
-    """A closed-loop run: ``log`` maps each LOG_COLUMNS name to an array (steps, width) or (steps,), SI units;
+    """A closed-loop run: ``log`` maps each LOG_COLUMNS key to an array (steps, width) or (steps,), SI units;
     ``snaps`` the plant's SnapEvents; ``summary`` the headline numbers (mm, mm/N, s)."""
 
     log: dict
@@ -208,27 +203,29 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         except StepFailed as exc:
             failure = str(exc)
             break
-        tip = info[0:3]
+        tip = info.tip
         log["time"][k] = t
         log["target"][k] = target
         log["q_model"][k] = q
         log["q_physical"][k] = plant.q
-        log["alpha"][k] = info[16:16 + n]
+        log["alpha"][k] = info.alpha
         log["beta"][k] = beta_from_r(P[:, LEN].copy(), q[n:])
         log["tip_model"][k] = tip
         log["tip_physical"][k] = plant.tip
         log["error_model"][k] = np.linalg.norm(tip - target)
         log["error_physical"][k] = np.linalg.norm(plant.tip - target)
-        log["stability"][k] = info[4]
+        log["stability"][k] = info.S
         log["stability_physical"][k] = plant.stability
-        log["sigma_c"][k] = info[5]
-        log["phi_rotation"][k] = info[8]
-        log["phi_translation"][k] = info[9]
-        log["norm_qdot_r"][k] = info[10]
-        log["norm_qdot_s"][k] = info[11]
-        log["w_s"][k] = info[6]
-        log["w_s_capped"][k] = info[7]
+        log["sigma_c"][k] = info.sigma_c
+        log["phi_rotation"][k] = info.phi_rotation
+        log["phi_translation"][k] = info.phi_translation
+        log["norm_qdot_r"][k] = info.norm_qdot_r
+        log["norm_qdot_s"][k] = info.norm_qdot_s
+        log["w_s"][k] = info.w_s
+        log["w_s_capped"][k] = 1.0 if info.w_s_capped else 0.0
+        log["stability_aware"][k] = 1.0 if stability_aware else 0.0
         log["alpha_c"][k] = g[G_AC] if sign != 0.0 else 0.0
+        log["threshold"][k] = gains.threshold
         log["snap"][k] = 1.0 if ev is not None else 0.0
         log["snapping"][k] = 1.0 if plant.snapping else 0.0
         log["clamped"][k] = 1.0 if flags & CLAMPED else 0.0
@@ -243,8 +240,11 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
     wall = _time.perf_counter() - wall0
     if done < steps_total:
         log = {name: a[:done] for name, a in log.items()}
-    if done:  # σ_C of the steps the controller did not need it for (compliance off), so every row has it
+    if done:  # σ_C where the controller did not need it (compliance off), and the physical robot's, on every row
         _fill_sigma_c(P, log["q_model"], log["sigma_c"], max_step)
+        same = np.all(log["q_physical"] == log["q_model"], axis=1)
+        log["sigma_c_physical"][same] = log["sigma_c"][same]
+        _fill_sigma_c(P, log["q_physical"], log["sigma_c_physical"], max_step)
     summary = _summarise(log, plant.events, done, wall, gains, failure)
     summary["landing_retries"] = plant.landing_retries
     config = {"tubes": ts.name, "stability_aware": stability_aware,
@@ -260,7 +260,7 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
 def _fill_sigma_c(P, qs, sig, h_max):
     for k in range(qs.shape[0]):
         if np.isnan(sig[k]):
-            sig[k] = kernel(P, qs[k], h_max, 0.0, WANT_COMPLIANCE, np.empty(0, np.int64), 1e-6)[13]
+            sig[k] = kernel(P, qs[k], h_max, 0.0, WANT_COMPLIANCE, np.empty(0, np.int64), 1e-6).sigma_c
 
 
 def approach_index(err: np.ndarray, tol: float = 2e-3) -> int:

@@ -7,13 +7,13 @@ MM = 1e-3
 
 
 def tube(which: str, **kw) -> Tube:
-    """The Table 3 tube cross-sections of mechanics.md §7: 'T1', 'T2', 'T3', with the given lengths etc."""
+    """The Table 3 tube cross-sections of docs/model.md §7: 'T1', 'T2', 'T3', with the given lengths etc."""
     od, id_ = {"T1": (1.1, 1.0), "T2": (1.4, 1.3), "T3": (1.7, 1.6)}[which]
     return Tube(outer_diameter=od * MM, inner_diameter=id_ * MM, **kw)
 
 
 def two_tube_c(t1, t2):
-    """c = κ1κ2 (k1b k2b/(k1b+k2b)) (1/k1t + 1/k2t) (mechanics.md §3.3)."""
+    """c = κ1κ2 (k1b k2b/(k1b+k2b)) (1/k1t + 1/k2t) (docs/model.md §3.3)."""
     k1, k2 = t1.bending_stiffness, t2.bending_stiffness
     return t1.curvature * t2.curvature * (k1 * k2 / (k1 + k2)) * (1 / t1.torsional_stiffness
                                                                  + 1 / t2.torsional_stiffness)
@@ -28,7 +28,7 @@ def full_overlap_pair(length):
 @pytest.fixture
 def sess(tmp_path):
     """A table3 Session whose loop is not running: tests step it with run_steps()."""
-    from app.session import Session
+    from app.live.session import Session
     s = Session("table3", tmp_path)
     yield s
     s.stop()

@@ -1,4 +1,4 @@
-"""An independent, slow reference implementation of the *loaded* CTR model (mechanics.md §5.1) with scipy.
+"""An independent, slow reference implementation of the *loaded* CTR model (docs/model.md §5.1) with scipy.
 
 It integrates the full loaded IVP from the tip to the most proximal actuator with DOP853 at tight tolerances,
 segment by segment, and knows nothing of the variational equations.  Tests derive S, Jacobians and compliances

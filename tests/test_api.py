@@ -5,8 +5,8 @@ import time
 import httpx
 import pytest
 
-from app.server import App
-from app.session_log import read_csv
+from app.live.server import App
+from ctr_core.logschema import read_csv
 
 
 @pytest.fixture(scope="module")
@@ -141,4 +141,4 @@ def test_gui_handles_drive_the_same_session(app, client):
     # API changes show in the GUI (the render thread syncs the handles)
     client.put("/api/mode", json={"stability_aware": True})
     assert wait_until(lambda: v.cb_aware.value is True)
-    assert v.frames_rendered > 0 and len(v._tube_handles) == 3
+    assert v.frames_rendered > 0 and len(v.scene._tube_handles) == 3

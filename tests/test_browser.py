@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from app.server import App
-from app.session_log import read_csv
+from app.live.server import App
+from ctr_core.logschema import read_csv
 from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, wait_until
 
 if not chromium_available():

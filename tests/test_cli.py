@@ -1,6 +1,5 @@
 """The command line end to end (a real subprocess for `simulate`)."""
 
-import csv
 import json
 import os
 import subprocess
@@ -9,6 +8,8 @@ import sys
 import pytest
 
 from app.cli import main
+from ctr_core import logschema
+from ctr_core.logschema import read_csv
 
 
 def test_simulate_end_to_end(tmp_path):
@@ -18,17 +19,17 @@ def test_simulate_end_to_end(tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert p.returncode == 0, p.stderr
     assert "snap" in p.stdout
-    with open(out / "log.csv") as f:
-        rows = list(csv.reader(f))
-    assert len(rows) == 1 + 120  # header + one row per 5 ms step
-    header = rows[0]
-    assert header[:4] == ["time", "target_0", "target_1", "target_2"] and "snap" in header
+    meta, header, rows = read_csv((out / "log.csv").read_bytes())  # the session log's schema
+    assert rows.shape[0] == 120  # one row per 5 ms step
+    assert header == logschema.csv_names(3) and header[:4] == ["time", "target_x", "target_y", "target_z"]
+    assert meta["units"]["q_model_psi1"] == "rad" and meta["units"]["q_model_r1"] == "m"
+    assert meta["tubes"] == "table3" and meta["stability_aware"] is False
     s = json.loads((out / "summary.json").read_text())
     for key in ("snaps", "min_stability", "mean_model_error_mm", "max_model_error_mm", "mean_physical_error_mm",
                 "final_sigma_c_mm_per_n", "steps", "wall_time_s"):
         assert key in s
     assert s["steps"] == 120 and s["snaps"] >= 1  # the unaware torus snaps at 0.37 s
-    assert sum(float(r[header.index("snap")]) for r in rows[1:]) == s["snaps"]
+    assert rows[:, header.index("snap")].sum() == s["snaps"]
     assert (out / "overview.png").stat().st_size > 10_000
 
 

@@ -1,4 +1,4 @@
-"""Kinematics kernel against closed-form references (mechanics.md §7), finite differences and an independent
+"""Kinematics kernel against closed-form references (docs/model.md §7), finite differences and an independent
 loaded-model implementation (tests/reference.py)."""
 
 import math
@@ -201,7 +201,7 @@ def test_tc6_table3_home(table3):
 
 
 def test_tc6_smoothed_lab_build(table3):
-    """With the lab library's 1 mm curvature smoothing the home pose moves as mechanics.md §7 reports."""
+    """With the lab library's 1 mm curvature smoothing the home pose moves as docs/model.md §7 reports."""
     st = solve(table3, HOME, smoothing=1e-3, **FINE)
     np.testing.assert_allclose(st.tip_position / MM, [0, -39.3267, 34.9241], atol=2e-4)
     assert st.stability == pytest.approx(12.061668, abs=2e-5)
@@ -427,4 +427,4 @@ def test_asking_for_less_gives_the_same_numbers(table3):
 
 
 def test_kink_detection_helper_sees_the_home_kink(table3):
-    assert not kink_free(table3, HOME)  # tube 2's curvature starts exactly at the plate (mechanics.md §4.3)
+    assert not kink_free(table3, HOME)  # tube 2's curvature starts exactly at the plate (docs/model.md §4.3)

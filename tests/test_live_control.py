@@ -1,5 +1,5 @@
-"""Live teleoperation under any sequence of commands (the per-period guarantees of ctr_core/guard.py and
-ctr_core/reach.py, the real-time plant of ctr_core/plant.py), through the Session and through real HTTP.
+"""Live teleoperation under any sequence of commands (the per-period guarantees of ctr_core/controller/guard.py and
+ctr_core/controller/reach.py, the real-time plant of ctr_core/plant.py), through the Session and through real HTTP.
 
 Each of the first tests reproduces a defect seen when the app was used unscripted; the randomized operator at the
 end drives the Session as an impatient user would."""
@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from app.cli import main as cli_main
-from app.server import App
-from app.session_log import read_csv
+from app.live.server import App
+from ctr_core.logschema import read_csv
 from conftest import run_steps
 from ctr_core import presets, solve
 from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, evaluate_model, wdls_step
-from ctr_core.guard import HELD, SHORTENED, advance
+from ctr_core.controller.guard import HELD, SHORTENED, advance
 from ctr_core.plant import LAND_BUDGET, MAX_ITER, _Search
 from ctr_core.simulate import simulate
 from ctr_core.trajectories import Regulation, Torus
@@ -49,7 +49,7 @@ def test_threshold_excursion_neither_snaps_nor_runs_away(sess):
     assert s.error_model < 1e-5 and s.error_physical < 1e-5  # regained (before: 32–34 mm, then a snap)
     cols, rows = log_rows(sess)
     assert np.all(rows[:, cols.index("stability")] > 0)
-    psi = rows[:, cols.index("q_model_0"):cols.index("q_model_0") + 3]
+    psi = rows[:, cols.index("q_model_psi1"):cols.index("q_model_psi1") + 3]
     assert np.max(np.abs(psi)) < 2 * math.pi  # no wind-up (before: 12 turns)
 
 
@@ -65,7 +65,7 @@ def test_guard_never_steps_across_s_zero(table3):
     target = res.log["target"][k]
     e = np.empty(0, np.int64)
     ev = evaluate_model(table3.params, q, g, MODE_STABILITY, 2e-3, e)
-    assert ev[2] == S[k]
+    assert ev.S == S[k]
     qn, frac, flags, _, _ = advance(table3.params, q, ev, qdot, target, g, lim, MODE_STABILITY, 2e-3, True)
     st = solve(table3, qn, jacobian=False, compliance=False, backbone=False)
     assert flags & (SHORTENED | HELD) and frac < 1.0
@@ -91,7 +91,7 @@ def test_a_joint_at_its_limit_can_leave_it(table3):
     # pushed further into the limit, it is locked, both ways
     _, qd_in, info, _ = wdls_step(table3.params, q, st.tip_position + np.array([0, 0, 0.02]), g, lim,
                                   MODE_STABILITY, 2e-3, e)
-    assert qd_in[3] == 0.0 and int(info[15]) & 8
+    assert qd_in[3] == 0.0 and info.limits_locked & 1  # r_1 locked
 
 
 # ------------------------------------------------------------------------------------------ 2. no chatter
@@ -114,7 +114,7 @@ def test_cli_summary_reports_reach(tmp_path):
                      "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["reachable"] is False and s["out_of_reach_mm"] == pytest.approx(s["final_model_error_mm"])
-    header = (out / "log.csv").read_text().splitlines()[0].split(",")
+    _, header, _ = read_csv((out / "log.csv").read_bytes())
     assert "reachable" in header and "out_of_reach" in header
 
 
@@ -138,7 +138,7 @@ def test_reach_is_in_the_state_and_every_log_row(sess):
     assert not s.reachable and s.out_of_reach == pytest.approx(s.error_model)
     cols, rows = log_rows(sess)
     assert rows[-1, cols.index("reachable")] == 0
-    assert rows[-1, cols.index("out_of_reach_m")] == pytest.approx(s.error_model, rel=1e-9)
+    assert rows[-1, cols.index("out_of_reach")] == pytest.approx(s.error_model, rel=1e-9)
     sess.set_target(np.array([5, -25, 50]) * MM)
     run(sess, 2.0)
     assert sess.snapshot().reachable and sess.snapshot().out_of_reach == 0.0
@@ -213,11 +213,11 @@ def test_torus_after_reset_equals_simulate(sess, table3):
     cols, rows = log_rows(sess)
     mine = rows[start:start + 240]
     ref = simulate(table3, Torus(), duration=1.2, stability_aware=False, limits=presets.limits("table3"))
-    c0 = cols.index("q_model_0")
+    c0 = cols.index("q_model_psi1")
     np.testing.assert_allclose(mine[:, c0:c0 + 6], ref.log["q_model"], atol=1e-12)
     p0 = cols.index("tip_physical_x")
     np.testing.assert_allclose(mine[:, p0:p0 + 3], ref.log["tip_physical"], atol=1e-12)
-    t0 = mine[0, cols.index("time_s")]
+    t0 = mine[0, cols.index("time")]
     assert [round(e.time - t0, 9) for e in sess.snapshot().snaps] == [round(e.time, 9) for e in ref.snaps]
 
 
@@ -345,7 +345,7 @@ def test_random_operator_aware_never_snaps(sess):
     cols, rows = log_rows(sess)
     assert rows.shape[0] == steps  # one row per period: the loop never stopped
     assert np.all(rows[:, cols.index("stability")] > 0) and np.all(rows[:, cols.index("stability_physical")] > 0)
-    assert np.all(np.isfinite(rows[:, cols.index("q_model_0"):cols.index("q_model_0") + 6]))
+    assert np.all(np.isfinite(rows[:, cols.index("q_model_psi1"):cols.index("q_model_psi1") + 6]))
 
 
 def test_reusing_the_guards_model_evaluation_changes_nothing(table3):

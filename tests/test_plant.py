@@ -1,5 +1,5 @@
 """The physical robot (plant.py): continuation along stable branches, and snaps where the model says they must
-happen — checked against the two-tube closed form (mechanics.md §3.3) and on the paper's unaware torus run."""
+happen — checked against the two-tube closed form (docs/model.md §3.3) and on the paper's unaware torus run."""
 
 import math
 
@@ -17,7 +17,7 @@ from ctr_core.trajectories import Torus
 
 def base_relative_angle(c, length, theta_tip):
     """Closed-form model of two fully overlapping tubes without transmission: θ'' = c sin θ on [0, L] with
-    θ(L) = θ_tip, θ'(L) = 0 (mechanics.md §3.3); returns θ(0), the relative actuator angle.  Independent scipy."""
+    θ(L) = θ_tip, θ'(L) = 0 (docs/model.md §3.3); returns θ(0), the relative actuator angle.  Independent scipy."""
     sol = solve_ivp(lambda s, y: [y[1], c * math.sin(y[0])], [length, 0.0], [theta_tip, 0.0], rtol=1e-12,
                     atol=1e-13)
     return sol.y[0, -1]

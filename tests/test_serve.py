@@ -3,7 +3,6 @@
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -11,13 +10,9 @@ import time
 import httpx
 import pytest
 
-from app.session_log import read_csv
+from app.live.server import free_port
 
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from ctr_core.logschema import read_csv
 
 
 def start(tmp_path):

@@ -1,10 +1,10 @@
-"""The Session (app/session.py) without a browser: commands, the control step, failures, the session log."""
+"""The Session (app/live/session.py) without a browser: commands, the control step, failures, the session log."""
 
 import numpy as np
 import pytest
 
 import ctr_core.simulate as loop_mod  # the control-period body the Session runs
-from app.session_log import read_csv
+from ctr_core.logschema import read_csv
 from conftest import run_steps as run
 
 
@@ -67,7 +67,7 @@ def test_log_is_written_through_with_metadata(sess):
     assert rows.shape == (40, len(cols))
     assert meta["preset"] == "table3" and meta["version"] and meta["started_utc"] and "gains" in meta
     assert len(meta["tubes"]) == 3 and meta["r_max_m"] == [0.04] * 3
-    np.testing.assert_allclose(rows[:, cols.index("time_s")], np.arange(40) * 0.005, atol=1e-12)
+    np.testing.assert_allclose(rows[:, cols.index("time")], np.arange(40) * 0.005, atol=1e-12)
     np.testing.assert_allclose(rows[-1, cols.index("target_x"):cols.index("target_x") + 3], [5e-3, -25e-3, 50e-3])
     import json
     j = json.loads(sess.log.json_bytes())
@@ -103,7 +103,12 @@ def test_modes_pause_reset_preset_and_playback(sess):
     assert s.preset == "table4" and sess.log.path != old and s.n == 3
     run(sess, 5)
     sess.home()
-    assert np.linalg.norm(sess.snapshot().target - sess.snapshot().tip_physical) < 0.05
+    from ctr_core import presets, solve
+    from ctr_core.simulate import home
+    home_tip = solve(presets.get("table4"), home(3), jacobian=False, compliance=False, backbone=False).tip_position
+    np.testing.assert_allclose(sess.snapshot().target, home_tip, atol=1e-12)  # Home targets the home tip
+    run(sess, 200)
+    assert sess.snapshot().error_physical < 1e-5  # and drives the robot there
 
 
 def test_playback_ends_and_holds_its_last_point(sess):

@@ -1,10 +1,9 @@
-"""Sweeps and large maps on Dask (app/sweep.py, app/engine.py, app/bigmap.py): embedded 2-worker clusters, a
+"""Sweeps and large maps on Dask (app/studies/): embedded 2-worker clusters, a
 scheduler and workers started here on 127.0.0.1, resume, a killed worker, a task that always fails."""
 
 import csv
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,8 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from app import bigmap
-from app.sweep import SUMMARY_KEYS, parse_vary, read_rows, sweep
+from app.live.server import free_port
+from app.studies import bigmap
+from app.studies.sweep import SUMMARY_KEYS, parse_vary, read_rows, sweep
 
 BASE = {"preset": "table3", "trajectory": "torus", "controller": "aware", "threshold": 0.0, "compliance": "off",
         "major_radius": 15.0, "minor_radius": 3.0, "turns": 5.0, "z_offset": 55.0, "duration": 1.0, "point": None}
@@ -60,12 +60,6 @@ def test_failing_task_is_reported_and_the_rest_finish(tmp_path):
     assert r["rows"] == 2 and r["failed"] == 1
     assert rows["0.0"]["status"] == "failed" and "duration" in rows["0.0"]["error"]
     assert rows["1.0"]["status"] == "ok" and float(rows["1.0"]["steps"]) == 200
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -146,7 +140,7 @@ def test_map_command_writes_png_and_grid(tmp_path):
 
 
 def test_a_task_that_kills_its_worker_every_time_is_recorded_and_the_rest_finish():
-    from app.engine import TaskFailed, engine, run_tasks
+    from app.studies.engine import TaskFailed, engine, run_tasks
     from crashers import crash_on
     results = {}
     with engine(workers=2) as client:

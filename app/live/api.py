@@ -13,14 +13,14 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from ctr_core import __version__
-from ctr_core.controller import GAIN_RANGES
+from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 
 from .session import GAIN_NAMES, Session
 
-STATIC = Path(__file__).resolve().parent.parent / "static"
+STATIC = Path(__file__).resolve().parents[2] / "static"
 
 
 class Target(BaseModel):
@@ -46,21 +46,14 @@ class Mode(BaseModel):
 
 def _gain_field(name: str):
     lo, hi = GAIN_RANGES[name]
-    return Field(default=None, allow_inf_nan=False, ge=lo, le=hi, description=f"valid range [{lo:g}, {hi:g}]")
+    return (float | None, Field(default=None, allow_inf_nan=False, ge=lo, le=hi,
+                                description=f"{GAIN_LABELS[name]}; valid range [{lo:g}, {hi:g}]"))
 
 
-class GainsIn(BaseModel):
-    """Any subset of the Table 1 gains (SI), each within its valid range."""
-
-    model_config = ConfigDict(extra="forbid")
-    a0: float | None = _gain_field("a0")
-    aD: float | None = _gain_field("aD")
-    bT: float | None = _gain_field("bT")
-    bR: float | None = _gain_field("bR")
-    aJ: float | None = _gain_field("aJ")
-    aS: float | None = _gain_field("aS")
-    aC: float | None = _gain_field("aC")
-    kC: float | None = _gain_field("kC")
+# Any subset of the Table 1 gains (SI), each within its valid range: built from the gain table.
+GainsIn = create_model("GainsIn", __config__=ConfigDict(extra="forbid"),
+                       __doc__="Any subset of the Table 1 gains (SI), each within its valid range.",
+                       **{name: _gain_field(name) for name in GAIN_NAMES})
 
 
 class TrajectoryIn(BaseModel):

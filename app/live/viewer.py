@@ -1,6 +1,6 @@
-"""The viser 3D view and GUI of a Session.
+"""The viser GUI of a Session around its 3D scene (scene.py): tabs, controls, readouts, plots, maps.
 
-GUI callbacks and the gizmo only call the Session's validated setters (which enqueue commands); a render thread
+GUI handles are built in ``_build_gui`` and wired in ``_wire_gui``; callbacks and the gizmo only call the Session's validated setters (which enqueue commands); a render thread
 reads Snapshots at ``RENDER_HZ`` and updates meshes, readouts, plots and heatmaps.  Lengths are shown in mm and
 angles in degrees; everything passed to the Session is SI.
 """
@@ -15,26 +15,22 @@ import numpy as np
 import viser
 
 from ctr_core import presets
+from ctr_core.controller import GAIN_LABELS
 from ctr_core.maps import wrap
 
 from .heatmaps import RESOLUTION, UPSCALE, Heatmaps
-from .meshes import RINGS, SIDES, tube_faces, tube_vertices
+from .scene import RobotScene
 from .session import GAIN_NAMES, Session
 
 RENDER_HZ = 30.0
 PLOT_SECONDS = 10.0
 HEATMAP_HZ = 4.0
-TUBE_COLOURS = [(235, 120, 60), (70, 150, 235), (120, 200, 110), (200, 120, 220), (230, 200, 80)]
-GAIN_LABELS = {"a0": "α_0 tracking", "aD": "α_D damping", "bT": "b_T transl. damping", "bR": "b_R rot. damping",
-               "aJ": "α_J joint limits", "aS": "α_S stability", "aC": "|α_C| compliance", "kC": "k_C compliance"}
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
 TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
-TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
-TARGET_OUT = (250, 180, 0)
 
 
 class Viewer:
-    """Scene + GUI for one Session on a viser server bound to ``host:port`` (port 0 → a free port)."""
+    """The GUI (and, in .scene, the 3D scene) for one Session on a viser server bound to ``host:port`` (port 0 → a free port)."""
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080, *, light: bool = True):
         self.session = session
@@ -42,94 +38,16 @@ class Viewer:
         self.port = self.server.get_port()
         self.heatmaps = Heatmaps()
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
-        self._dragging = False
-        self._drag_noticed = False
-        self._reach_noticed = False
         self._syncing = False
         self._synced: dict = {}
         self._stop = threading.Event()
-        self._faces = tube_faces()
-        self._n_snaps_drawn = 0
-        self._snap_handles: list = []
-        self._snaps_preset = None
-        self._preset_drawn = None
         self._hist = collections.deque(maxlen=int(PLOT_SECONDS * RENDER_HZ))
         self._trail = collections.deque(maxlen=int(2 * HEATMAP_HZ * 4))
-        self._target_trail = collections.deque(maxlen=120)
         self.frames_rendered = 0
-        self._build_scene(light)
+        self.scene = RobotScene(self.server, session, self._notify, self.events, light)
+        self.gizmo = self.scene.gizmo
         self._build_gui()
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
-
-    # ------------------------------------------------------------------ scene
-    def _build_scene(self, light: bool) -> None:
-        sc = self.server.scene
-        sc.set_up_direction("+z")
-        if light:  # no environment map: it stalls software WebGL for ~10 s (viser-notes §2b)
-            sc.configure_environment_map(None)
-            sc.configure_default_lights(enabled=True, cast_shadow=False)
-            sc.add_light_ambient("/light/ambient", intensity=0.6)
-        pos, look = self._camera_for(self.session.snapshot().preset)
-        self.server.initial_camera.position = pos
-        self.server.initial_camera.look_at = look
-        sc.add_box("/plate", color=(150, 150, 160), dimensions=(0.04, 0.04, 0.002), position=(0, 0, -0.001),
-                   cast_shadow=False, receive_shadow=False)
-        sc.add_frame("/base", axes_length=0.01, axes_radius=0.0004)
-        snap = self.session.snapshot()
-        self.gizmo = sc.add_transform_controls("/target", scale=0.025, disable_rotations=True, depth_test=False,
-                                               position=tuple(snap.target))
-        self._target_ball = sc.add_icosphere("/target/ball", radius=0.0015, color=TARGET_OK, cast_shadow=False,
-                                             receive_shadow=False)
-
-        @self.gizmo.on_update
-        def _(event: viser.TransformControlsEvent) -> None:
-            phase = getattr(event, "phase", "update")
-            if phase == "start" or not self._dragging:
-                self._drag_noticed = False  # a new drag: it may give one notice
-            self._dragging = phase != "end"
-            p = np.asarray(event.target.position, dtype=np.float64)
-            self.events.append((time.perf_counter(), f"gizmo-{phase}", p.copy()))
-            try:
-                self.session.set_target(p, wait=False)
-            except ValueError as exc:
-                if not self._drag_noticed:  # one drag, at most one notice
-                    self._drag_noticed = True
-                    self._notify(event.client, "Target refused", str(exc), "red")
-        self._target_ball_colour = TARGET_OK
-        self._reach_marker = sc.add_icosphere("/reach", radius=0.0012, color=(250, 180, 0), cast_shadow=False,
-                                              receive_shadow=False, visible=False)
-        self._tube_handles: list = []
-        self._ghost_handles: list = []
-        self._path = sc.add_spline_catmull_rom("/path", points=np.zeros((2, 3)), color=(200, 60, 60),
-                                               thickness=1.5, thickness_units="screen", visible=False)
-        self._target_line = sc.add_point_cloud("/target_trail", points=np.zeros((1, 3), np.float32),
-                                               colors=(230, 60, 60), point_size=0.0006, point_shape="circle",
-                                               precision="float32")
-
-    @staticmethod
-    def _camera_for(preset: str):
-        """A view that frames the preset's workspace (its total exposed-length travel)."""
-        reach = float(sum(presets.limits(preset).r_max))
-        return (0.7 * reach, -0.7 * reach, 0.7 * reach), (0.0, 0.0, 0.3 * reach)
-
-    def _rebuild_tubes(self, snap) -> None:
-        if self._preset_drawn is not None:  # a new preset: frame it in every open view
-            pos, look = self._camera_for(snap.preset)
-            self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
-            for client in self.server.get_clients().values():
-                client.camera.position, client.camera.look_at = pos, look
-        for h in self._tube_handles + self._ghost_handles:
-            h.remove()
-        sc = self.server.scene
-        empty = np.zeros((RINGS * SIDES, 3), np.float32)
-        self._tube_handles = [sc.add_mesh_simple(f"/robot/tube{i + 1}", vertices=empty, faces=self._faces,
-                                                 color=TUBE_COLOURS[i % len(TUBE_COLOURS)], cast_shadow=False,
-                                                 receive_shadow=False) for i in range(snap.n)]
-        self._ghost_handles = [sc.add_mesh_simple(f"/model/tube{i + 1}", vertices=empty, faces=self._faces,
-                                                  color=TUBE_COLOURS[i % len(TUBE_COLOURS)], opacity=0.3,
-                                                  cast_shadow=False, receive_shadow=False, visible=False)
-                               for i in range(snap.n)]
-        self._preset_drawn = snap.preset
 
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
@@ -277,29 +195,10 @@ class Viewer:
                 next_t = time.perf_counter()
 
     def render(self, snap) -> None:
-        """Draw one Snapshot: meshes (physical solid, model ghost when they differ), gizmo, snaps, GUI."""
-        if snap.preset != self._preset_drawn:
-            self._rebuild_tubes(snap)
+        """Draw one Snapshot: the scene, then the GUI's readouts and plots."""
+        if self.scene.draw(snap):
             self._hist.clear()
             self._trail.clear()
-        radii = snap.outer_diameters / 2
-        with self.server.atomic():
-            for i, h in enumerate(self._tube_handles):
-                h.vertices = tube_vertices(snap.backbone_physical, snap.backbone_physical_s, snap.tube_ends[i],
-                                           radii[i])
-            ghost = snap.backbone_model is not None
-            for i, h in enumerate(self._ghost_handles):
-                if ghost:
-                    h.vertices = tube_vertices(snap.backbone_model, snap.backbone_model_s, snap.tube_ends[i],
-                                               radii[i])
-                if h.visible != ghost:
-                    h.visible = ghost
-            if not self._dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
-                self.gizmo.position = tuple(snap.target)
-            self._draw_reach(snap)
-            self._target_trail.append(snap.target.astype(np.float32))
-            self._target_line.points = np.array(self._target_trail, dtype=np.float32)
-            self._draw_snaps(snap)
         self._sync_gui(snap)
         self._hist.append((snap.time_s, snap.stability, snap.threshold, snap.error_model * 1e3,
                            snap.error_physical * 1e3, snap.sigma_c * 1e3))
@@ -308,59 +207,10 @@ class Viewer:
             self.plot_s.data = (h[:, 0], h[:, 1], h[:, 2])
             self.plot_e.data = (h[:, 0], h[:, 3], h[:, 4])
             self.plot_c.data = (h[:, 0], h[:, 5])
-        if self.frames_rendered % 3 == 0:
             self.readout.content = self._readout(snap)
             self.md_log.content = (f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
                                    "written to disk as the session runs.")
         self.frames_rendered += 1
-
-    def _draw_reach(self, snap) -> None:
-        """Target amber and a marker at the closest reach while the target is out of reach; one notice each time."""
-        colour = TARGET_OK if snap.reachable else TARGET_OUT
-        if colour != self._target_ball_colour:
-            self._target_ball.color = colour
-            self._target_ball_colour = colour
-        if not snap.reachable:
-            self._reach_marker.position = tuple(snap.tip_model)
-            if not self._reach_noticed:
-                self._reach_noticed = True
-                self._notify(None, "Out of reach", f"the robot cannot get closer than "
-                             f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got", "yellow")
-        else:
-            self._reach_noticed = False
-        if self._reach_marker.visible == snap.reachable:
-            self._reach_marker.visible = not snap.reachable
-
-    def _draw_snaps(self, snap) -> None:
-        if len(snap.snaps) < self._n_snaps_drawn or snap.preset != self._snaps_preset:  # reset cleared them
-            for h in self._snap_handles:
-                h.remove()
-            self._snap_handles = []
-            self._n_snaps_drawn = 0
-            self._snaps_preset = snap.preset
-        for k in range(self._n_snaps_drawn, len(snap.snaps)):
-            ev = snap.snaps[k]
-            sc = self.server.scene
-            self._snap_handles += [
-                sc.add_icosphere(f"/snaps/{k}/before", radius=0.0012, color=(255, 170, 0),
-                                 position=tuple(ev.tip_before), cast_shadow=False, receive_shadow=False),
-                sc.add_icosphere(f"/snaps/{k}/after", radius=0.0012, color=(230, 0, 200),
-                                 position=tuple(ev.tip_after), cast_shadow=False, receive_shadow=False),
-                sc.add_line_segments(f"/snaps/{k}/jump", points=np.array([[ev.tip_before, ev.tip_after]]),
-                                     colors=(255, 120, 0), thickness=2.0, thickness_units="screen")]
-            self._notify(None, "Snap!", f"t = {ev.time:.2f} s: the robot snapped; its tip jumped "
-                         f"{ev.tip_jump * 1e3:.1f} mm (orange → magenta)", "orange")
-        self._n_snaps_drawn = len(snap.snaps)
-        traj = snap.trajectory
-        if traj == "torus" and not self._path.visible:
-            tr = self.session.current_trajectory()
-            if tr is not None:
-                pts = np.array([tr(t) for t in np.linspace(0, tr.duration, 400)])
-                self._path.remove()
-                self._path = self.server.scene.add_spline_catmull_rom(
-                    "/path", points=pts, color=(200, 60, 60), thickness=1.5, thickness_units="screen")
-        elif traj != "torus" and self._path.visible:
-            self._path.visible = False
 
     def _sync_gui(self, snap) -> None:
         """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.

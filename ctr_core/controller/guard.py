@@ -20,7 +20,7 @@ point and buzz between two configurations.  :func:`advance` chooses s ∈ [0, dt
    reach — otherwise excites when the target is out of reach.
 4. r stays within its limits (clamped; the law already locks a joint it pushes into a limit).
 
-:func:`error_hessian` supports the saddle escape of :class:`ctr_core.simulate.Monitor`: at the symmetric home
+:func:`error_hessian` supports the saddle escape of :class:`ctr_core.controller.reach.Monitor`: at the symmetric home
 pose, targets in its plane are a critical point of the tracking error where the law commands no rotation.
 """
 
@@ -29,8 +29,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .controller import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR, evaluate_model, law
-from .kinematics import WANT_STABILITY, kernel
+from ..kinematics import WANT_STABILITY, kernel
+from .gains import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR
+from .wdls import evaluate_model, law
 
 __all__ = ["advance", "error_hessian", "half_sq_error", "stability_at", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
            "NONFINITE_RATE", "CLAMPED"]
@@ -66,13 +67,13 @@ def _clamps(q, u, s, lim):
 def _safe(P, q, h_max, S_now, thr):
     """Is q stable (S > 0, no conjugate point) and above S* if the present S is?  From an unstable model
     (S_now ≤ 0, possible after switching from unaware mode) a step is safe if it raises S.  Returns (ok, S)."""
-    out = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
-    S = out[6]
-    if out[0] != 0 or not np.isfinite(S):
+    sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    S = sol.S
+    if sol.code != 0 or not np.isfinite(S):
         return False, S
     if not (S_now > 0.0):
         return S > S_now, S
-    if not (S > 0.0) or not (out[7] > 0.0):
+    if not (S > 0.0) or not (sol.min_det > 0.0):
         return False, S
     if S_now > thr and not (S > thr):
         return False, S
@@ -89,7 +90,7 @@ def _metric(a, b, n, g):
 
 @njit(cache=True)
 def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
-    """The next joints from q (2N,), the model evaluation ``ev`` at q (controller.evaluate_model) and the law's
+    """The next joints from q (2N,), the model evaluation ``ev`` at q (wdls.evaluate_model) and the law's
     rate q̇ (2N,) there (module docstring, steps 1–4).  ``target`` (3,) [m] is the target the law was evaluated
     for, ``mode`` its mode.
 
@@ -100,7 +101,7 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
     n = q.shape[0] // 2
     flags = 0
     dt = g[G_DT]
-    S_now = ev[2]
+    S_now = ev.S
     for a in range(2 * n):
         if not np.isfinite(qdot[a]):
             return q.copy(), 0.0, HELD | NONFINITE_RATE, ev, True
@@ -138,7 +139,7 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
     for _ in range(OVERSHOOT_TRIES):
         qc = _candidate(q, u, s, lim)
         ev_c = evaluate_model(P, qc, g, mode, h_max, _EMPTY)
-        if ev_c[0] != 0:
+        if ev_c.code != 0:
             break
         ev_next = ev_c
         ev_s = s
@@ -172,16 +173,17 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
 @njit(cache=True)
 def stability_at(P, q, h_max):
     """S at q (NaN for an invalid pose); a stability-only solve."""
-    out = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
-    return out[6] if out[0] == 0 else np.nan
+    sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    return sol.S if sol.code == 0 else np.nan
 
 
 @njit(cache=True)
 def half_sq_error(P, q, target, h_max):
-    out = kernel(P, q, h_max, 0.0, 0, _EMPTY, 1e-6)
-    if out[0] != 0:
+    """½‖p_tip(q) − target‖² [m²] (NaN for an invalid pose); a tip-only solve."""
+    sol = kernel(P, q, h_max, 0.0, 0, _EMPTY, 1e-6)
+    if sol.code != 0:
         return np.nan
-    e = out[2] - target
+    e = sol.tip_position - target
     return 0.5 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
 
 

@@ -28,7 +28,6 @@ class Heatmaps:
         self._want = None  # (tubes, r)
         self._have_r = None
         self._have_preset = None
-        self.maps_computed = 0
         self.base_s = self.base_c = None
         self.map = None
         self._wake = threading.Event()
@@ -69,7 +68,6 @@ class Heatmaps:
             with self._lock:
                 self.map, self.base_s, self.base_c = m, base_s, base_c
                 self._have_r, self._have_preset = r, tubes.name
-                self.maps_computed += 1
 
     def images(self, q_physical, trail) -> tuple[np.ndarray, np.ndarray] | None:
         """(S image, σ_C image) with the current relative tip angles and the trail (k, 2) drawn; None if no map."""

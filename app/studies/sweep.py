@@ -1,4 +1,4 @@
-"""`ctr-teleop sweep`: grids or seeded random samples of closed-loop simulations, on Dask (app/engine.py).
+"""`ctr-teleop sweep`: grids or seeded random samples of closed-loop simulations, on Dask (app/studies/engine.py).
 
 A run is the base case (every `simulate` option) with some parameters changed by ``--vary NAME=v1,v2,...`` (grid,
 the Cartesian product of all of them) or ``--vary NAME=lo:hi`` with ``--samples N --seed S`` (uniform random).
@@ -25,12 +25,13 @@ import math
 import os
 import re
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-GAINS = ("threshold", "a0", "aD", "bT", "bR", "aJ", "aS", "aC", "kC")
+from ctr_core.controller import OPERATOR_GAINS
+
+GAINS = ("threshold", *OPERATOR_GAINS)  # the gain table's operator gains and S*
 TRAJ_MM = ("major_radius", "minor_radius", "z_offset")
 TRAJ_OTHER = ("turns", "duration")
 TUBE = {"curvature": ("curvature", 1.0), "straight_length": ("straight_length", 1e-3), "length": ("length", 1e-3)}
@@ -47,16 +48,6 @@ _TUBE_RE = re.compile(r"^(curvature|straight_length|length)(\d+)$")
 def known_name(name: str) -> bool:
     return (name in GAINS or name in TRAJ_MM or name in TRAJ_OTHER or name in TEXT or name == "alpha_c"
             or _TUBE_RE.match(name) is not None)
-
-
-@dataclass
-class Spec:
-    """The sweep: base case, varied names (in the order given) and the list of cases."""
-
-    base: dict
-    names: list
-    cases: list = field(default_factory=list)
-    mode: str = "grid"
 
 
 def parse_vary(items: list[str], samples: int | None, seed: int) -> tuple[list, list]:

@@ -24,7 +24,7 @@ class App:
         self.session = Session(preset, sessions_dir)
         self.viewer = Viewer(self.session, host, port, light=light)
         self.port = self.viewer.port
-        self.api_port = api_port or _free_port(host)
+        self.api_port = api_port or free_port(host)
         self.viewer_url = f"http://{_display_host(host)}:{self.port}/"
         self.api_url = f"http://{_display_host(host)}:{self.api_port}/"
         config = uvicorn.Config(make_api(self.session, self.viewer_url), host=host, port=self.api_port,
@@ -53,7 +53,8 @@ class App:
         self.session.stop()
 
 
-def _free_port(host: str) -> int:
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free on ``host`` now (the OS picks it)."""
     with socket.socket() as s:
         s.bind((host, 0))
         return s.getsockname()[1]

@@ -1,0 +1,273 @@
+"""Commands to the live robot: small frozen records, made (and validated) in the caller's thread, applied by the
+control thread at the start of its next period.
+
+Each command's constructor function (``SetTarget.make(...)`` etc.) raises ValueError with a message for bad input,
+so nothing invalid is ever queued; ``apply(world)`` changes the robot that ``world`` (the :class:`ControlLoop`)
+owns; ``as_dict()`` describes it for logs and tests.  SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from ctr_core import presets
+from ctr_core.controller import GAIN_RANGES, Gains
+from ctr_core.controller.reach import Monitor
+from ctr_core.plant import LAND_BUDGET, Plant
+from ctr_core.simulate import COMPLIANCE_MODES, ModelCache, home, reach_limit
+from ctr_core.trajectories import Regulation, Torus
+
+TARGET_BOX = 2.0  # targets are accepted within ± this many times the longest backbone (Σ r_max) on each axis
+
+
+@dataclass
+class Robot:
+    """The mutable state the control thread owns (and nobody else writes)."""
+
+    preset: str
+    tubes: object
+    limits: object
+    q: np.ndarray
+    plant: Plant
+    target: np.ndarray
+    gains: Gains
+    stability_aware: bool = True
+    compliance: str = "off"
+    trajectory: object = None
+    trajectory_name: str | None = None
+    trajectory_t0: float = 0.0
+    paused: bool = False
+    time: float = 0.0
+    step: int = 0
+    monitor: Monitor | None = None
+    auto_resync: bool = False
+    held: bool = False  # after Reset: held at home until the next target, trajectory or Home
+    guard: int = 0  # the step guard's flags of the last step
+    cache: ModelCache = field(default_factory=ModelCache)
+
+    @classmethod
+    def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> "Robot":
+        tubes = presets.get(preset)
+        limits = presets.limits(preset)
+        q = home(tubes.n)
+        plant = Plant(tubes, q, max_step=max_step, budget=LAND_BUDGET)
+        return cls(preset, tubes, limits, q, plant, plant.tip.copy(), gains, aware, compliance,
+                   monitor=Monitor(reach_limit(limits)))
+
+    def target_box(self) -> float:
+        """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
+        return TARGET_BOX * reach_limit(self.limits)
+
+    def target_now(self) -> np.ndarray:
+        if self.trajectory is None:
+            return np.array(self.target, dtype=np.float64)
+        return np.asarray(self.trajectory(self.time - self.trajectory_t0), dtype=np.float64)
+
+
+def finite_vector(v, n: int, what: str) -> np.ndarray:
+    """A float64 copy of v (n,) (the caller's array is neither kept nor aliased), or ValueError."""
+    try:
+        a = np.array(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be {n} numbers, got {v!r}") from None
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be {n} finite numbers, got {np.asarray(v).tolist()!r}")
+    return a
+
+
+class Command:
+    """Base of the commands: ``apply(world)`` runs in the control thread."""
+
+    def apply(self, world) -> None:  # pragma: no cover - every command overrides it
+        raise NotImplementedError
+
+    def as_dict(self) -> dict:
+        out = {"command": type(self).__name__}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+
+@dataclass(frozen=True)
+class SetTarget(Command):
+    """Operator target [m], base frame (ends trajectory playback and a Reset's hold)."""
+
+    target: np.ndarray
+
+    @classmethod
+    def make(cls, p, robot: Robot) -> "SetTarget":
+        p = finite_vector(p, 3, "target")
+        box = robot.target_box()
+        if np.max(np.abs(p)) > box:
+            raise ValueError(f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
+                             f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)")
+        return cls(p)
+
+    def apply(self, world) -> None:
+        R = world.robot
+        R.target = self.target
+        R.trajectory, R.trajectory_name = None, None
+        R.held = False
+
+
+@dataclass(frozen=True)
+class Resync(Command):
+    """The model takes the physical robot's measured state (tip sensing)."""
+
+    @classmethod
+    def make(cls, robot: Robot) -> "Resync":
+        if robot.plant.snapping:
+            raise ValueError("the robot is snapping; re-sync once it has landed")
+        return cls()
+
+    def apply(self, world) -> None:
+        R = world.robot
+        if R.plant.snapping:
+            world.report("re-sync refused: the robot was snapping")
+            return
+        R.q = R.plant.resync()
+        world.describe_robot()
+
+
+@dataclass(frozen=True)
+class SetMode(Command):
+    stability_aware: bool | None = None
+    compliance: str | None = None
+    threshold: float | None = None
+    auto_resync: bool | None = None
+
+    @classmethod
+    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None) -> "SetMode":
+        for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync)):
+            if v is not None and not isinstance(v, (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {v!r}")
+        if compliance is not None and compliance not in COMPLIANCE_MODES:
+            raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
+        if threshold is not None:
+            threshold = float(finite_vector([threshold], 1, "threshold")[0])
+            lo, hi = GAIN_RANGES["threshold"]
+            if not lo <= threshold <= hi:
+                raise ValueError(f"threshold S* must lie in [{lo:g}, {hi:g}], got {threshold}")
+        return cls(None if stability_aware is None else bool(stability_aware), compliance, threshold,
+                   None if auto_resync is None else bool(auto_resync))
+
+    def apply(self, world) -> None:
+        R = world.robot
+        if self.stability_aware is not None:
+            R.stability_aware = self.stability_aware
+        if self.compliance is not None:
+            R.compliance = self.compliance
+        if self.threshold is not None:
+            R.gains = R.gains.replace(threshold=self.threshold)
+        if self.auto_resync is not None:
+            R.auto_resync = self.auto_resync
+
+
+@dataclass(frozen=True)
+class SetGains(Command):
+    """Any Gains fields (SI), as (name, value) pairs."""
+
+    changes: tuple
+
+    @classmethod
+    def make(cls, robot: Robot, **changes) -> "SetGains":
+        known = {f.name for f in fields(Gains)}
+        bad = set(changes) - known
+        if bad:
+            raise ValueError(f"unknown gain(s) {sorted(bad)}; known: {sorted(known)}")
+        if "dt" in changes:
+            raise ValueError("dt is fixed by the real-time loop")
+        robot.gains.replace(**changes)  # validates (finite, in range)
+        return cls(tuple(sorted(changes.items())))
+
+    def apply(self, world) -> None:
+        world.robot.gains = world.robot.gains.replace(**dict(self.changes))
+
+
+@dataclass(frozen=True)
+class SetPreset(Command):
+    """Switch the tube set: the robot restarts at home and a new session log begins."""
+
+    preset: str
+
+    @classmethod
+    def make(cls, name: str) -> "SetPreset":
+        return cls(presets.get(name).name)  # raises ValueError for unknown names
+
+    def apply(self, world) -> None:
+        R = world.robot
+        new = Robot.at_home(self.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
+        new.time, new.step, new.auto_resync = R.time, R.step, R.auto_resync
+        world.replace_robot(new, new_log=True)
+
+
+@dataclass(frozen=True)
+class Play(Command):
+    """Play back a trajectory from the robot's present state."""
+
+    kind: str
+    trajectory: object
+
+    @classmethod
+    def make(cls, kind: str, robot: Robot, **params) -> "Play":
+        if kind == "torus":
+            allowed = {"major_radius", "minor_radius", "turns", "z_offset", "duration"}
+            bad = set(params) - allowed
+            if bad:
+                raise ValueError(f"unknown torus parameter(s) {sorted(bad)}; known: {sorted(allowed)}")
+            traj = Torus(**params)
+        elif kind == "regulation":
+            if set(params) - {"point", "duration"} or "point" not in params:
+                raise ValueError("regulation needs point (3 numbers, m) and optionally duration (s)")
+            traj = Regulation(tuple(finite_vector(params["point"], 3, "point")), params.get("duration", 10.0))
+        else:
+            raise ValueError(f"trajectory kind must be 'torus' or 'regulation', got {kind!r}")
+        if traj.duration <= 0 or not math.isfinite(traj.duration) or traj.duration > 3600:
+            raise ValueError("trajectory duration must be in (0, 3600] s")
+        box = robot.target_box()
+        pts = np.array([traj(t) for t in np.linspace(0, traj.duration, 64)])
+        if np.max(np.abs(pts)) > box:
+            raise ValueError(f"the trajectory leaves the accepted box of ±{box * 1e3:.0f} mm per axis")
+        return cls(kind, traj)
+
+    def apply(self, world) -> None:
+        R = world.robot
+        R.trajectory, R.trajectory_name, R.trajectory_t0 = self.trajectory, self.kind, R.time
+        R.held = False
+        R.monitor = Monitor(reach_limit(R.limits))  # a fresh start, as simulate() makes
+
+    def as_dict(self) -> dict:
+        return {"command": "Play", "kind": self.kind, "trajectory": repr(self.trajectory)}
+
+
+@dataclass(frozen=True)
+class StopTrajectory(Command):
+    def apply(self, world) -> None:
+        R = world.robot
+        if R.trajectory is not None:
+            R.target = np.asarray(R.trajectory(R.time - R.trajectory_t0), float)
+        R.trajectory, R.trajectory_name = None, None
+
+
+@dataclass(frozen=True)
+class Pause(Command):
+    paused: bool = True
+
+    def apply(self, world) -> None:
+        world.robot.paused = bool(self.paused)
+
+
+@dataclass(frozen=True)
+class Reset(Command):
+    """Back at home with the present settings, snaps cleared, held there until the next command."""
+
+    def apply(self, world) -> None:
+        R = world.robot
+        new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
+        new.time, new.step = R.time, R.step
+        new.auto_resync, new.held = R.auto_resync, True
+        world.replace_robot(new, new_log=False)

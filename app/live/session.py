@@ -1,0 +1,165 @@
+"""Session: one teleoperated robot — the façade that validates requests and turns them into Commands.
+
+    GUI / API callbacks ──validate → Command (commands.py) ──►  ControlLoop (loop.py), the only writer of state
+                                                                each dt: commands → controller → plant → log
+    scene, plots, API  ◄──────── read the latest immutable Snapshot (snapshot.py) ──┘
+
+Every public setter validates its input in the caller's thread and raises ValueError with a message (nothing is
+changed then); valid commands are applied by the control thread at the start of its next step, and the setter
+waits for that (``wait=True``) so a caller that reads the state afterwards sees its change.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ctr_core import presets, solve, warm_up
+from ctr_core.controller import OPERATOR_GAINS, Gains
+from ctr_core.kinematics import DEFAULT_STEP
+from ctr_core.simulate import home
+
+from . import commands as C
+from .loop import ControlLoop
+from .snapshot import Snapshot
+
+GAIN_NAMES = OPERATOR_GAINS  # the Table 1 gains the GUI and API expose (ctr_core/controller/gains.py)
+
+
+class Session:
+    """One robot under real-time WDLS control (dt = 5 ms by default) with a snapping physical plant."""
+
+    def __init__(self, preset: str = "table3", sessions_dir="sessions", *, stability_aware: bool = True,
+                 gains: Gains | None = None, max_step: float = DEFAULT_STEP):
+        self.sessions_dir = sessions_dir
+        self.max_step = max_step
+        robot = C.Robot.at_home(presets.get(preset).name, gains or Gains(), stability_aware, "off", max_step)
+        self._loop = ControlLoop(robot, sessions_dir, max_step)
+
+    # ------------------------------------------------------------------ reading
+    def snapshot(self) -> Snapshot:
+        return self._loop.snapshot
+
+    @property
+    def log(self):
+        return self._loop.log
+
+    @property
+    def running(self) -> bool:
+        return self._loop.running
+
+    @property
+    def last_error(self) -> str | None:
+        return self._loop.last_error
+
+    @property
+    def failures(self) -> int:
+        return self._loop.failures
+
+    @property
+    def missed_deadlines(self) -> int:
+        return self._loop.missed_deadlines
+
+    @property
+    def resyncs(self) -> int:
+        return self._loop.resyncs
+
+    @property
+    def priority(self) -> str:
+        return self._loop.priority
+
+    @property
+    def step_times(self):
+        return self._loop.step_times
+
+    def current_trajectory(self):
+        """The trajectory being played back (an immutable ctr_core.trajectories object), or None."""
+        return self._loop.robot.trajectory
+
+    def loop_stats(self) -> dict:
+        """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
+        L = self._loop
+        st = np.array(list(L.step_times)) * 1e3  # list(): one C-level copy under the GIL
+        pct = {f"p{p}": float(np.percentile(st, p)) for p in (50, 90, 99)} if st.size else {}
+        stamps = np.array(list(L.step_stamps))
+        gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
+        return {"steps": L.robot.step, "missed_deadlines": L.missed_deadlines, "resyncs": L.resyncs,
+                "priority": L.priority, "max_gap_ms": gap,
+                "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
+                "loop_rate_hz": L.rate_hz}
+
+    def target_box(self) -> float:
+        """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
+        return self._loop.robot.target_box()
+
+    # ------------------------------------------------------------------ commands (validate, then enqueue)
+    def _submit(self, command: C.Command, wait: bool) -> None:
+        self._loop.submit(command, wait)
+
+    def set_target(self, p, wait: bool = True) -> None:
+        """Operator target p (3,) [m] in the base frame (ends trajectory playback).
+
+        Any finite target within ± :meth:`target_box` on each axis is accepted, reachable or not: the robot does
+        its best and the snapshot says whether it can get there (``reachable``, ``out_of_reach``)."""
+        self._submit(C.SetTarget.make(p, self._loop.robot), wait)
+
+    def resync(self, wait: bool = True) -> None:
+        """Make the model take the physical robot's measured state (as a robot with tip sensing would): after a
+        snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""
+        self._submit(C.Resync.make(self._loop.robot), wait)
+
+    def set_mode(self, stability_aware: bool | None = None, compliance: str | None = None,
+                 threshold: float | None = None, auto_resync: bool | None = None, wait: bool = True) -> None:
+        self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync), wait)
+
+    def set_gains(self, wait: bool = True, **changes) -> Gains:
+        """Change any Gains fields (SI); returns the gains that will apply.  Unknown names raise ValueError."""
+        cmd = C.SetGains.make(self._loop.robot, **changes)
+        new = self._loop.robot.gains.replace(**dict(cmd.changes))
+        self._submit(cmd, wait)
+        return new
+
+    def set_preset(self, name: str, wait: bool = True) -> None:
+        """Switch the tube set: the robot restarts at home and a new session log begins."""
+        self._submit(C.SetPreset.make(name), wait)
+
+    def play(self, kind: str, wait: bool = True, **params) -> None:
+        """Play back a trajectory: 'torus' (major_radius, minor_radius, turns, z_offset [m], duration [s]) or
+        'regulation' (point (3,) [m], duration [s]).  It starts from the robot's present state."""
+        self._submit(C.Play.make(kind, self._loop.robot, **params), wait)
+
+    def stop_trajectory(self, wait: bool = True) -> None:
+        self._submit(C.StopTrajectory(), wait)
+
+    def pause(self, paused: bool = True, wait: bool = True) -> None:
+        self._submit(C.Pause(bool(paused)), wait)
+
+    def reset(self, wait: bool = True) -> None:
+        """Put the robot back at home (ψ_L = 0, r = 20 mm) with the present settings; clears snaps.  It is held
+        there exactly (the law's null-space terms would otherwise move it) until the next target, trajectory or
+        Home, so a trajectory played after Reset starts from the same state as ``simulate``'s."""
+        self._submit(C.Reset(), wait)
+
+    def home(self, wait: bool = True) -> None:
+        """Drive the tip back to the home tip position under the controller (the robot moves; nothing jumps)."""
+        tubes = self._loop.robot.tubes
+        tip = solve(tubes, home(tubes.n), jacobian=False, compliance=False, backbone=False,
+                    max_step=self.max_step).tip_position
+        self.set_target(tip, wait)
+
+    # ------------------------------------------------------------------ the loop
+    def start(self) -> None:
+        """Start the real-time loop (after compiling every kernel, so no step waits for numba)."""
+        if self.running:
+            return
+        warm_up()
+        self._loop.start()
+
+    def stop(self) -> None:
+        """Stop the loop and close the log (every recorded step is on disk afterwards)."""
+        self._loop.stop()
+
+    def step_once(self) -> None:
+        """Run one control step in the caller's thread (only while the loop is not running; for tests/scripts)."""
+        if self.running:
+            raise RuntimeError("step_once() is for a session whose loop is not running")
+        self._loop.tick()

@@ -1,0 +1,126 @@
+"""Snapshots: what the robot is doing now, immutable, replaced by the control thread after every period.
+
+The :class:`SnapshotBuilder` lives in the control thread: it keeps the last step's numbers and the backbones drawn
+(every ``DISPLAY_EVERY`` steps), and builds a fresh :class:`Snapshot` from them for the view, the API and tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ctr_core.controller import Gains
+from ctr_core.kinematics import WANT_BACKBONE, WANT_COMPLIANCE, kernel
+from ctr_core.tubes import LEN
+
+DISPLAY_EVERY = 5  # backbones for drawing every 5th step: 40 Hz at dt = 5 ms
+EMPTY = np.empty(0, np.int64)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the robot is doing now (SI units; read-only, replaced every step)."""
+
+    time_s: float
+    step: int
+    preset: str
+    n: int
+    q_model: np.ndarray
+    q_physical: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    target: np.ndarray
+    tip_model: np.ndarray
+    tip_physical: np.ndarray
+    error_model: float
+    error_physical: float
+    stability: float
+    stability_physical: float
+    sigma_c: float  # physical robot [m/N]
+    phi_rotation: float
+    phi_translation: float
+    stability_aware: bool
+    compliance: str
+    threshold: float
+    gains: Gains
+    paused: bool
+    trajectory: str | None
+    coincident: bool
+    snaps: tuple
+    backbone_physical: np.ndarray  # (k, 3) plate → tip
+    backbone_physical_s: np.ndarray  # (k,) arc length [m]
+    backbone_model: np.ndarray | None  # None while the model and the robot coincide
+    backbone_model_s: np.ndarray | None
+    tube_ends: np.ndarray  # (N,) arc length of each tube's distal end, d_i = β_i + L_i [m]
+    outer_diameters: np.ndarray
+    loop_rate_hz: float
+    step_time_ms: float
+    last_error: str | None
+    failures: int
+    log_path: str
+    log_rows: int
+    reachable: bool = True
+    out_of_reach: float = 0.0  # [m] the model's remaining error when the target is out of reach, else 0
+    snapping: bool = False  # a snap in transit (the plant's landing search is running)
+    guard: int = 0  # the step guard's flags of the last step (ctr_core/controller/guard.py)
+    auto_resync: bool = False
+    held: bool = False  # after Reset: held at home until the next target, trajectory or Home
+
+
+class SnapshotBuilder:
+    """The last step's numbers and backbones (control thread only) → :class:`Snapshot`."""
+
+    def __init__(self, max_step: float):
+        self.max_step = max_step
+        self.last: dict = {}
+        self.bb_physical = None
+        self.bb_model = None
+        self.diameters = None
+
+    def describe(self, R) -> None:
+        """A robot before its first step (start, reset, preset, re-sync): solve it where it stands."""
+        sol = kernel(R.tubes.params, R.q, self.max_step, 0.0, WANT_COMPLIANCE | WANT_BACKBONE, EMPTY, 1e-6)
+        target = R.target_now()
+        self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
+        self.bb_model = None
+        self.diameters = np.array([t.outer_diameter for t in R.tubes.tubes])
+        self.last = dict(tip_model=sol.tip_position.copy(),
+                         error_model=float(np.linalg.norm(sol.tip_position - target)),
+                         error_physical=float(np.linalg.norm(R.plant.tip - target)), stability=float(sol.S),
+                         sigma_c=float(sol.sigma_c), phi_rotation=0.0, phi_translation=0.0,
+                         alpha=sol.alpha.copy(), beta=sol.beta.copy(), q_model=R.q.copy())
+
+    def physical(self, R, display: bool):
+        """Solve the physical robot (σ_C, and its backbone when ``display``); the model's backbone too if the two
+        differ.  Returns the physical robot's Solution."""
+        P = R.tubes.params
+        sol = kernel(P, R.plant.q, self.max_step, 0.0, WANT_COMPLIANCE | (WANT_BACKBONE if display else 0), EMPTY,
+                     1e-6)
+        if display:
+            self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
+            if R.plant.coincident:
+                self.bb_model = None
+            else:
+                m = kernel(P, R.q, self.max_step, 0.0, WANT_BACKBONE, EMPTY, 1e-6)
+                self.bb_model = (m.node_p.copy(), m.node_s.copy())
+        return sol
+
+    def build(self, R, stats: dict, log) -> Snapshot:
+        last, bb_p, bb_m = self.last, self.bb_physical, self.bb_model
+        lens = R.tubes.params[:, LEN]
+        return Snapshot(
+            time_s=R.time, step=R.step, preset=R.preset, n=R.tubes.n, q_model=last["q_model"],
+            q_physical=R.plant.q.copy(), alpha=last["alpha"], beta=last["beta"], target=R.target_now(),
+            tip_model=last["tip_model"], tip_physical=R.plant.tip.copy(), error_model=last["error_model"],
+            error_physical=last["error_physical"], stability=last["stability"],
+            stability_physical=R.plant.stability, sigma_c=last["sigma_c"], phi_rotation=last["phi_rotation"],
+            phi_translation=last["phi_translation"], stability_aware=R.stability_aware, compliance=R.compliance,
+            threshold=R.gains.threshold, gains=R.gains, paused=R.paused, trajectory=R.trajectory_name,
+            coincident=R.plant.coincident, snaps=tuple(R.plant.events), backbone_physical=bb_p[0],
+            backbone_physical_s=bb_p[1], backbone_model=None if bb_m is None else bb_m[0],
+            backbone_model_s=None if bb_m is None else bb_m[1], tube_ends=last["beta"] + lens,
+            outer_diameters=self.diameters, loop_rate_hz=stats["rate_hz"], step_time_ms=stats["step_time_ms"],
+            last_error=stats["last_error"], failures=stats["failures"], log_path=str(log.path), log_rows=log.rows,
+            reachable=R.monitor.reachable, out_of_reach=R.monitor.out_of_reach, snapping=R.plant.snapping,
+            guard=R.guard, auto_resync=R.auto_resync, held=R.held)

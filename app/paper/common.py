@@ -1,0 +1,50 @@
+"""What the figure modules share: a run of the reproduction, the paper's joint-limit law, small readers of logs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ctr_core.simulate import SimResult, simulate
+
+MM = 1e3
+DT = 0.005
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed-loop simulation of the reproduction: ``make(progress, duration)`` runs it for ``duration`` s."""
+
+    key: str
+    make: Callable[..., SimResult]
+    duration: float
+
+    def steps(self, scale: float = 1.0) -> int:
+        return int(round(self.duration * scale / DT))
+
+    def __call__(self, progress=None, scale: float = 1.0) -> SimResult:
+        return self.make(progress, self.duration * scale)
+
+
+def sim(*args, **kw) -> SimResult:
+    """``simulate`` with the paper's joint-limit weight (eq 13 literally; the live app weighs only motion toward a
+    limit, which changes Fig. 9's maximise phase)."""
+    return simulate(*args, paper_limits=True, **kw)
+
+
+def at(res: SimResult, t: float, key: str):
+    """Log column ``key`` at time t [s] (the last row if the run is shorter)."""
+    k = min(int(round(t / res.config["dt_s"])), len(res.log["time"]) - 1)
+    return res.log[key][k]
+
+
+def first_below(res: SimResult, tol: float):
+    """First time [s] the model error is below tol [m], or None."""
+    idx = np.flatnonzero(res.log["error_model"] < tol)
+    return float(res.log["time"][idx[0]]) if idx.size else None
+
+
+def pct(ours: float, paper: float) -> str:
+    return f"{(ours - paper) / paper * 100:+.0f} %"

@@ -1,0 +1,271 @@
+"""The compiled solve at one joint vector: tip pose, S, A = ∂α/∂ψ_L, the hybrid Jacobian, the compliance, the
+backbone (docs/model.md §2–§5), returned as a named record :class:`Solution`."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from ..joints import OK, beta_from_r, check_joints
+from ..tubes import INVKT, LEN
+from .integrate import integrate
+from .linalg import det, largest_singular_value_3x3, solve_linear
+from .rhs import NOM
+
+# Bits of the `what` argument of `kernel`.
+WANT_JACOBIAN = 1
+WANT_COMPLIANCE = 2
+WANT_BACKBONE = 4
+WANT_STABILITY = 8  # ψ_L columns (A, S); implied by the other two derivative requests
+
+
+class Solution(NamedTuple):
+    """What :func:`kernel` returns (SI, base frame unless said).  Entries not requested are zeros (or empty)."""
+
+    code: int  # 0, or the joints.check_joints code of an invalid q
+    bad_index: int  # the offending joint for a nonzero code
+    tip_position: np.ndarray  # (3,) [m]
+    tip_rotation: np.ndarray  # (3, 3) tip Bishop frame
+    alpha: np.ndarray  # (N,) actuator angles [rad]
+    beta: np.ndarray  # (N,) actuator positions [m]
+    S: float  # Gilbert's stability measure det A
+    min_det: float  # smallest det Ψ(s) along the robot (conjugate-point check)
+    A: np.ndarray  # (N, N) ∂α/∂ψ_L
+    dalpha_dbeta: np.ndarray  # (N, N) ∂α/∂β at fixed ψ_L (with the Jacobian, sharp model)
+    J: np.ndarray  # (6, 2N) hybrid Jacobian [v; ω]
+    C: np.ndarray  # (6, 6) tip compliance, base frame
+    C_material: np.ndarray  # (6, 6) tip-frame compliance with tube 1's material rotation
+    sigma_c: float  # σ_C, largest singular value of C_f [m/N]
+    node_s: np.ndarray  # (k,) backbone arc lengths [m]
+    node_p: np.ndarray  # (k, 3) backbone points [m], plate → tip
+    node_R: np.ndarray  # (k, 3, 3) backbone Bishop frames
+    steps: np.ndarray  # (nseg,) RK4 step counts per segment
+
+
+@njit(cache=True)
+def column_twist(y0, o, n, Rtip, ptip, out, col):
+    """Base-frame twist (v; ω) of the tip for the variational column at offset o (§4.1):
+    v = p_tip × ω₀ − R₀ᵀ δp₀,  ω = −ω₀."""
+    g = o + 2 * n
+    wx, wy, wz = y0[g], y0[g + 1], y0[g + 2]
+    dpx, dpy, dpz = y0[g + 3], y0[g + 4], y0[g + 5]
+    for r in range(3):
+        # R₀ᵀ = Rtip, so R₀ᵀ δp₀ = Rtip @ δp₀
+        out[r, col] = -(Rtip[r, 0] * dpx + Rtip[r, 1] * dpy + Rtip[r, 2] * dpz)
+    out[0, col] += ptip[1] * wz - ptip[2] * wy
+    out[1, col] += ptip[2] * wx - ptip[0] * wz
+    out[2, col] += ptip[0] * wy - ptip[1] * wx
+    out[3, col] = -wx
+    out[4, col] = -wy
+    out[5, col] = -wz
+
+
+@njit(cache=True)
+def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
+    """Solve the model at joints q (2N,) = [ψ_L (rad), r (m)]; returns a :class:`Solution`.
+
+    ``what`` is a bit set of WANT_* flags; entries that were not requested are zeros (or empty for the backbone).
+    A nonzero ``code`` means q was invalid (see joints.check_joints).  ``steps_in`` (nseg,) reuses RK4 step
+    counts (empty: choose them from ``h_max`` [m]); ``smooth`` [m] is the curvature smoothing width (0 = sharp).
+    ``fd_step`` [m] is the central-difference step for the r columns of J when smoothing is on (the jump terms of
+    docs/model.md §4.2 assume sharp curvature steps).
+    """
+    n = P.shape[0]
+    code, bad = check_joints(P[:, LEN].copy(), q)
+    beta = np.zeros(n)
+    p_tip = np.zeros(3)
+    R_tip = np.eye(3)
+    alpha = np.zeros(n)
+    A = np.zeros((n, n))
+    dadb = np.zeros((n, n))
+    J = np.zeros((6, 2 * n))
+    C = np.zeros((6, 6))
+    Cm = np.zeros((6, 6))
+    node_s = np.empty(0)
+    node_p = np.empty((0, 3))
+    node_R = np.empty((0, 3, 3))
+    steps = np.empty(0, dtype=np.int64)
+    if code != OK:
+        return Solution(code, bad, p_tip, R_tip, alpha, beta, np.nan, np.nan, A, dadb, J, C, Cm, np.nan,
+                        node_s, node_p, node_R, steps)
+    psi = q[:n].copy()
+    beta = beta_from_r(P[:, LEN].copy(), q[n:])
+    want_J = (what & WANT_JACOBIAN) != 0
+    want_C = (what & WANT_COMPLIANCE) != 0
+    want_nodes = (what & WANT_BACKBONE) != 0
+    want_S = want_J or want_C or (what & WANT_STABILITY) != 0
+    analytic_r = want_J and smooth <= 0.0
+    nwr = 6 if want_C else 0
+    nbeta = n if analytic_r else 0
+    ncol = (n if want_S else 0) + nwr + nbeta
+    ngeom = ncol if (want_J or want_C) else 0
+    y0, min_det, ns, ny, steps = integrate(P, psi, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nodes,
+                                           steps_in)
+    # tip pose in the base frame: R_tip = R₀ᵀ, p_tip = −R₀ᵀ p₀ (§2.3)
+    r0 = 2 * n
+    for a in range(3):
+        for b in range(3):
+            R_tip[a, b] = y0[r0 + 3 * b + a]
+    for a in range(3):
+        p_tip[a] = -(R_tip[a, 0] * y0[r0 + 9] + R_tip[a, 1] * y0[r0 + 10] + R_tip[a, 2] * y0[r0 + 11])
+    # straight transmission: α_i = ψ_i(0) + β_i m_i(0)/k_it (§2.5)
+    for i in range(n):
+        alpha[i] = y0[i] + beta[i] * y0[n + i] * P[i, INVKT]
+    W = 2 * n + (6 if ngeom > 0 else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
+    base = 4 * n + NOM
+    # each column's actuator-angle sensitivity, δα_i = δψ_i(0) + β_i δm_i(0)/k_it
+    dal = np.empty((n, ncol))
+    for c in range(ncol):
+        o = base + c * W
+        for i in range(n):
+            dal[i, c] = y0[o + i] + beta[i] * y0[o + n + i] * P[i, INVKT]
+    S = np.nan
+    if want_S:
+        A[:, :] = dal[:, :n]
+        S = det(A, n)
+        # conjugate-point check behind the plate, where row i of Ψ(s) = Ψ_i(0) + max(s, β_i) M_i(0)/k_it
+        bmin = beta.min()
+        if bmin < 0.0:
+            Ps = np.empty((n, n))
+            for t in range(1, 17):
+                s = bmin * t / 16.0
+                for i in range(n):
+                    ss = max(s, beta[i])
+                    for c in range(n):
+                        o = base + c * W
+                        Ps[i, c] = y0[o + i] + ss * y0[o + n + i] * P[i, INVKT]
+                min_det = min(min_det, det(Ps, n))
+    if nbeta > 0:
+        for j in range(n):  # direct term: ∂α_j/∂β_j includes m_j(0)/k_jt (the tube's own grip moves)
+            c = ncol - nbeta + j
+            for i in range(n):
+                dadb[i, j] = dal[i, c]
+            dadb[j, j] += y0[n + j] * P[j, INVKT]
+    if want_J or want_C:
+        X = np.zeros((6, ncol))
+        for c in range(ngeom):
+            column_twist(y0, base + c * W, n, R_tip, p_tip, X, c)
+        if want_J:
+            J[:, :n] = X[:, :n]
+            if analytic_r:
+                Jb = X[:, ncol - nbeta:]
+                for k in range(n):  # J_r = J_β T: column k = Σ_{i≤k} J_β[:, i]
+                    for i in range(k + 1):
+                        J[:, n + k] += Jb[:, i]
+            else:
+                r_columns_fd(P, q, h_max, smooth, steps, fd_step, J)
+        if want_C:
+            # C = X_w − X_ψ A⁻¹ B (§5.2): base twist per tip-frame wrench; then wrench rotated from the base frame
+            Bm = dal[:, n:n + 6].copy()
+            AiB = solve_linear(A, Bm)
+            Ct = X[:, n:n + 6].copy()
+            for a in range(6):
+                for b in range(6):
+                    for k in range(n):
+                        Ct[a, b] -= X[a, k] * AiB[k, b]
+            R0 = R_tip.T.copy()
+            for a in range(6):
+                for b in range(6):
+                    acc = 0.0
+                    bb = b - 3 if b >= 3 else b
+                    off = 3 if b >= 3 else 0
+                    for k in range(3):
+                        acc += Ct[a, off + k] * R0[k, bb]
+                    C[a, b] = acc
+            # tip-frame compliance with tube 1's material rotation: rotate rows into the tip frame, add δψ_1L
+            for a in range(6):
+                aa = a - 3 if a >= 3 else a
+                off = 3 if a >= 3 else 0
+                for b in range(6):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += R0[aa, k] * Ct[off + k, b]
+                    Cm[a, b] = acc
+            for b in range(6):
+                Cm[5, b] -= AiB[0, b]
+    sigma_c = np.nan
+    if want_C:
+        sigma_c = largest_singular_value_3x3(C[:3, :3].copy())
+    if want_nodes:
+        k = ns.shape[0]
+        node_s = np.empty(k)
+        node_p = np.empty((k, 3))
+        node_R = np.empty((k, 3, 3))
+        p0 = y0[r0 + 9:r0 + 12]
+        for t in range(k):  # base frame: p_b = R₀ᵀ (p − p₀), R_b = R₀ᵀ R; stored base→tip
+            src = k - 1 - t
+            node_s[t] = ns[src]
+            for a in range(3):
+                acc = 0.0
+                for b in range(3):
+                    acc += R_tip[a, b] * (ny[src, 9 + b] - p0[b])
+                node_p[t, a] = acc
+                for c2 in range(3):
+                    acc = 0.0
+                    for b in range(3):
+                        acc += R_tip[a, b] * ny[src, 3 * b + c2]
+                    node_R[t, a, c2] = acc
+    return Solution(code, bad, p_tip, R_tip, alpha, beta, S, min_det, A, dadb, J, C, Cm, sigma_c,
+                    node_s, node_p, node_R, steps)
+
+
+@njit(cache=True)
+def tip_position(P, psi, beta, h_max, smooth, steps_in):
+    """Tip position in the base frame (3,) [m] for ψ_L (N,) and β (N,) — the nominal pass only."""
+    n = beta.shape[0]
+    y0, _, _, _, _ = integrate(P, psi, beta, h_max, smooth, 0, 0, 0, 0, False, steps_in)
+    r0 = 2 * n
+    p = np.empty(3)
+    for a in range(3):
+        p[a] = -(y0[r0 + a] * y0[r0 + 9] + y0[r0 + 3 + a] * y0[r0 + 10] + y0[r0 + 6 + a] * y0[r0 + 11])
+    return p
+
+
+@njit(cache=True)
+def r_columns_fd(P, q, h_max, smooth, steps, fd_step, J):
+    """Central differences of the tip position in r (used with curvature smoothing), same step counts."""
+    n = P.shape[0]
+    L = P[:, LEN].copy()
+    psi = q[:n].copy()
+    for k in range(n):
+        qp = q[n:].copy()
+        qm = q[n:].copy()
+        qp[k] += fd_step
+        qm[k] = max(qm[k] - fd_step, 0.0)
+        dr = qp[k] - qm[k]
+        pp = tip_position(P, psi, beta_from_r(L, qp), h_max, smooth, steps)
+        pm = tip_position(P, psi, beta_from_r(L, qm), h_max, smooth, steps)
+        for a in range(3):
+            J[a, n + k] = (pp[a] - pm[a]) / dr
+
+
+_HEADER = 5  # S, min_det, sigma_c, node count, segment count
+
+
+@njit(cache=True)
+def kernel_packed(P, q, h_max, smooth, what, steps_in, fd_step):
+    """:func:`kernel` with its results packed into one flat buffer (one array to hand back to Python):
+    returns (code, bad_index, buf); the layout is given by ``_layout``."""
+    sol = kernel(P, q, h_max, smooth, what, steps_in, fd_step)
+    n = P.shape[0]
+    k = sol.node_s.shape[0]
+    nseg = sol.steps.shape[0]
+    size = _HEADER + 3 + 9 + 2 * n + 2 * n * n + 12 * n + 72 + 13 * k + nseg
+    buf = np.empty(size)
+    buf[0] = sol.S
+    buf[1] = sol.min_det
+    buf[2] = sol.sigma_c
+    buf[3] = k
+    buf[4] = nseg
+    o = _HEADER
+    for arr in (sol.tip_position.ravel(), sol.tip_rotation.ravel(), sol.alpha, sol.beta, sol.A.ravel(),
+                sol.dalpha_dbeta.ravel(), sol.J.ravel(), sol.C.ravel(), sol.C_material.ravel(), sol.node_s,
+                sol.node_p.ravel(), sol.node_R.ravel()):
+        m = arr.shape[0]
+        buf[o:o + m] = arr
+        o += m
+    for i in range(nseg):
+        buf[o + i] = sol.steps[i]
+    return sol.code, sol.bad_index, buf

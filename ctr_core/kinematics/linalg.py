@@ -1,0 +1,159 @@
+"""Small dense linear algebra for the compiled kernels (no allocation beyond the result, no LAPACK calls)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def det(A, n):
+    """Determinant of the leading n×n block of A (Gaussian elimination with partial pivoting)."""
+    if n == 1:
+        return A[0, 0]
+    if n == 2:
+        return A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    if n == 3:
+        return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+                - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+                + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+    M = A[:n, :n].copy()
+    d = 1.0
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if M[p, k] == 0.0:
+            return 0.0
+        if p != k:
+            for j in range(n):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+            d = -d
+        d *= M[k, k]
+        for i in range(k + 1, n):
+            f = M[i, k] / M[k, k]
+            for j in range(k, n):
+                M[i, j] -= f * M[k, j]
+    return d
+
+
+@njit(cache=True)
+def solve_linear(A, B):
+    """X = A⁻¹ B for small square A (n,n) and B (n,m), Gaussian elimination with partial pivoting."""
+    n = A.shape[0]
+    M = A.copy()
+    X = B.copy()
+    m = X.shape[1]
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if p != k:
+            for j in range(n):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+            for j in range(m):
+                X[k, j], X[p, j] = X[p, j], X[k, j]
+        piv = M[k, k]
+        for i in range(k + 1, n):
+            f = M[i, k] / piv
+            for j in range(k, n):
+                M[i, j] -= f * M[k, j]
+            for j in range(m):
+                X[i, j] -= f * X[k, j]
+    for k in range(n - 1, -1, -1):
+        for j in range(m):
+            acc = X[k, j]
+            for i in range(k + 1, n):
+                acc -= M[k, i] * X[i, j]
+            X[k, j] = acc / M[k, k]
+    return X
+
+
+@njit(cache=True)
+def largest_singular_value_3x3(C):
+    """σ_max of a 3×3 matrix: sqrt of the largest eigenvalue of CᵀC by cyclic Jacobi rotations."""
+    A = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            for k in range(3):
+                A[a, b] += C[k, a] * C[k, b]
+    for _sweep in range(30):
+        off = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
+        if off <= 1e-30 * (A[0, 0] ** 2 + A[1, 1] ** 2 + A[2, 2] ** 2) or off == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if A[p, q] == 0.0:
+                continue
+            theta = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):  # A ← Gᵀ A G
+                akp = A[k, p]
+                akq = A[k, q]
+                A[k, p] = c * akp - s * akq
+                A[k, q] = s * akp + c * akq
+            for k in range(3):
+                apk = A[p, k]
+                aqk = A[q, k]
+                A[p, k] = c * apk - s * aqk
+                A[q, k] = s * apk + c * aqk
+    lam = max(A[0, 0], A[1, 1], A[2, 2])
+    return math.sqrt(max(lam, 0.0))
+
+
+@njit(cache=True)
+def orthonormalise(y, r0):
+    """Pull the rotation stored row-major at y[r0:r0+9] back onto SO(3) with one Newton step of the polar
+    decomposition, R ← R (3I − RᵀR)/2.  Unlike Gram–Schmidt it treats all axes alike, so it keeps the model's
+    symmetry under a global rotation of the tip angles."""
+    M = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += y[r0 + 3 * k + a] * y[r0 + 3 * k + b]
+            M[a, b] = -0.5 * acc
+        M[a, a] += 1.5
+    Rn = np.empty(9)
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += y[r0 + 3 * a + k] * M[k, b]
+            Rn[3 * a + b] = acc
+    for i in range(9):
+        y[r0 + i] = Rn[i]
+
+
+@njit(cache=True)
+def solve_spd(M, b):
+    """x = M⁻¹ b (n,) for a small symmetric positive definite M (n, n), by Cholesky."""
+    n = M.shape[0]
+    Lc = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= Lc[i, k] * Lc[j, k]
+            if i == j:
+                Lc[i, i] = math.sqrt(acc) if acc > 0.0 else 1e-300
+            else:
+                Lc[i, j] = acc / Lc[j, j]
+    z = np.empty(n)
+    for i in range(n):
+        acc = b[i]
+        for k in range(i):
+            acc -= Lc[i, k] * z[k]
+        z[i] = acc / Lc[i, i]
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        acc = z[i]
+        for k in range(i + 1, n):
+            acc -= Lc[k, i] * x[k]
+        x[i] = acc / Lc[i, i]
+    return x

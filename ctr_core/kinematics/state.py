@@ -1,0 +1,178 @@
+"""The Python face of the model: :func:`solve` validates its inputs, calls the compiled kernel and wraps the
+result in a :class:`State` with named, read-only, lazily sliced fields."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..joints import BAD_SHAPE, OK, pose_error
+from ..tubes import as_tube_set
+from .kernel import _HEADER, WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel_packed
+
+DEFAULT_STEP = 2e-3  # [m] largest RK4 step; tests/test_kinematics.py bounds its error against a fine-step solve
+_EMPTY_STEPS = np.empty(0, dtype=np.int64)
+
+
+def _layout(n: int, k: int, nseg: int) -> dict:
+    """Offsets and shapes of the fields in the flat buffer written by :func:`kernel_packed`."""
+    fields = (("tip_position", (3,)), ("tip_rotation", (3, 3)), ("base_angles", (n,)), ("beta", (n,)),
+              ("dalpha_dpsi", (n, n)), ("dalpha_dbeta", (n, n)), ("_jacobian", (6, 2 * n)),
+              ("_compliance", (6, 6)), ("compliance_material", (6, 6)), ("backbone_s", (k,)),
+              ("backbone", (k, 3)), ("backbone_rotations", (k, 3, 3)), ("_steps", (nseg,)))
+    out, off = {}, _HEADER
+    for name, shape in fields:
+        size = int(np.prod(shape))
+        out[name] = (off, off + size, shape)
+        off += size
+    return out
+
+
+_LAYOUTS: dict = {}
+
+
+class _Field:
+    """A lazily sliced, read-only view into State._buf."""
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, st, owner=None):
+        if st is None:
+            return self
+        key = (st._n, st._k, st._nseg)
+        lay = _LAYOUTS.get(key)
+        if lay is None:
+            lay = _LAYOUTS[key] = _layout(*key)
+        a, b, shape = lay[self.name]
+        v = st._buf[a:b].reshape(shape)
+        v.flags.writeable = False
+        return v
+
+
+class State:
+    """The solved robot at one joint vector (all SI; base frame at the front plate, z along insertion).
+
+    Attributes:
+        q: (2N,) joints [rad, m].  beta: (N,) actuator positions β [m].  base_angles: (N,) actuator angles α [rad].
+        tip_position: (3,) [m].  tip_rotation: (3,3) tip Bishop frame in the base frame.
+        stability: S = det(∂α/∂ψ_L) (raw, un-normalised; > 0 stable, < 0 unstable).
+        stable: True when S > 0 and det Ψ(s) > 0 at every integration node (the conjugate-point check), which
+            also catches an even number of conjugate points with S > 0.
+        min_det: the smallest det Ψ(s) seen along the robot (≤ S).
+        dalpha_dpsi: (N,N) A = ∂α/∂ψ_L.  dalpha_dbeta: (N,N) ∂α/∂β at fixed ψ_L (with the Jacobian, sharp model).
+        jacobian: (6,2N) hybrid Jacobian: rows [ṗ_tip (m/s); ω_tip (rad/s)] in the base frame, columns q.
+        compliance: (6,6) tip compliance C in the base frame at fixed actuators: wrench (f [N]; τ [N·m] about the
+            tip point) → twist (δp [m]; δθ [rad], Bishop frame).  C_f = compliance[:3,:3] [m/N].
+        compliance_material: (6,6) tip-frame compliance measuring the rotation of tube 1's material frame
+            (symmetric positive definite at a stable pose).
+        sigma_c: σ_C, the largest singular value of C_f [m/N].
+        backbone: (n,3) centreline points [m] from the plate (s = 0) to the tip; backbone_s (n,) their arc lengths
+            [m]; backbone_rotations (n,3,3) Bishop frames in the base frame.
+        steps: (nseg,) RK4 step counts per segment (pass back as ``steps=`` to reuse them).
+    """
+
+    __slots__ = ("tubes", "q", "_buf", "_n", "_k", "_nseg", "_what")
+
+    tip_position = _Field()
+    tip_rotation = _Field()
+    base_angles = _Field()
+    beta = _Field()
+    dalpha_dpsi = _Field()
+    dalpha_dbeta = _Field()
+    _jacobian = _Field()
+    _compliance = _Field()
+    compliance_material = _Field()
+    backbone_s = _Field()
+    backbone = _Field()
+    backbone_rotations = _Field()
+    _steps = _Field()
+
+    @property
+    def stability(self) -> float:
+        return float(self._buf[0])
+
+    @property
+    def min_det(self) -> float:
+        return float(self._buf[1])
+
+    @property
+    def sigma_c(self) -> float:
+        return float(self._buf[2])
+
+    @property
+    def stable(self) -> bool:
+        return bool(self._buf[1] > 0.0 and self._buf[0] > 0.0)
+
+    @property
+    def steps(self) -> np.ndarray:
+        return self._steps.astype(np.int64)
+
+    @property
+    def jacobian(self) -> np.ndarray:
+        if not self._what & WANT_JACOBIAN:
+            raise AttributeError("the Jacobian was not requested (solve(..., jacobian=True))")
+        return self._jacobian
+
+    @property
+    def compliance(self) -> np.ndarray:
+        if not self._what & WANT_COMPLIANCE:
+            raise AttributeError("the compliance was not requested (solve(..., compliance=True))")
+        return self._compliance
+
+    @property
+    def compliance_force(self) -> np.ndarray:
+        """C_f (3,3) [m/N], base frame."""
+        return self.compliance[:3, :3]
+
+    @property
+    def r(self) -> np.ndarray:
+        return self.q[self._n:]
+
+    def __repr__(self) -> str:
+        p = self.tip_position * 1e3
+        return (f"State(tip=({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm, S={self.stability:.6g}"
+                + (f", sigma_C={self.sigma_c * 1e3:.4g} mm/N" if self._what & WANT_COMPLIANCE else "") + ")")
+
+
+def solve(tubes, q, *, jacobian: bool = True, compliance: bool = True, backbone: bool = True,
+          stability: bool = True, max_step: float = DEFAULT_STEP, smoothing: float = 0.0,
+          steps=None, fd_step: float = 1e-6) -> State:
+    """Solve the unloaded CTR model at joints q.
+
+    Args:
+        tubes: a TubeSet (e.g. ``presets.get("table3")``) or any sequence of Tube, innermost first.
+        q: (2N,) [ψ_1L … ψ_NL (rad), r_1 … r_N (m)] (paper eq. 1).
+        jacobian, compliance, backbone, stability: what to compute (ask for less to go faster; a stability-only
+            solve is ``solve(t, q, jacobian=False, compliance=False, backbone=False)``).
+        max_step: largest RK4 step [m].  smoothing: curvature smoothing width [m] (0 = sharp, the exact model).
+        steps: RK4 step counts per segment from an earlier State.steps (for finite differences of one smooth map).
+        fd_step: central-difference step for J's r columns [m], used only when smoothing > 0.
+    Raises:
+        ValueError: invalid tubes, q of the wrong shape or non-finite, or r the tube lengths cannot give.
+    """
+    ts = as_tube_set(tubes)
+    qa = np.asarray(q, dtype=np.float64)
+    n = ts.n
+    if qa.shape != (2 * n,):
+        raise ValueError(pose_error(BAD_SHAPE, -1, n, qa))
+    if not (max_step > 0.0 and math.isfinite(max_step)):
+        raise ValueError(f"max_step must be a positive number of metres, got {max_step!r}")
+    if not (smoothing >= 0.0 and math.isfinite(smoothing)):
+        raise ValueError(f"smoothing must be a non-negative width in metres, got {smoothing!r}")
+    what = ((WANT_JACOBIAN if jacobian else 0) | (WANT_COMPLIANCE if compliance else 0)
+            | (WANT_BACKBONE if backbone else 0) | (WANT_STABILITY if stability else 0))
+    st_in = _EMPTY_STEPS if steps is None else np.asarray(steps, dtype=np.int64)
+    code, bad, buf = kernel_packed(ts.params, qa, max_step, smoothing, what, st_in, fd_step)
+    if code != OK:
+        raise ValueError(pose_error(code, bad, n, qa))
+    st = State()
+    st.tubes = ts
+    st.q = qa
+    st._what = what
+    st._buf = buf
+    st._n = n
+    st._k = int(buf[3])
+    st._nseg = int(buf[4])
+    return st
