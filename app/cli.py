@@ -38,8 +38,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  C_f (mm/N)    =\n{st.compliance_force * 1e3}")
     print(f"  dalpha/dpsi_L =\n{st.dalpha_dpsi}")
     print(f"  position Jacobian (mm/rad | mm/mm) =\n{st.jacobian[:3] * np.r_[np.full(n, 1e3), np.ones(n)]}")
-    print(f"  backbone: {len(st.backbone)} nodes; first solve took {dt * 1e3:.1f} ms (includes compilation "
-          f"on a cold cache)")
+    print(
+        f"  backbone: {len(st.backbone)} nodes; first solve took {dt * 1e3:.1f} ms (includes compilation "
+        f"on a cold cache)"
+    )
     # the two-tube snap in one sweep: S along a relative rotation of tube 2 (paper Fig. 5 direction)
     print("  S along a rotation of tube 2 (tubes 1, 3 fixed):")
     for deg in range(0, 181, 30):
@@ -81,28 +83,48 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     tubes = presets.get(args.preset)
     gains = Gains(threshold=args.threshold)
     if args.trajectory == "torus":
-        traj = Torus(args.major_radius * 1e-3, args.minor_radius * 1e-3, args.turns, args.z_offset * 1e-3,
-                     args.duration if args.duration is not None else 10.0)
+        traj = Torus(
+            args.major_radius * 1e-3,
+            args.minor_radius * 1e-3,
+            args.turns,
+            args.z_offset * 1e-3,
+            args.duration if args.duration is not None else 10.0,
+        )
     else:
         if args.point is None:
             raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
         traj = Regulation(args.point, args.duration if args.duration is not None else 10.0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    res = simulate(tubes, traj, stability_aware=args.controller == "aware", compliance=args.compliance,
-                   gains=gains, limits=presets.limits(args.preset), resync=args.resync,
-                   paper_limits=args.paper_limits)
+    res = simulate(
+        tubes,
+        traj,
+        stability_aware=args.controller == "aware",
+        compliance=args.compliance,
+        gains=gains,
+        limits=presets.limits(args.preset),
+        resync=args.resync,
+        paper_limits=args.paper_limits,
+    )
     write_log_csv(res, out / "log.csv", args.trajectory)
-    (out / "summary.json").write_text(json.dumps({**res.summary, "config": res.config,
-                                                  "snap_events": [e.to_dict() for e in res.snaps]}, indent=2,
-                                                 default=float))
+    (out / "summary.json").write_text(
+        json.dumps(
+            {**res.summary, "config": res.config, "snap_events": [e.to_dict() for e in res.snaps]},
+            indent=2,
+            default=float,
+        )
+    )
     from .paper import plotting
-    plotting.run_overview(res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, "
-                                                    f"compliance {args.compliance}")
+
+    plotting.run_overview(
+        res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, compliance {args.compliance}"
+    )
     s = res.summary
-    print(f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
-          f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
-          f"{s['mean_physical_error_mm']:.3f} mm, final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N")
+    print(
+        f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
+        f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
+        f"{s['mean_physical_error_mm']:.3f} mm, final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N"
+    )
     if not s["reachable"]:
         print(f"the target is out of reach: the robot settled {s['out_of_reach_mm']:.3f} mm from it")
     print(f"wrote {out / 'log.csv'}, {out / 'summary.json'}, {out / 'overview.png'}")
@@ -142,10 +164,14 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--z-offset", type=float, default=55.0, help="torus z_off [mm]")
     s.add_argument("--duration", type=float, default=None, help="seconds (default 10)")
     s.add_argument("--point", type=_parse_point, default=None, help="regulation target x,y,z [mm]")
-    s.add_argument("--resync", action="store_true",
-                   help="after each snap the model takes the physical robot's state (tip sensing)")
-    s.add_argument("--paper-limits", action="store_true",
-                   help="eq 13's joint-limit weight taken literally (as reproduce does) instead of only toward a limit")
+    s.add_argument(
+        "--resync", action="store_true", help="after each snap the model takes the physical robot's state (tip sensing)"
+    )
+    s.add_argument(
+        "--paper-limits",
+        action="store_true",
+        help="eq 13's joint-limit weight taken literally (as reproduce does) instead of only toward a limit",
+    )
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -156,17 +182,36 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     presets.get(args.preset)
     if args.trajectory == "regulate" and args.point is None:
         raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
-    base = {"preset": args.preset, "trajectory": args.trajectory, "controller": args.controller,
-            "threshold": args.threshold, "compliance": args.compliance, "major_radius": args.major_radius,
-            "minor_radius": args.minor_radius, "turns": args.turns, "z_offset": args.z_offset,
-            "duration": args.duration if args.duration is not None else 10.0,
-            "point": [v * 1e3 for v in args.point] if args.point is not None else None}
+    base = {
+        "preset": args.preset,
+        "trajectory": args.trajectory,
+        "controller": args.controller,
+        "threshold": args.threshold,
+        "compliance": args.compliance,
+        "major_radius": args.major_radius,
+        "minor_radius": args.minor_radius,
+        "turns": args.turns,
+        "z_offset": args.z_offset,
+        "duration": args.duration if args.duration is not None else 10.0,
+        "point": [v * 1e3 for v in args.point] if args.point is not None else None,
+    }
     if not args.vary:
         raise ValueError("give at least one --vary NAME=v1,v2,... (or NAME=lo:hi with --samples)")
-    r = sweep(base, args.vary, args.out, samples=args.samples, seed=args.seed, cluster=args.cluster,
-              workers=args.workers, objective=args.objective, progress_bar=not args.no_progress)
-    print(f"{r['rows']} of {r['runs']} runs in {args.out}/summary.csv ({r['computed']} computed now, "
-          f"{r['failed']} failed) in {r['wall_time_s']:.1f} s; report: {args.out}/report.md")
+    r = sweep(
+        base,
+        args.vary,
+        args.out,
+        samples=args.samples,
+        seed=args.seed,
+        cluster=args.cluster,
+        workers=args.workers,
+        objective=args.objective,
+        progress_bar=not args.no_progress,
+    )
+    print(
+        f"{r['rows']} of {r['runs']} runs in {args.out}/summary.csv ({r['computed']} computed now, "
+        f"{r['failed']} failed) in {r['wall_time_s']:.1f} s; report: {args.out}/report.md"
+    )
     return 0
 
 
@@ -177,17 +222,32 @@ def cmd_map(args: argparse.Namespace) -> int:
 
     presets.get(args.preset)
     r = tuple(v * 1e-3 for v in args.r) if args.r is not None else (0.02, 0.02, 0.02)
-    data = compute(args.kind, args.preset, r=r, resolution=args.resolution, samples=args.samples, seed=args.seed,
-                   bins=args.bins, chunk=args.chunk, cluster=args.cluster, workers=args.workers,
-                   serial=args.serial, progress_bar=not args.no_progress)
+    data = compute(
+        args.kind,
+        args.preset,
+        r=r,
+        resolution=args.resolution,
+        samples=args.samples,
+        seed=args.seed,
+        bins=args.bins,
+        chunk=args.chunk,
+        cluster=args.cluster,
+        workers=args.workers,
+        serial=args.serial,
+        progress_bar=not args.no_progress,
+    )
     files = write(args.kind, data, args.out, args.preset)
     print(f"map {args.kind}: {data['chunks']} chunks in {data['wall_time_s']:.1f} s -> {', '.join(files)}")
     return 0
 
 
 def _engine_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cluster", default=None, metavar="tcp://HOST:PORT",
-                   help="run on this Dask scheduler (default: an embedded LocalCluster on 127.0.0.1)")
+    p.add_argument(
+        "--cluster",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="run on this Dask scheduler (default: an embedded LocalCluster on 127.0.0.1)",
+    )
     p.add_argument("--workers", type=int, default=None, help="embedded workers (default: one per core)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -197,8 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="solve one pose headless and print what the model computes")
     d.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
-    d.add_argument("--q", type=_parse_q, default=None, metavar="DEG,..,MM,..",
-                   help="joints: N tip angles in degrees then N exposed lengths in mm (default: home)")
+    d.add_argument(
+        "--q",
+        type=_parse_q,
+        default=None,
+        metavar="DEG,..,MM,..",
+        help="joints: N tip angles in degrees then N exposed lengths in mm (default: home)",
+    )
     d.add_argument("--smoothing", type=float, default=0.0, help="curvature smoothing width in mm (default 0)")
     d.set_defaults(func=cmd_demo)
 
@@ -207,18 +272,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder (log.csv, summary.json, overview.png)")
     s.set_defaults(func=cmd_simulate)
 
-    w = sub.add_parser("sweep", help="a grid or random sample of closed-loop simulations on Dask",
-                       description="Base case: every simulate option.  --vary NAME=v1,v2,... (grid) or NAME=lo:hi "
-                                   "with --samples N (random).  Names: threshold, a0, aD, bT, bR, aJ, aS, aC, kC, "
-                                   "alpha_c (signed), compliance, controller, major_radius, minor_radius, z_offset "
-                                   "(mm), turns, duration (s), curvature1..3 (1/m), straight_length1..3 (mm), "
-                                   "length1..3 (mm).")
+    w = sub.add_parser(
+        "sweep",
+        help="a grid or random sample of closed-loop simulations on Dask",
+        description="Base case: every simulate option.  --vary NAME=v1,v2,... (grid) or NAME=lo:hi "
+        "with --samples N (random).  Names: threshold, a0, aD, bT, bR, aJ, aS, aC, kC, "
+        "alpha_c (signed), compliance, controller, major_radius, minor_radius, z_offset "
+        "(mm), turns, duration (s), curvature1..3 (1/m), straight_length1..3 (mm), "
+        "length1..3 (mm).",
+    )
     _simulate_options(w)
     w.add_argument("--vary", action="append", default=[], metavar="NAME=VALUES", help="repeatable")
     w.add_argument("--samples", type=int, default=None, help="random designs from the lo:hi ranges")
     w.add_argument("--seed", type=int, default=0)
-    w.add_argument("--objective", default="snaps,mean_physical_error_mm",
-                   help="summary keys to rank by, in order (lower is better)")
+    w.add_argument(
+        "--objective",
+        default="snaps,mean_physical_error_mm",
+        help="summary keys to rank by, in order (lower is better)",
+    )
     w.add_argument("--out", required=True, help="results folder (parts/, summary.csv, report.md, plots)")
     _engine_options(w)
     w.set_defaults(func=cmd_sweep)
@@ -226,8 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
     m.add_argument("kind", choices=("stability", "compliance", "workspace"))
     m.add_argument("--preset", default="table3")
-    m.add_argument("--r", type=lambda t: tuple(float(v) for v in t.split(",")), default=None,
-                   help="exposed lengths r1,r2,r3 [mm] for the angle maps (default 20,20,20)")
+    m.add_argument(
+        "--r",
+        type=lambda t: tuple(float(v) for v in t.split(",")),
+        default=None,
+        help="exposed lengths r1,r2,r3 [mm] for the angle maps (default 20,20,20)",
+    )
     m.add_argument("--resolution", type=int, default=201, help="grid points per angle (stability/compliance)")
     m.add_argument("--samples", type=int, default=100_000, help="random poses (workspace)")
     m.add_argument("--bins", type=int, default=60, help="R bins (z gets twice as many) for the workspace")

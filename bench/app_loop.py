@@ -24,8 +24,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from app.live.server import App  # noqa: E402
 from browser import browser_page, chromium_available, open_viewer, project, wait_until  # noqa: E402
+
+from app.live.server import App  # noqa: E402
 
 
 def measure(app: App, seconds: float) -> dict:
@@ -37,22 +38,31 @@ def measure(app: App, seconds: float) -> dict:
     snap = s.snapshot()
     wall = time.perf_counter() - w0
     steps = snap.step - st0
-    recent = np.array(list(s._step_times))[-min(steps, len(s._step_times)):] * 1e3
+    recent = np.array(list(s._step_times))[-min(steps, len(s._step_times)) :] * 1e3
     stamps = np.array(list(s._step_stamps))
-    return {"steps": steps, "missed": s.missed_deadlines - m0, "rate": steps / wall,
-            "drift_ms": (wall - (snap.time_s - t0)) * 1e3,
-            "p50": float(np.percentile(recent, 50)), "p90": float(np.percentile(recent, 90)),
-            "p99": float(np.percentile(recent, 99)), "max": float(recent.max()),
-            "max_gap_ms": float(np.max(np.diff(stamps))) * 1e3, "resyncs": s.resyncs,
-            "scene_hz": (app.viewer.frames_rendered - f0) / wall}
+    return {
+        "steps": steps,
+        "missed": s.missed_deadlines - m0,
+        "rate": steps / wall,
+        "drift_ms": (wall - (snap.time_s - t0)) * 1e3,
+        "p50": float(np.percentile(recent, 50)),
+        "p90": float(np.percentile(recent, 90)),
+        "p99": float(np.percentile(recent, 99)),
+        "max": float(recent.max()),
+        "max_gap_ms": float(np.max(np.diff(stamps))) * 1e3,
+        "resyncs": s.resyncs,
+        "scene_hz": (app.viewer.frames_rendered - f0) / wall,
+    }
 
 
 def report(name: str, r: dict) -> None:
-    print(f"  {name}: {r['steps']} steps, {r['rate']:.1f} steps/s (target 200), missed deadlines {r['missed']} "
-          f"({100 * r['missed'] / max(r['steps'], 1):.2f} %), step time p50 {r['p50']:.2f} / p90 {r['p90']:.2f} / "
-          f"p99 {r['p99']:.2f} / max {r['max']:.1f} ms, longest gap between steps {r['max_gap_ms']:.1f} ms "
-          f"(last 1000), sim-vs-wall drift {r['drift_ms']:+.0f} ms, resyncs {r['resyncs']}; scene updates "
-          f"{r['scene_hz']:.1f}/s")
+    print(
+        f"  {name}: {r['steps']} steps, {r['rate']:.1f} steps/s (target 200), missed deadlines {r['missed']} "
+        f"({100 * r['missed'] / max(r['steps'], 1):.2f} %), step time p50 {r['p50']:.2f} / p90 {r['p90']:.2f} / "
+        f"p99 {r['p99']:.2f} / max {r['max']:.1f} ms, longest gap between steps {r['max_gap_ms']:.1f} ms "
+        f"(last 1000), sim-vs-wall drift {r['drift_ms']:+.0f} ms, resyncs {r['resyncs']}; scene updates "
+        f"{r['scene_hz']:.1f}/s"
+    )
 
 
 def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
@@ -80,6 +90,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
                 if app.session.snapshot().tip_physical[0] > x_before + 5e-5:
                     seen["motion"] = time.perf_counter()
                 time.sleep(0.001)
+
         th = threading.Thread(target=watch)
         th.start()
         t_issue = time.perf_counter()
@@ -97,6 +108,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
 
 def _log_since(app: App, row0: int):
     from ctr_core.logschema import read_csv
+
     _, cols, rows = read_csv(app.session.log.csv_bytes())
     return cols, rows[row0:]
 
@@ -105,6 +117,7 @@ def random_operator(app: App, seconds: float, seed: int = 1) -> dict:
     """An impatient operator while the loop runs in real time: every 0.1–1.5 s a random target (reachable or
     not), S* in [0, 3], a gain anywhere in its valid range, a compliance mode, Home or Reset; aware throughout."""
     from ctr_core.controller import GAIN_RANGES, Gains
+
     s = app.session
     rng = np.random.default_rng(seed)
     s.reset()
@@ -139,10 +152,17 @@ def random_operator(app: App, seconds: float, seed: int = 1) -> dict:
     cols, rows = _log_since(app, row0)
     st = rows[:, cols.index("step_time_s")] * 1e3
     snap = s.snapshot()
-    return {"steps": len(rows), "commands": commands, "p50": float(np.percentile(st, 50)),
-            "p99": float(np.percentile(st, 99)), "max": float(st.max()), "late": s.missed_deadlines - m0,
-            "snaps": len(snap.snaps) - snaps0 if snap.snaps else 0, "failures": snap.failures,
-            "min_S": float(np.min(rows[:, cols.index("stability")]))}
+    return {
+        "steps": len(rows),
+        "commands": commands,
+        "p50": float(np.percentile(st, 50)),
+        "p99": float(np.percentile(st, 99)),
+        "max": float(st.max()),
+        "late": s.missed_deadlines - m0,
+        "snaps": len(snap.snaps) - snaps0 if snap.snaps else 0,
+        "failures": snap.failures,
+        "min_S": float(np.min(rows[:, cols.index("stability")])),
+    }
 
 
 def snap_steps(app: App) -> dict:
@@ -157,9 +177,13 @@ def snap_steps(app: App) -> dict:
     s.set_mode(stability_aware=True)
     st = rows[:, cols.index("step_time_s")] * 1e3
     during = (rows[:, cols.index("snapping")] > 0) | (rows[:, cols.index("snap")] > 0)
-    return {"snaps": len(s.snapshot().snaps), "snap_steps": int(during.sum()),
-            "max_snap_ms": float(st[during].max()) if during.any() else float("nan"),
-            "max_other_ms": float(st[~during].max()), "p99_ms": float(np.percentile(st, 99))}
+    return {
+        "snaps": len(s.snapshot().snaps),
+        "snap_steps": int(during.sum()),
+        "max_snap_ms": float(st[during].max()) if during.any() else float("nan"),
+        "max_other_ms": float(st[~during].max()),
+        "p99_ms": float(np.percentile(st, 99)),
+    }
 
 
 def main(argv=None):
@@ -174,8 +198,10 @@ def main(argv=None):
         app = App(port=0, api_port=0, sessions_dir=d).start()
         try:
             time.sleep(2.0)
-            print(f"real-time loop, dt = 5 ms, stability-aware torus playback, {args.seconds:g} s each, 2 cores; "
-                  f"control thread priority: {app.session.priority}")
+            print(
+                f"real-time loop, dt = 5 ms, stability-aware torus playback, {args.seconds:g} s each, 2 cores; "
+                f"control thread priority: {app.session.priority}"
+            )
             base = measure(app, args.seconds)
             report("no browser (baseline)", base)
             with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo") as cm:
@@ -183,23 +209,31 @@ def main(argv=None):
                 time.sleep(2.0)
                 live = measure(app, args.seconds)
                 report("1 headless chromium", live)
-                print(f"  ratio p99 step time browser/baseline: {live['p99'] / base['p99']:.2f}x; missed deadlines "
-                      f"{live['missed']} vs {base['missed']}")
+                print(
+                    f"  ratio p99 step time browser/baseline: {live['p99'] / base['p99']:.2f}x; missed deadlines "
+                    f"{live['missed']} vs {base['missed']}"
+                )
                 srv, mot = drag_latency(app, client, cm[1], args.drags)
                 if srv:
-                    print(f"drag-to-motion latency over {len(srv)} drags: page → server (gizmo update) median "
-                          f"{statistics.median(srv) * 1e3:.0f} ms (max {max(srv) * 1e3:.0f}); page → robot tip "
-                          f"moving median {statistics.median(mot) * 1e3:.0f} ms (max {max(mot) * 1e3:.0f}); "
-                          f"server → motion median {statistics.median(np.subtract(mot, srv)) * 1e3:.0f} ms")
+                    print(
+                        f"drag-to-motion latency over {len(srv)} drags: page → server (gizmo update) median "
+                        f"{statistics.median(srv) * 1e3:.0f} ms (max {max(srv) * 1e3:.0f}); page → robot tip "
+                        f"moving median {statistics.median(mot) * 1e3:.0f} ms (max {max(mot) * 1e3:.0f}); "
+                        f"server → motion median {statistics.median(np.subtract(mot, srv)) * 1e3:.0f} ms"
+                    )
                 op = random_operator(app, args.operator_seconds)
-                print(f"random operator, {args.operator_seconds:g} s, 1 chromium, aware: {op['commands']} commands, "
-                      f"{op['steps']} steps, step time p50 {op['p50']:.2f} / p99 {op['p99']:.2f} / max "
-                      f"{op['max']:.1f} ms, late steps {op['late']}, snaps {op['snaps']}, failures "
-                      f"{op['failures']}, min S {op['min_S']:.3f}")
+                print(
+                    f"random operator, {args.operator_seconds:g} s, 1 chromium, aware: {op['commands']} commands, "
+                    f"{op['steps']} steps, step time p50 {op['p50']:.2f} / p99 {op['p99']:.2f} / max "
+                    f"{op['max']:.1f} ms, late steps {op['late']}, snaps {op['snaps']}, failures "
+                    f"{op['failures']}, min S {op['min_S']:.3f}"
+                )
                 sn = snap_steps(app)
-                print(f"unaware torus: {sn['snaps']} snaps over {sn['snap_steps']} steps in transit; slowest snap "
-                      f"step {sn['max_snap_ms']:.2f} ms (period 5 ms), slowest other step {sn['max_other_ms']:.2f} ms, "
-                      f"p99 {sn['p99_ms']:.2f} ms")
+                print(
+                    f"unaware torus: {sn['snaps']} snaps over {sn['snap_steps']} steps in transit; slowest snap "
+                    f"step {sn['max_snap_ms']:.2f} ms (period 5 ms), slowest other step {sn['max_other_ms']:.2f} ms, "
+                    f"p99 {sn['p99_ms']:.2f} ms"
+                )
         finally:
             app.stop()
 

@@ -18,11 +18,24 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
-from ctr_core import presets  # noqa: E402
-from ctr_core.controller import (G_A0, G_AC, G_AS, G_KC, MODE_COMPLIANCE, MODE_STABILITY, Gains,  # noqa: E402
-                                 JointLimits, damping_weight, joint_limit_weight, stability_weight,
-                                 tracking_velocity, wdls_step)
 from kinematics import Baseline, median_time  # noqa: E402
+
+from ctr_core import presets  # noqa: E402
+from ctr_core.controller import (  # noqa: E402
+    G_A0,
+    G_AC,
+    G_AS,
+    G_KC,
+    MODE_COMPLIANCE,
+    MODE_STABILITY,
+    Gains,
+    JointLimits,
+    damping_weight,
+    joint_limit_weight,
+    stability_weight,
+    tracking_velocity,
+    wdls_step,
+)
 
 
 def baseline_step(base, q, target, g, lim, compliance):
@@ -67,15 +80,21 @@ def main(argv=None):
     empty = np.empty(0, np.int64)
     base = Baseline(tubes)
     print("control-step benchmark — table3 robot, one core")
-    for name, mode, target_us in (("stability-aware", MODE_STABILITY, 500), ("stiffness-tuning", MODE_COMPLIANCE, 1000)):
+    for name, mode, target_us in (
+        ("stability-aware", MODE_STABILITY, 500),
+        ("stiffness-tuning", MODE_COMPLIANCE, 1000),
+    ):
         t = median_time(lambda: wdls_step(P, q, target, g, lim, mode, 2e-3, empty), args.repeat)
-        tb = median_time(lambda: baseline_step(base, q, target, g, lim, mode == MODE_COMPLIANCE),
-                         args.baseline_repeat, warm=0)
+        tb = median_time(
+            lambda: baseline_step(base, q, target, g, lim, mode == MODE_COMPLIANCE), args.baseline_repeat, warm=0
+        )
         qd = wdls_step(P, q, target, g, lim, mode, 2e-3, empty)[1]
         qb = baseline_step(base, q, target, g, lim, mode == MODE_COMPLIANCE)
-        print(f"  {name:17s}: median {t * 1e6:7.1f} us   baseline {tb * 1e3:8.1f} ms   ratio {tb / t:6.0f}x   "
-              f"(target <= {target_us} us)   |qdot - baseline| / |qdot| = "
-              f"{np.linalg.norm(qd - qb) / np.linalg.norm(qd):.1e}")
+        print(
+            f"  {name:17s}: median {t * 1e6:7.1f} us   baseline {tb * 1e3:8.1f} ms   ratio {tb / t:6.0f}x   "
+            f"(target <= {target_us} us)   |qdot - baseline| / |qdot| = "
+            f"{np.linalg.norm(qd - qb) / np.linalg.norm(qd):.1e}"
+        )
 
 
 if __name__ == "__main__":

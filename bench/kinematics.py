@@ -40,9 +40,9 @@ class Baseline:
 
     def _rhs(self, s, y, present, kloc, ncol, wrench):
         n = self.n
-        psi, m = y[:n], y[n:2 * n]
-        R = y[2 * n:2 * n + 9].reshape(3, 3)
-        p = y[2 * n + 9:2 * n + 12]
+        psi, m = y[:n], y[n : 2 * n]
+        R = y[2 * n : 2 * n + 9].reshape(3, 3)
+        p = y[2 * n + 9 : 2 * n + 12]
         F = np.stack([np.cos(psi) * kloc, np.sin(psi) * kloc], axis=1) * present[:, None]
         kb = self.kb * present
         K = kb.sum()
@@ -50,27 +50,27 @@ class Baseline:
         Ju = np.array([-u[1], u[0]])
         dy = np.zeros_like(y)
         dy[:n] = present * m / self.kt
-        dy[n:2 * n] = kb * (F @ Ju)
+        dy[n : 2 * n] = kb * (F @ Ju)
         uh = np.array([[0, 0, u[1]], [0, 0, -u[0]], [-u[1], u[0], 0]])
-        dy[2 * n:2 * n + 9] = (R @ uh).ravel()
-        dy[2 * n + 9:2 * n + 12] = R[:, 2]
+        dy[2 * n : 2 * n + 9] = (R @ uh).ravel()
+        dy[2 * n + 9 : 2 * n + 12] = R[:, 2]
         if ncol:
             W = 2 * n + 6
-            Z = y[2 * n + 12:].reshape(ncol, W)
+            Z = y[2 * n + 12 :].reshape(ncol, W)
             dZ = np.zeros_like(Z)
-            dpsi, dm, om = Z[:, :n], Z[:, n:2 * n], Z[:, 2 * n:2 * n + 3]
+            dpsi, dm, om = Z[:, :n], Z[:, n : 2 * n], Z[:, 2 * n : 2 * n + 3]
             JF = np.stack([-F[:, 1], F[:, 0]], axis=1)
             du = (dpsi * kb) @ JF
             if wrench:  # (Rᵀ δm_vec)_xy with δm_vec = τ + f × p for the 6 wrench columns
                 dmv = np.vstack([np.cross(np.eye(3), p), np.eye(3)])
-                du[n:n + 6] += (dmv @ R)[:, :2]
+                du[n : n + 6] += (dmv @ R)[:, :2]
             du /= K
             dZ[:, :n] = present * dm / self.kt
-            dZ[:, n:2 * n] = kb * ((F @ u) * dpsi + (du[:, None, :] * np.stack([F[:, 1], -F[:, 0]], 1)).sum(-1))
+            dZ[:, n : 2 * n] = kb * ((F @ u) * dpsi + (du[:, None, :] * np.stack([F[:, 1], -F[:, 0]], 1)).sum(-1))
             u3 = np.array([u[0], u[1], 0.0])
-            dZ[:, 2 * n:2 * n + 3] = np.cross(om, u3) + np.c_[du, np.zeros(ncol)]
-            dZ[:, 2 * n + 3:] = np.cross(om, [0.0, 0.0, 1.0]) @ R.T
-            dy[2 * n + 12:] = dZ.ravel()
+            dZ[:, 2 * n : 2 * n + 3] = np.cross(om, u3) + np.c_[du, np.zeros(ncol)]
+            dZ[:, 2 * n + 3 :] = np.cross(om, [0.0, 0.0, 1.0]) @ R.T
+            dy[2 * n + 12 :] = dZ.ravel()
         return dy
 
     def run(self, q, ncol=0, wrench=False):
@@ -83,7 +83,7 @@ class Baseline:
         W = 2 * n + 6
         y = np.zeros(2 * n + 12 + ncol * W)
         y[:n] = q[:n]
-        y[2 * n:2 * n + 9] = np.eye(3).ravel()
+        y[2 * n : 2 * n + 9] = np.eye(3).ravel()
         for c in range(min(ncol, n)):
             y[2 * n + 12 + c * W + c] = 1.0
         if wrench:
@@ -92,25 +92,32 @@ class Baseline:
             mid = 0.5 * (hi + lo)
             present = ((mid > beta) & (mid < d)).astype(float)
             kloc = np.where(mid > beta + self.Ls, self.kap, 0.0)
-            sol = solve_ivp(self._rhs, (hi, lo), y, method="RK45", rtol=self.rtol, atol=self.atol,
-                            args=(present, kloc, ncol, wrench))
+            sol = solve_ivp(
+                self._rhs,
+                (hi, lo),
+                y,
+                method="RK45",
+                rtol=self.rtol,
+                atol=self.atol,
+                args=(present, kloc, ncol, wrench),
+            )
             y = sol.y[:, -1]
         return y, beta
 
     def _tip(self, y):
         n = self.n
-        R0 = y[2 * n:2 * n + 9].reshape(3, 3)
-        return R0.T, -R0.T @ y[2 * n + 9:2 * n + 12]
+        R0 = y[2 * n : 2 * n + 9].reshape(3, 3)
+        return R0.T, -R0.T @ y[2 * n + 9 : 2 * n + 12]
 
     def _to_actuators(self, y, beta, cols):
         n, W = self.n, 2 * self.n + 6
-        Z = y[2 * n + 12:].reshape(-1, W)[cols]
-        return (Z[:, :n] + beta * Z[:, n:2 * n] / self.kt).T
+        Z = y[2 * n + 12 :].reshape(-1, W)[cols]
+        return (Z[:, :n] + beta * Z[:, n : 2 * n] / self.kt).T
 
     def stability(self, q):
         y, beta = self.run(q, ncol=self.n)
         R, p = self._tip(y)
-        alpha = y[:self.n] + beta * y[self.n:2 * self.n] / self.kt
+        alpha = y[: self.n] + beta * y[self.n : 2 * self.n] / self.kt
         A = self._to_actuators(y, beta, slice(0, self.n))
         return p, alpha, np.linalg.det(A)
 
@@ -120,8 +127,8 @@ class Baseline:
         R, p = self._tip(y)
         A = self._to_actuators(y, beta, slice(0, n))
         B = self._to_actuators(y, beta, slice(n, n + 6))
-        Z = y[2 * n + 12:].reshape(-1, W)
-        om, dp = Z[:, 2 * n:2 * n + 3], Z[:, 2 * n + 3:]
+        Z = y[2 * n + 12 :].reshape(-1, W)
+        om, dp = Z[:, 2 * n : 2 * n + 3], Z[:, 2 * n + 3 :]
         X = np.vstack([(np.cross(p, om) - dp @ R.T).T, -om.T])  # base twists of every column
         J = np.zeros((6, 2 * n))
         J[:, :n] = X[:, :n]
@@ -149,8 +156,7 @@ def median_time(fn, repeat, warm=3):
 
 
 def cold_start_seconds():
-    code = ("from ctr_core import presets, solve\n"
-            "solve(presets.get('table3'), [0, 0, 0, 0.02, 0.02, 0.02])\n")
+    code = "from ctr_core import presets, solve\nsolve(presets.get('table3'), [0, 0, 0, 0.02, 0.02, 0.02])\n"
     root = os.path.join(os.path.dirname(__file__), "..")
     env = dict(os.environ, PYTHONPATH=os.path.abspath(root))
     t0 = time.perf_counter()
@@ -177,15 +183,23 @@ def main(argv=None):
 
     st = solve(tubes, q)
     p_b, S_b, J_b, C_b, sig_b = base.full(q)
-    print(f"kinematics benchmark — table3 robot, q = {q.tolist()}, default RK4 step "
-          f"{solve.__kwdefaults__['max_step'] * 1e3:g} mm, one core")
-    print(f"  agreement with baseline: |dp| = {np.abs(st.tip_position - p_b).max():.2e} m, "
-          f"|dS| = {abs(st.stability - S_b):.2e}, |dJ_pos| = {np.abs(st.jacobian[:3] - J_b[:3]).max():.2e}, "
-          f"|dC_f|/|C_f| = {np.abs(st.compliance_force - C_b[:3, :3]).max() / np.abs(C_b[:3, :3]).max():.2e}")
-    print(f"  stability solve : median {t_stab * 1e6:8.1f} us   baseline {b_stab * 1e3:8.2f} ms   "
-          f"ratio {b_stab / t_stab:7.0f}x   (target <= 30 us)")
-    print(f"  full solve      : median {t_full * 1e6:8.1f} us   baseline {b_full * 1e3:8.2f} ms   "
-          f"ratio {b_full / t_full:7.0f}x   (target <= 80 us, >= 300x)")
+    print(
+        f"kinematics benchmark — table3 robot, q = {q.tolist()}, default RK4 step "
+        f"{solve.__kwdefaults__['max_step'] * 1e3:g} mm, one core"
+    )
+    print(
+        f"  agreement with baseline: |dp| = {np.abs(st.tip_position - p_b).max():.2e} m, "
+        f"|dS| = {abs(st.stability - S_b):.2e}, |dJ_pos| = {np.abs(st.jacobian[:3] - J_b[:3]).max():.2e}, "
+        f"|dC_f|/|C_f| = {np.abs(st.compliance_force - C_b[:3, :3]).max() / np.abs(C_b[:3, :3]).max():.2e}"
+    )
+    print(
+        f"  stability solve : median {t_stab * 1e6:8.1f} us   baseline {b_stab * 1e3:8.2f} ms   "
+        f"ratio {b_stab / t_stab:7.0f}x   (target <= 30 us)"
+    )
+    print(
+        f"  full solve      : median {t_full * 1e6:8.1f} us   baseline {b_full * 1e3:8.2f} ms   "
+        f"ratio {b_full / t_full:7.0f}x   (target <= 80 us, >= 300x)"
+    )
     cold = cold_start_seconds()
     print(f"  fresh process, warm compile cache, import + first solve: {cold:.2f} s   (target <= 3 s)")
 

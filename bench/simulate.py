@@ -61,17 +61,22 @@ def main(argv=None):
             r = simulate(t3, Torus(), stability_aware=aware)
             walls.append(r.summary["wall_time_s"])
             snaps = r.summary["snaps"]
-        print(f"  {'aware  ' if aware else 'unaware'}: median {statistics.median(walls):.3f} s "
-              f"(min {min(walls):.3f}, max {max(walls):.3f}, {args.repeat} runs; {snaps} snaps; "
-              f"median step {r.summary['median_step_ms']:.3f} ms)  target <= 2 s")
+        print(
+            f"  {'aware  ' if aware else 'unaware'}: median {statistics.median(walls):.3f} s "
+            f"(min {min(walls):.3f}, max {max(walls):.3f}, {args.repeat} runs; {snaps} snaps; "
+            f"median step {r.summary['median_step_ms']:.3f} ms)  target <= 2 s"
+        )
         if aware:
             aware_wall = statistics.median(walls)
     b = baseline_loop(t3, args.baseline_steps)
     est = b / args.baseline_steps * 2000
-    print(f"  baseline (numpy/solve_ivp step, aware): {b / args.baseline_steps * 1e3:.1f} ms/step over "
-          f"{args.baseline_steps} steps -> estimated {est:.0f} s for 2000 steps; ratio {est / aware_wall:.0f}x")
+    print(
+        f"  baseline (numpy/solve_ivp step, aware): {b / args.baseline_steps * 1e3:.1f} ms/step over "
+        f"{args.baseline_steps} steps -> estimated {est:.0f} s for 2000 steps; ratio {est / aware_wall:.0f}x"
+    )
     if not args.no_reproduce:
         from app.paper import reproduce
+
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             reproduce(d, progress_bar=False)

@@ -20,8 +20,19 @@ from app.studies.engine import engine, run_tasks  # noqa: E402
 from app.studies.sweep import run_case, run_id  # noqa: E402
 from ctr_core import warm_up  # noqa: E402
 
-BASE = {"preset": "table3", "trajectory": "torus", "controller": "aware", "threshold": 0.0, "compliance": "off",
-        "major_radius": 15.0, "minor_radius": 3.0, "turns": 5.0, "z_offset": 55.0, "duration": 8.0, "point": None}
+BASE = {
+    "preset": "table3",
+    "trajectory": "torus",
+    "controller": "aware",
+    "threshold": 0.0,
+    "compliance": "off",
+    "major_radius": 15.0,
+    "minor_radius": 3.0,
+    "turns": 5.0,
+    "z_offset": 55.0,
+    "duration": 8.0,
+    "point": None,
+}
 
 
 def tasks(n, duration):
@@ -58,8 +69,10 @@ def main(argv=None):
             wall = time.perf_counter() - t1
         assert len(rows) == args.runs and all(r["status"] == "ok" for r in rows)
         rates[w] = args.runs / wall
-        print(f"  embedded, {w} worker{'s' if w > 1 else ' '}: {wall:6.2f} s  {args.runs / wall:5.2f} sims/s  "
-              f"{serial / wall:.2f}x serial  (start-up + warm-up {up:.1f} s, not included)")
+        print(
+            f"  embedded, {w} worker{'s' if w > 1 else ' '}: {wall:6.2f} s  {args.runs / wall:5.2f} sims/s  "
+            f"{serial / wall:.2f}x serial  (start-up + warm-up {up:.1f} s, not included)"
+        )
     print(f"  scaling 2 workers / 1 worker: {rates[2] / rates[1]:.2f}x (linear = 2)")
 
 

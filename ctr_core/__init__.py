@@ -46,7 +46,18 @@ def warm_up() -> float:
     for mode in (0, MODE_STABILITY, MODE_STABILITY | MODE_COMPLIANCE):
         wdls_step(ts.params, q, np.array([0.0, -0.03, 0.04]), g, lim, mode, 2e-3, empty)
     alpha = np.array(solve(ts, q, jacobian=False, compliance=False, backbone=False).base_angles)
-    land_chunk(ts.params, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1,
-               np.zeros(10), np.zeros(10))
+    land_chunk(
+        ts.params,
+        q[:3].copy(),
+        q[3:].copy(),
+        alpha,
+        q[None, :3].copy(),
+        np.ones(3),
+        2e-3,
+        0,
+        1,
+        np.zeros(10),
+        np.zeros(10),
+    )
     relative_angle_map(ts, q[3:], resolution=2, compliance=True)
     return time.perf_counter() - t0

@@ -81,8 +81,10 @@ def pose_error(code: int, index: int, n: int, q) -> str:
         return f"r_{index + 1} = {q[n + index]!r} m is negative: tube {index + 1} would end {where}"
     if code == TOO_SHORT:
         r = q[n:]
-        return (f"exposed lengths r = {r.tolist()} m need tube {index + 1} to extend past the front plate: "
-                f"its actuator position beta_{index + 1} would be > 0 (tube too short)")
+        return (
+            f"exposed lengths r = {r.tolist()} m need tube {index + 1} to extend past the front plate: "
+            f"its actuator position beta_{index + 1} would be > 0 (tube too short)"
+        )
     return f"invalid joints (code {code})"
 
 
@@ -103,7 +105,7 @@ class JointLimits:
         object.__setattr__(self, "r_max", tuple(hi.tolist()))
 
     @classmethod
-    def uniform(cls, n: int, r_min: float, r_max: float) -> "JointLimits":
+    def uniform(cls, n: int, r_min: float, r_max: float) -> JointLimits:
         return cls((r_min,) * n, (r_max,) * n)
 
     def to_array(self) -> np.ndarray:

@@ -15,8 +15,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Column", "COLUMNS", "columns", "csv_names", "units", "flatten", "format_row", "header_lines",
-           "write_csv", "read_csv"]
+__all__ = [
+    "Column",
+    "COLUMNS",
+    "columns",
+    "csv_names",
+    "units",
+    "flatten",
+    "format_row",
+    "header_lines",
+    "write_csv",
+    "read_csv",
+]
 
 
 @dataclass(frozen=True)
@@ -73,8 +83,13 @@ COLUMNS = (
     Column("clamped", "1", "bool", "r clamped at a joint limit this step"),
     Column("snap", "1", "bool", "the physical robot snapped at this step"),
     Column("snapping", "1", "bool", "a snap in transit (landing search running)"),
-    Column("guard", "1", "bits", "step-guard flags (controller/guard.py: 1 rate-limited, 2 shortened, 4 held, "
-           "8 overshoot cut, 16 non-finite rate, 32 clamped)"),
+    Column(
+        "guard",
+        "1",
+        "bits",
+        "step-guard flags (controller/guard.py: 1 rate-limited, 2 shortened, 4 held, "
+        "8 overshoot cut, 16 non-finite rate, 32 clamped)",
+    ),
     Column("reachable", "1", "bool", "the target is judged reachable (controller/reach.py)"),
     Column("out_of_reach", "1", "m", "remaining error when out of reach, else 0"),
     Column("step_time", "1", "s", "wall time of the control step"),
@@ -137,8 +152,9 @@ def write_csv(path, log: dict, metadata: dict, text: dict | None = None) -> None
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(header_lines(metadata, n))
         for i in range(k):
-            f.write(format_row(flatten({c.key: (text.get(c.key, "") if c.text else log[c.key][i])
-                                        for c in COLUMNS}, n)))
+            f.write(
+                format_row(flatten({c.key: (text.get(c.key, "") if c.text else log[c.key][i]) for c in COLUMNS}, n))
+            )
 
 
 def read_csv(data: bytes) -> tuple[dict, list[str], np.ndarray]:

@@ -79,8 +79,16 @@ def workspace_counts(tubes, limits, count: int, seed: int, R_edges, z_edges, max
     anywhere add up to the same map.
     """
     ts = as_tube_set(tubes)
-    return _workspace(ts.params, np.asarray(limits.r_min, float), np.asarray(limits.r_max, float), int(count),
-                      int(seed), np.asarray(R_edges, float), np.asarray(z_edges, float), max_step)
+    return _workspace(
+        ts.params,
+        np.asarray(limits.r_min, float),
+        np.asarray(limits.r_max, float),
+        int(count),
+        int(seed),
+        np.asarray(R_edges, float),
+        np.asarray(z_edges, float),
+        max_step,
+    )
 
 
 class RelativeAngleMap:
@@ -91,13 +99,23 @@ class RelativeAngleMap:
         self.stability, self.stable, self.sigma_c = S, stable, sigma_c
 
     def __repr__(self) -> str:
-        return (f"RelativeAngleMap({len(self.theta2)}x{len(self.theta3)} at r = {(self.r * 1e3).round(3).tolist()} mm, "
-                f"S in [{np.nanmin(self.stability):.3g}, {np.nanmax(self.stability):.3g}], "
-                f"{self.stable.mean() * 100:.1f} % stable)")
+        return (
+            f"RelativeAngleMap({len(self.theta2)}x{len(self.theta3)} at r = {(self.r * 1e3).round(3).tolist()} mm, "
+            f"S in [{np.nanmin(self.stability):.3g}, {np.nanmax(self.stability):.3g}], "
+            f"{self.stable.mean() * 100:.1f} % stable)"
+        )
 
 
-def relative_angle_map(tubes, r, *, resolution: int = 91, theta2=None, theta3=None, compliance: bool = False,
-                       max_step: float = DEFAULT_STEP) -> RelativeAngleMap:
+def relative_angle_map(
+    tubes,
+    r,
+    *,
+    resolution: int = 91,
+    theta2=None,
+    theta3=None,
+    compliance: bool = False,
+    max_step: float = DEFAULT_STEP,
+) -> RelativeAngleMap:
     """S (and σ_C if ``compliance``) over relative tip angles for a 3-tube set at exposed lengths r (3,) [m].
 
     The grid defaults to ``resolution`` points on [−π, π] for each angle (Fig. 5).

@@ -43,10 +43,12 @@ MAX_SPLIT = 6  # up to 2**6 = 64 sub-steps per command
 GRID = math.pi / 4  # multi-start spacing of the relative tip angles [rad]
 SPAN = 8  # ± SPAN · GRID = ± 2π
 SAME_BRANCH = 1e-2  # candidates closer than this [rad] to the branch the robot left are that branch
-LANDING_RULE = ("nearest stable equilibrium (Euclidean in psi_L) with the same actuator angles, other than the "
-                "branch left, ahead in the direction psi_L moved into the fold; candidates within +-2 pi of relative "
-                "tip angle: Newton from the pi/4 grid cells that bracket the command (from every grid node if "
-                f"none does); searched over successive control periods (at most {LAND_BUDGET} solves each)")
+LANDING_RULE = (
+    "nearest stable equilibrium (Euclidean in psi_L) with the same actuator angles, other than the "
+    "branch left, ahead in the direction psi_L moved into the fold; candidates within +-2 pi of relative "
+    "tip angle: Newton from the pi/4 grid cells that bracket the command (from every grid node if "
+    f"none does); searched over successive control periods (at most {LAND_BUDGET} solves each)"
+)
 
 
 @njit(cache=True)
@@ -101,8 +103,7 @@ def follow(P, psi0, r0, alpha0, r1, alpha1, h_max):
         ok = True
         for k in range(1, parts + 1):
             w = k / parts
-            conv, nxt, S, md, tip = newton_alpha(P, psi, r0 + w * (r1 - r0), alpha0 + w * (alpha1 - alpha0),
-                                                 h_max)
+            conv, nxt, S, md, tip = newton_alpha(P, psi, r0 + w * (r1 - r0), alpha0 + w * (alpha1 - alpha0), h_max)
             if (not conv) or not (S > 0.0) or not (md > 0.0) or math.sqrt(np.sum((nxt - psi) ** 2)) > JUMP:
                 ok = False
                 break
@@ -361,8 +362,20 @@ class _Search:
                     self.starts = bracket(self.psi_from, self.grid, self.alpha_cmd)
                     self.phase, self.idx = 1, 0
             elif self.phase == 1:
-                self.idx, used = refine(P, self.starts, self.r, self.alpha_cmd, self.exclude, self.psi_from,
-                                        self.direction, h_max, self.idx, left, self.best, self.best_b)
+                self.idx, used = refine(
+                    P,
+                    self.starts,
+                    self.r,
+                    self.alpha_cmd,
+                    self.exclude,
+                    self.psi_from,
+                    self.direction,
+                    h_max,
+                    self.idx,
+                    left,
+                    self.best,
+                    self.best_b,
+                )
                 spent += used
                 self.last_spent = spent
                 if self.idx >= len(self.starts):
@@ -370,8 +383,19 @@ class _Search:
                         return True
                     self.phase, self.idx = 2, 0  # nothing bracketed: widen to Newton from every grid node
             else:
-                self.idx, used = land_chunk(P, self.psi_from, self.r, self.alpha_cmd, self.exclude,
-                                            self.direction, h_max, self.idx, left, self.best, self.best_b)
+                self.idx, used = land_chunk(
+                    P,
+                    self.psi_from,
+                    self.r,
+                    self.alpha_cmd,
+                    self.exclude,
+                    self.direction,
+                    h_max,
+                    self.idx,
+                    left,
+                    self.best,
+                    self.best_b,
+                )
                 spent += used
                 self.last_spent = spent
                 if self.idx >= self.total:
@@ -384,6 +408,7 @@ class _Search:
             if slot[0]:
                 return True, slot[7:].copy(), float(slot[2]), float(slot[3]), slot[4:7].copy()
         return False, self.psi_from.copy(), np.nan, np.nan, np.zeros(3)
+
 
 @dataclass(frozen=True)
 class SnapEvent:
@@ -411,10 +436,17 @@ class SnapEvent:
         return wrap(self.q_before), wrap(self.q_after)
 
     def to_dict(self) -> dict:
-        return {"time_s": self.time, "landed_time_s": self.landed_time, "q_before": self.q_before.tolist(),
-                "q_after": self.q_after.tolist(), "tip_before_mm": (self.tip_before * 1e3).tolist(),
-                "tip_after_mm": (self.tip_after * 1e3).tolist(), "tip_jump_mm": self.tip_jump * 1e3,
-                "stability_after": self.stability_after, "rule": self.rule}
+        return {
+            "time_s": self.time,
+            "landed_time_s": self.landed_time,
+            "q_before": self.q_before.tolist(),
+            "q_after": self.q_after.tolist(),
+            "tip_before_mm": (self.tip_before * 1e3).tolist(),
+            "tip_after_mm": (self.tip_after * 1e3).tolist(),
+            "tip_jump_mm": self.tip_jump * 1e3,
+            "stability_after": self.stability_after,
+            "rule": self.rule,
+        }
 
 
 @dataclass
@@ -461,8 +493,9 @@ class Plant:
         """True while a snap is in transit (the landing search is running)."""
         return self._search is not None
 
-    def update(self, time: float, q_model: np.ndarray, alpha_cmd: np.ndarray, stability_model: float,
-               tip_model: np.ndarray) -> SnapEvent | None:
+    def update(
+        self, time: float, q_model: np.ndarray, alpha_cmd: np.ndarray, stability_model: float, tip_model: np.ndarray
+    ) -> SnapEvent | None:
         """Move the physical robot to the command (α_cmd, β(r_model)); return the snap event when one lands."""
         n = self._n
         r = np.asarray(q_model[n:], dtype=np.float64)
@@ -480,11 +513,13 @@ class Plant:
         if ok and S_old > 0 and md_old > 0:
             exclude.append(psi_old)
         start = np.asarray(q_model[:n], dtype=np.float64)
-        return self._begin_snap(time, before, self.tip.copy(), start, r, alpha_cmd, exclude, start - before[:n],
-                                q_model)
+        return self._begin_snap(
+            time, before, self.tip.copy(), start, r, alpha_cmd, exclude, start - before[:n], q_model
+        )
 
-    def command(self, time: float, r: np.ndarray, alpha_cmd: np.ndarray, q_model: np.ndarray | None = None
-                ) -> SnapEvent | None:
+    def command(
+        self, time: float, r: np.ndarray, alpha_cmd: np.ndarray, q_model: np.ndarray | None = None
+    ) -> SnapEvent | None:
         """Drive the actuators directly to (α_cmd (N,) [rad], β(r)): continuation, and a snap if the branch ends.
 
         If ``q_model`` is given and the robot arrives on it, plant and model coincide again.
@@ -492,8 +527,11 @@ class Plant:
         n = self._n
         r = np.asarray(r, dtype=np.float64)
         alpha_cmd = np.asarray(alpha_cmd, dtype=np.float64)
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(alpha_cmd))) or r.shape != (n,) or \
-                alpha_cmd.shape != (n,):
+        if (
+            not (np.all(np.isfinite(r)) and np.all(np.isfinite(alpha_cmd)))
+            or r.shape != (n,)
+            or alpha_cmd.shape != (n,)
+        ):
             raise ValueError(f"actuator command needs {n} finite angles and {n} finite lengths")
         if self._search is not None:
             return self._continue_landing(time, r, alpha_cmd, q_model)
@@ -506,8 +544,9 @@ class Plant:
             return None
         # the last good configuration is the boundary of the branch; the robot leaves it
         tip_before = tip if np.all(np.isfinite(tip)) else self.tip.copy()
-        return self._begin_snap(time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi],
-                                psi - self.q[:n], q_model)
+        return self._begin_snap(
+            time, np.r_[psi, self.q[n:]], tip_before, psi, r, alpha_cmd, [psi], psi - self.q[:n], q_model
+        )
 
     def resync(self) -> np.ndarray:
         """The physical configuration as a robot with tip sensing would measure it (2N,), for the model to take;

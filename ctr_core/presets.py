@@ -20,9 +20,13 @@ _MM = 1e-3
 
 
 def _set(name: str, od, id_, length, straight, kappa) -> TubeSet:
-    return TubeSet(tuple(Tube(outer_diameter=o * _MM, inner_diameter=i * _MM, length=L * _MM,
-                              straight_length=s * _MM, curvature=k)
-                         for o, i, L, s, k in zip(od, id_, length, straight, kappa)), name=name)
+    return TubeSet(
+        tuple(
+            Tube(outer_diameter=o * _MM, inner_diameter=i * _MM, length=L * _MM, straight_length=s * _MM, curvature=k)
+            for o, i, L, s, k in zip(od, id_, length, straight, kappa)
+        ),
+        name=name,
+    )
 
 
 def _table3(name: str, kappa) -> TubeSet:
@@ -32,8 +36,14 @@ def _table3(name: str, kappa) -> TubeSet:
 _PRESETS = {
     "table3": lambda: _table3("table3", (30.0, 30.0, 30.0)),
     "table3-stiffness": lambda: _table3("table3-stiffness", (10.0, 12.0, 22.0)),
-    "table4": lambda: _set("table4", (1.2446, 2.0547, 2.540), (1.0287, 1.6002, 2.2479),
-                           (398.1, 284.7, 162.3), (301.0, 200.2, 89.96), (9.174, 10.075, 4.794)),
+    "table4": lambda: _set(
+        "table4",
+        (1.2446, 2.0547, 2.540),
+        (1.0287, 1.6002, 2.2479),
+        (398.1, 284.7, 162.3),
+        (301.0, 200.2, 89.96),
+        (9.174, 10.075, 4.794),
+    ),
 }
 _LIMITS = {
     "table3": JointLimits.uniform(3, 1 * _MM, 40 * _MM),

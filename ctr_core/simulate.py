@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import math
 import time as _time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import numpy as np
 from numba import njit
@@ -33,8 +33,17 @@ from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
 from .plant import LAND_BUDGET, LANDING_RULE, Plant
 from .tubes import LEN, as_tube_set
 
-__all__ = ["simulate", "control_period", "ModelCache", "StepFailed", "SimResult", "home", "COMPLIANCE_MODES", "LOG_COLUMNS",
-           "reach_limit"]
+__all__ = [
+    "simulate",
+    "control_period",
+    "ModelCache",
+    "StepFailed",
+    "SimResult",
+    "home",
+    "COMPLIANCE_MODES",
+    "LOG_COLUMNS",
+    "reach_limit",
+]
 
 COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
 
@@ -79,9 +88,23 @@ class ModelCache:
             self._P, self._key, self._ev = P, self._make_key(q, mode, g, max_step), ev
 
 
-def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, sign: float, a_c: float, t: float,
-                   max_step: float, monitor: Monitor | None = None, resync: bool = False,
-                   cache: ModelCache | None = None, paper_limits: bool = False):
+def control_period(
+    P,
+    plant: Plant,
+    q,
+    target,
+    g,
+    lim,
+    stability_aware: bool,
+    sign: float,
+    a_c: float,
+    t: float,
+    max_step: float,
+    monitor: Monitor | None = None,
+    resync: bool = False,
+    cache: ModelCache | None = None,
+    paper_limits: bool = False,
+):
     """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
     :func:`simulate` and of the app's real-time Session.
 
@@ -95,8 +118,11 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
     Returns (q_next (2N,), the law's StepInfo at q, the plant's SnapEvent or None, guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
-    mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if sign != 0.0 else 0) | \
-        (MODE_PAPER_LIMITS if paper_limits else 0)
+    mode = (
+        (MODE_STABILITY if stability_aware else 0)
+        | (MODE_COMPLIANCE if sign != 0.0 else 0)
+        | (MODE_PAPER_LIMITS if paper_limits else 0)
+    )
     g[G_AC] = sign * a_c
     ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
     if ev is None:
@@ -109,8 +135,7 @@ def control_period(P, plant: Plant, q, target, g, lim, stability_aware: bool, si
         kick = monitor.escape(P, q, target, float(info.error), max_step, stability_aware)
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
-    qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step,
-                                                     stability_aware)
+    qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware)
     if resync and snap is not None and not plant.snapping:
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False
@@ -140,11 +165,22 @@ class SimResult:
     config: dict = field(default_factory=dict)
 
 
-def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: float | None = None,
-             stability_aware: bool = True, compliance: str | Callable[[float], str] = "off",
-             gains: Gains | None = None, limits: JointLimits | None = None, q0=None,
-             max_step: float = DEFAULT_STEP, progress: Callable[[float], None] | None = None,
-             resync: bool = False, land_budget: int | None = LAND_BUDGET, paper_limits: bool = False) -> SimResult:
+def simulate(
+    tubes,
+    trajectory: Callable[[float], np.ndarray],
+    *,
+    duration: float | None = None,
+    stability_aware: bool = True,
+    compliance: str | Callable[[float], str] = "off",
+    gains: Gains | None = None,
+    limits: JointLimits | None = None,
+    q0=None,
+    max_step: float = DEFAULT_STEP,
+    progress: Callable[[float], None] | None = None,
+    resync: bool = False,
+    land_budget: int | None = LAND_BUDGET,
+    paper_limits: bool = False,
+) -> SimResult:
     """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
 
     ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
@@ -198,8 +234,23 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
             raise ValueError(f"compliance schedule returned {cm!r}")
         sign = COMPLIANCE_MODES[cm]
         try:
-            qn, info, ev, flags = control_period(P, plant, q, target, g, lim, stability_aware, sign, a_c, t,
-                                                 max_step, monitor, resync, cache, paper_limits)
+            qn, info, ev, flags = control_period(
+                P,
+                plant,
+                q,
+                target,
+                g,
+                lim,
+                stability_aware,
+                sign,
+                a_c,
+                t,
+                max_step,
+                monitor,
+                resync,
+                cache,
+                paper_limits,
+            )
         except StepFailed as exc:
             failure = str(exc)
             break
@@ -247,12 +298,19 @@ def simulate(tubes, trajectory: Callable[[float], np.ndarray], *, duration: floa
         _fill_sigma_c(P, log["q_physical"], log["sigma_c_physical"], max_step)
     summary = _summarise(log, plant.events, done, wall, gains, failure)
     summary["landing_retries"] = plant.landing_retries
-    config = {"tubes": ts.name, "stability_aware": stability_aware,
-              "compliance": compliance if isinstance(compliance, str) else "schedule",
-              "gains": asdict(gains), "r_min_mm": [v * 1e3 for v in limits.r_min],
-              "r_max_mm": [v * 1e3 for v in limits.r_max], "dt_s": dt, "duration_s": duration,
-              "rk4_max_step_m": max_step, "landing_rule": LANDING_RULE,
-              "joint_limit_weight": "eq 13 literally" if paper_limits else "eq 13 toward a limit only (Chan & Dubey)"}
+    config = {
+        "tubes": ts.name,
+        "stability_aware": stability_aware,
+        "compliance": compliance if isinstance(compliance, str) else "schedule",
+        "gains": asdict(gains),
+        "r_min_mm": [v * 1e3 for v in limits.r_min],
+        "r_max_mm": [v * 1e3 for v in limits.r_max],
+        "dt_s": dt,
+        "duration_s": duration,
+        "rk4_max_step_m": max_step,
+        "landing_rule": LANDING_RULE,
+        "joint_limit_weight": "eq 13 literally" if paper_limits else "eq 13 toward a limit only (Chan & Dubey)",
+    }
     return SimResult(log, list(plant.events), summary, config)
 
 

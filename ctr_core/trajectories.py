@@ -35,8 +35,9 @@ class Torus:
     def __call__(self, t: float) -> np.ndarray:
         th = 2.0 * math.pi * min(max(t, 0.0), self.duration) / self.duration
         a = self.major_radius + self.minor_radius * math.cos(self.turns * th)
-        return np.array([a * math.cos(th), a * math.sin(th), self.minor_radius * math.sin(self.turns * th)
-                         + self.z_offset])
+        return np.array(
+            [a * math.cos(th), a * math.sin(th), self.minor_radius * math.sin(self.turns * th) + self.z_offset]
+        )
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ kinematics kernel consumes.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -44,8 +44,15 @@ class Tube:
     poisson_ratio: float = 0.33
 
     def __post_init__(self) -> None:
-        for name in ("outer_diameter", "inner_diameter", "length", "straight_length", "curvature",
-                     "youngs_modulus", "poisson_ratio"):
+        for name in (
+            "outer_diameter",
+            "inner_diameter",
+            "length",
+            "straight_length",
+            "curvature",
+            "youngs_modulus",
+            "poisson_ratio",
+        ):
             value = getattr(self, name)
             try:
                 value = float(value)
@@ -59,13 +66,16 @@ class Tube:
         if self.outer_diameter <= 0:
             raise ValueError(f"Tube.outer_diameter must be positive, got {self.outer_diameter!r}")
         if self.inner_diameter >= self.outer_diameter:
-            raise ValueError(f"Tube.inner_diameter ({self.inner_diameter!r} m) must be smaller than "
-                             f"outer_diameter ({self.outer_diameter!r} m)")
+            raise ValueError(
+                f"Tube.inner_diameter ({self.inner_diameter!r} m) must be smaller than "
+                f"outer_diameter ({self.outer_diameter!r} m)"
+            )
         if self.length <= 0:
             raise ValueError(f"Tube.length must be positive, got {self.length!r}")
         if self.straight_length > self.length:
-            raise ValueError(f"Tube.straight_length ({self.straight_length!r} m) must not exceed "
-                             f"length ({self.length!r} m)")
+            raise ValueError(
+                f"Tube.straight_length ({self.straight_length!r} m) must not exceed length ({self.length!r} m)"
+            )
         if self.youngs_modulus <= 0:
             raise ValueError(f"Tube.youngs_modulus must be positive, got {self.youngs_modulus!r}")
         if not self.poisson_ratio < 0.5:
@@ -121,9 +131,22 @@ class TubeSet(Sequence[Tube]):
             if outer.inner_diameter < inner.outer_diameter:
                 raise ValueError(
                     f"tubes do not nest: tube {i + 2}'s inner_diameter ({outer.inner_diameter!r} m) is smaller "
-                    f"than tube {i + 1}'s outer_diameter ({inner.outer_diameter!r} m); order tubes innermost first")
-        params = np.array([[t.bending_stiffness, t.torsional_stiffness, t.curvature, t.straight_length, t.length,
-                            1.0 / t.torsional_stiffness] for t in tubes], dtype=np.float64)
+                    f"than tube {i + 1}'s outer_diameter ({inner.outer_diameter!r} m); order tubes innermost first"
+                )
+        params = np.array(
+            [
+                [
+                    t.bending_stiffness,
+                    t.torsional_stiffness,
+                    t.curvature,
+                    t.straight_length,
+                    t.length,
+                    1.0 / t.torsional_stiffness,
+                ]
+                for t in tubes
+            ],
+            dtype=np.float64,
+        )
         params.setflags(write=False)
         object.__setattr__(self, "tubes", tubes)
         object.__setattr__(self, "params", params)
@@ -142,9 +165,10 @@ class TubeSet(Sequence[Tube]):
         """Number of tubes N."""
         return len(self.tubes)
 
-    def replace(self, index: int, **changes) -> "TubeSet":
+    def replace(self, index: int, **changes) -> TubeSet:
         """A new set with tube ``index`` (0-based) changed, e.g. ``ts.replace(1, curvature=12.0)``."""
         from dataclasses import replace as _replace
+
         tubes = list(self.tubes)
         tubes[index] = _replace(tubes[index], **changes)
         return TubeSet(tuple(tubes))

@@ -11,8 +11,16 @@ from contextlib import contextmanager
 import numpy as np
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 def chromium_available() -> bool:
@@ -33,10 +41,16 @@ def wait_until(fn, timeout=30.0, every=0.05):
 def browser_page(url, viewport=(1280, 800)):
     """A fresh-profile chromium page on url (yields (context, page))."""
     from playwright.sync_api import sync_playwright
+
     with sync_playwright() as p, tempfile.TemporaryDirectory() as udd:
-        ctx = p.chromium.launch_persistent_context(udd, executable_path=CHROMIUM, headless=True, args=ARGS,
-                                                   viewport={"width": viewport[0], "height": viewport[1]},
-                                                   accept_downloads=True)
+        ctx = p.chromium.launch_persistent_context(
+            udd,
+            executable_path=CHROMIUM,
+            headless=True,
+            args=ARGS,
+            viewport={"width": viewport[0], "height": viewport[1]},
+            accept_downloads=True,
+        )
         try:
             page = ctx.new_page()
             page.goto(url)
@@ -61,6 +75,7 @@ def open_viewer(app, page_cm):
 def project(client, p_world) -> tuple[float, float]:
     """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention)."""
     import viser.transforms as vtf
+
     cam = client.camera
     pc = vtf.SO3(np.asarray(cam.wxyz)).as_matrix().T @ (np.asarray(p_world) - np.asarray(cam.position))
     f = (cam.image_height / 2) / np.tan(cam.fov / 2)

@@ -15,20 +15,26 @@ def tube(which: str, **kw) -> Tube:
 def two_tube_c(t1, t2):
     """c = κ1κ2 (k1b k2b/(k1b+k2b)) (1/k1t + 1/k2t) (docs/model.md §3.3)."""
     k1, k2 = t1.bending_stiffness, t2.bending_stiffness
-    return t1.curvature * t2.curvature * (k1 * k2 / (k1 + k2)) * (1 / t1.torsional_stiffness
-                                                                 + 1 / t2.torsional_stiffness)
+    return (
+        t1.curvature * t2.curvature * (k1 * k2 / (k1 + k2)) * (1 / t1.torsional_stiffness + 1 / t2.torsional_stiffness)
+    )
 
 
 def full_overlap_pair(length):
     """T1 and T2, both fully curved (κ = 30) and of equal length [m]: with r = (0, length) they overlap fully."""
-    return TubeSet((tube("T1", length=length, straight_length=0.0, curvature=30.0),
-                    tube("T2", length=length, straight_length=0.0, curvature=30.0)))
+    return TubeSet(
+        (
+            tube("T1", length=length, straight_length=0.0, curvature=30.0),
+            tube("T2", length=length, straight_length=0.0, curvature=30.0),
+        )
+    )
 
 
 @pytest.fixture
 def sess(tmp_path):
     """A table3 Session whose loop is not running: tests step it with run_steps()."""
     from app.live.session import Session
+
     s = Session("table3", tmp_path)
     yield s
     s.stop()
@@ -48,6 +54,7 @@ def table3():
 def kink_free(tubes, q, margin=1.5e-3):
     """True when no two breakpoints of the pose (β_i, onsets, ends, the plate) lie within `margin` [m]."""
     from ctr_core.joints import beta_from_r
+
     n = len(tubes)
     L = np.array([t.length for t in tubes])
     Ls = np.array([t.straight_length for t in tubes])
@@ -59,6 +66,7 @@ def kink_free(tubes, q, margin=1.5e-3):
 def random_stable_poses(tubes, count, seed, s_min=0.5):
     """Seeded generic poses: tip 30–90 mm from the plate, S > s_min, away from kinks."""
     from ctr_core import solve
+
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:

@@ -45,9 +45,9 @@ def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0)
         y = np.zeros(2 * n + 18)
         y[:n] = psiL
         y[n] = tau_tip[2]
-        y[2 * n:2 * n + 9] = np.eye(3).ravel()
-        y[2 * n + 12:2 * n + 15] = f_tip
-        y[2 * n + 15:2 * n + 18] = tau_tip
+        y[2 * n : 2 * n + 9] = np.eye(3).ravel()
+        y[2 * n + 12 : 2 * n + 15] = f_tip
+        y[2 * n + 15 : 2 * n + 18] = tau_tip
         y0_plate = None
         for hi, lo in zip(bps[::-1][:-1], bps[::-1][1:]):
             mid = 0.5 * (hi + lo)
@@ -57,13 +57,13 @@ def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0)
             if not above and y0_plate is None:
                 y0_plate = y.copy()
             if not above:  # the plate reacts all external loads
-                y[2 * n + 12:] = 0.0
+                y[2 * n + 12 :] = 0.0
 
             def rhs(s, y):
                 psi = y[:n]
-                R = y[2 * n:2 * n + 9].reshape(3, 3)
-                nv = y[2 * n + 12:2 * n + 15]
-                mv = y[2 * n + 15:2 * n + 18]
+                R = y[2 * n : 2 * n + 9].reshape(3, 3)
+                nv = y[2 * n + 12 : 2 * n + 15]
+                mv = y[2 * n + 15 : 2 * n + 18]
                 Fi = np.stack([np.cos(psi) * kloc, np.sin(psi) * kloc], axis=1)
                 K = kb[present].sum()
                 if above and K > 0:
@@ -71,13 +71,13 @@ def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0)
                 else:
                     u = np.zeros(2)
                 dy = np.zeros_like(y)
-                dy[:n] = np.where(present, y[n:2 * n] / kt, 0.0)
-                dy[n:2 * n] = np.where(present & above, kb * (Fi[:, 1] * u[0] - Fi[:, 0] * u[1]), 0.0)
+                dy[:n] = np.where(present, y[n : 2 * n] / kt, 0.0)
+                dy[n : 2 * n] = np.where(present & above, kb * (Fi[:, 1] * u[0] - Fi[:, 0] * u[1]), 0.0)
                 u3 = np.array([u[0], u[1], 0.0])
-                dy[2 * n:2 * n + 9] = (R @ _hat(u3)).ravel()
-                dy[2 * n + 9:2 * n + 12] = R[:, 2]
+                dy[2 * n : 2 * n + 9] = (R @ _hat(u3)).ravel()
+                dy[2 * n + 9 : 2 * n + 12] = R[:, 2]
                 if above:
-                    dy[2 * n + 15:2 * n + 18] = np.cross(nv, R[:, 2])
+                    dy[2 * n + 15 : 2 * n + 18] = np.cross(nv, R[:, 2])
                 return dy
 
             sol = solve_ivp(rhs, (hi, lo), y, method="DOP853", rtol=rtol, atol=atol)
@@ -86,8 +86,8 @@ def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0)
                 y0_plate = y.copy()
         if y0_plate is None:
             y0_plate = y.copy()
-        R0 = y0_plate[2 * n:2 * n + 9].reshape(3, 3)
-        p0 = y0_plate[2 * n + 9:2 * n + 12]
+        R0 = y0_plate[2 * n : 2 * n + 9].reshape(3, 3)
+        p0 = y0_plate[2 * n + 9 : 2 * n + 12]
         # α from the state at β_min: every tube's ψ is frozen below its own β_i
         return R0.T, -R0.T @ p0, y[:n].copy()
 

@@ -38,8 +38,17 @@ def test_health_docs_landing_page(client, app):
     assert h["status"] == "ok" and h["running"] and h["viewer_url"] == app.viewer_url
     assert client.get("/docs").status_code == 200
     spec = client.get("/openapi.json").json()
-    for path in ("/api/health", "/api/state", "/api/target", "/api/mode", "/api/gains", "/api/trajectory",
-                 "/api/reset", "/api/log.csv", "/api/log.json"):
+    for path in (
+        "/api/health",
+        "/api/state",
+        "/api/target",
+        "/api/mode",
+        "/api/gains",
+        "/api/trajectory",
+        "/api/reset",
+        "/api/log.csv",
+        "/api/log.json",
+    ):
         assert path in spec["paths"], path
     page = client.get("/").text
     assert "/docs" in page and "/api/log.csv" in page and "landing.js" in page
@@ -48,8 +57,19 @@ def test_health_docs_landing_page(client, app):
 
 def test_state_has_the_documented_fields(client):
     s = client.get("/api/state").json()
-    for key in ("time_s", "q", "target_mm", "tip_mm", "model_tip_mm", "stability", "sigma_c_mm_per_n",
-                "stability_aware", "compliance", "threshold", "snaps"):
+    for key in (
+        "time_s",
+        "q",
+        "target_mm",
+        "tip_mm",
+        "model_tip_mm",
+        "stability",
+        "sigma_c_mm_per_n",
+        "stability_aware",
+        "compliance",
+        "threshold",
+        "snaps",
+    ):
         assert key in s, key
     assert s["preset"] == "table3" and s["compliance"] == "off" and s["stability_aware"] is True
     t0 = s["time_s"]
@@ -64,25 +84,29 @@ def test_target_moves_the_robot(client):
     assert s["tip_mm"] == pytest.approx([5.0, -25.0, 50.0], abs=0.01)
 
 
-@pytest.mark.parametrize("method, path, body", [
-    ("post", "/api/target", {"x": float("nan"), "y": 0, "z": 50}),
-    ("post", "/api/target", {"x": 1e9, "y": 0, "z": 50}),
-    ("post", "/api/target", {"x": 1, "y": 0}),
-    ("post", "/api/target", {"x": "a", "y": 0, "z": 50}),
-    ("put", "/api/mode", {"compliance": "sideways"}),
-    ("put", "/api/mode", {"threshold": 1e6}),
-    ("put", "/api/mode", {"unknown": True}),
-    ("put", "/api/gains", {"a0": -5}),
-    ("put", "/api/gains", {"zeta": 1}),
-    ("post", "/api/trajectory", {"kind": "regulation"}),
-    ("post", "/api/trajectory", {"kind": "torus", "duration_s": -1}),
-    ("post", "/api/trajectory", {"kind": "spiral"}),
-])
+@pytest.mark.parametrize(
+    "method, path, body",
+    [
+        ("post", "/api/target", {"x": float("nan"), "y": 0, "z": 50}),
+        ("post", "/api/target", {"x": 1e9, "y": 0, "z": 50}),
+        ("post", "/api/target", {"x": 1, "y": 0}),
+        ("post", "/api/target", {"x": "a", "y": 0, "z": 50}),
+        ("put", "/api/mode", {"compliance": "sideways"}),
+        ("put", "/api/mode", {"threshold": 1e6}),
+        ("put", "/api/mode", {"unknown": True}),
+        ("put", "/api/gains", {"a0": -5}),
+        ("put", "/api/gains", {"zeta": 1}),
+        ("post", "/api/trajectory", {"kind": "regulation"}),
+        ("post", "/api/trajectory", {"kind": "torus", "duration_s": -1}),
+        ("post", "/api/trajectory", {"kind": "spiral"}),
+    ],
+)
 def test_refused_requests_change_nothing(client, method, path, body):
     before = client.get("/api/state").json()
     if body.get("x") != body.get("x"):  # NaN: httpx refuses to encode it, so send the JSON text Python writes
-        r = client.request(method.upper(), path, content=b'{"x": NaN, "y": 0, "z": 50}',
-                           headers={"content-type": "application/json"})
+        r = client.request(
+            method.upper(), path, content=b'{"x": NaN, "y": 0, "z": 50}', headers={"content-type": "application/json"}
+        )
     else:
         r = getattr(client, method)(path, json=body)
     assert 400 <= r.status_code < 500

@@ -8,11 +8,11 @@ import time
 import httpx
 import numpy as np
 import pytest
+from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, wait_until
 from PIL import Image
 
 from app.live.server import App
 from ctr_core.logschema import read_csv
-from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, wait_until
 
 if not chromium_available():
     if os.environ.get("CTR_REQUIRE_BROWSER"):
@@ -92,8 +92,9 @@ def test_refused_request_leaves_the_state_unchanged(live):
     before = app.session.snapshot()
     r = httpx.post(app.api_url + "api/target", json={"x": 5000.0, "y": 0.0, "z": 0.0})
     assert r.status_code == 422 and "box" in r.json()["detail"]
-    r = httpx.post(app.api_url + "api/target", content=b'{"x": NaN, "y": 0, "z": 1}',
-                   headers={"content-type": "application/json"})
+    r = httpx.post(
+        app.api_url + "api/target", content=b'{"x": NaN, "y": 0, "z": 1}', headers={"content-type": "application/json"}
+    )
     assert r.status_code == 422
     time.sleep(0.3)
     after = app.session.snapshot()

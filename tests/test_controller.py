@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from ctr_core import presets, solve
-from ctr_core.controller import (Gains, JointLimits, damping_weight, joint_limit_weight, stability_weight, step,
-                                 tracking_velocity)
+from ctr_core.controller import (
+    Gains,
+    JointLimits,
+    damping_weight,
+    joint_limit_weight,
+    stability_weight,
+    step,
+    tracking_velocity,
+)
 from ctr_core.trajectories import Regulation, Torus, Waypoints
 
 HOME = np.array([0, 0, 0, 0.02, 0.02, 0.02])
@@ -16,8 +23,7 @@ HOME = np.array([0, 0, 0, 0.02, 0.02, 0.02])
 def test_tracking_velocity_follows_table2_profile():
     g = Gains().to_array()
     p = np.zeros(3)
-    for dist, speed in [(0.5e-3, 0.013), (1e-3, 0.013), (3e-3, 0.013 + (0.1 - 0.013) * 0.5), (5e-3, 0.1),
-                        (20e-3, 0.1)]:
+    for dist, speed in [(0.5e-3, 0.013), (1e-3, 0.013), (3e-3, 0.013 + (0.1 - 0.013) * 0.5), (5e-3, 0.1), (20e-3, 0.1)]:
         xd, ne = tracking_velocity(p, np.array([dist, 0, 0]), g)
         assert ne == pytest.approx(dist)
         np.testing.assert_allclose(xd, [speed, 0, 0], rtol=1e-12)
@@ -85,6 +91,7 @@ def test_gradient_of_stability_points_uphill(table3):
 def simulate(tubes, traj, duration, aware=True, compliance=False, gains=None, limits=None):
     """Closed loop on the model (ctr_core.simulate): final q, and S, error, σ_C and r per step."""
     from ctr_core.simulate import simulate as run
+
     mode = "off" if not compliance else ("min" if gains is not None and gains.aC < 0 else "max")  # sign of α_C
     res = run(tubes, traj, duration=duration, stability_aware=aware, compliance=mode, gains=gains, limits=limits)
     L = res.log

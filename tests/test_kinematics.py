@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MM, full_overlap_pair, kink_free, random_stable_poses, tube, two_tube_c
+from reference import loaded_tip
 from scipy.optimize import brentq
 
-from conftest import MM, full_overlap_pair, kink_free, random_stable_poses, tube, two_tube_c
 from ctr_core import TubeSet, presets, solve
-from reference import loaded_tip
 
 FINE = dict(max_step=2.5e-4)  # RK4 step for comparisons at ~1e-7 relative
 E, NU = 50e9, 0.33
@@ -22,8 +22,13 @@ def stab(tubes, q, **kw):
 def arc_tip(psi, kappa, arc, straight):
     """Tip of a straight part `straight` followed by a circular arc of length `arc`, bending towards −y at ψ=0."""
     a = kappa * arc
-    return np.array([math.sin(psi) * (1 - math.cos(a)) / kappa, -math.cos(psi) * (1 - math.cos(a)) / kappa,
-                     straight + math.sin(a) / kappa])
+    return np.array(
+        [
+            math.sin(psi) * (1 - math.cos(a)) / kappa,
+            -math.cos(psi) * (1 - math.cos(a)) / kappa,
+            straight + math.sin(a) / kappa,
+        ]
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- TC1
@@ -52,6 +57,7 @@ def test_tc1_single_tube_is_a_circular_arc():
 def test_tc2_full_overlap_closed_form_stability():
     ts = full_overlap_pair(40 * MM)
     c = two_tube_c(*ts)
+    # reference-formula check: the test's own closed form for c (equal tubes: c = (1 + ν) κ²), not project code
     assert c == pytest.approx((1 + NU) * 30.0**2, rel=1e-12)
     lam = math.sqrt(c) * 0.04
     assert lam == pytest.approx(1.3839075, abs=1e-7)
@@ -72,14 +78,19 @@ def test_tc2_full_overlap_closed_form_stability():
     np.testing.assert_allclose(st.tip_position / MM, [0, 8.49926, 38.76953], atol=1e-5)
     # past the design limit the anti-aligned pose is unstable
     assert stab(full_overlap_pair(50 * MM), [0, math.pi, 0, 50 * MM], **FINE).stability == pytest.approx(
-        -0.15841785, abs=1e-7)
+        -0.15841785, abs=1e-7
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- TC3
 def transmission_pair(coupled, l1=100 * MM, l2=70 * MM):
     """T1 and T2 curved over `coupled` [m] above the plate, straight transmissions l1, l2 behind it."""
-    ts = TubeSet((tube("T1", length=l1 + coupled, straight_length=l1, curvature=30.0),
-                  tube("T2", length=l2 + coupled, straight_length=l2, curvature=30.0)))
+    ts = TubeSet(
+        (
+            tube("T1", length=l1 + coupled, straight_length=l1, curvature=30.0),
+            tube("T2", length=l2 + coupled, straight_length=l2, curvature=30.0),
+        )
+    )
     return ts, [0.0, math.pi, 0.0, coupled]
 
 
@@ -98,6 +109,7 @@ def test_tc3_transmission_closed_form_stability():
     ts, q = transmission_pair(30 * MM)
     t1, t2 = ts
     k1t, k2t = t1.torsional_stiffness, t2.torsional_stiffness
+    # reference-formula check: the closed form's effective length, not project code
     assert (0.1 * k2t + 0.07 * k1t) / (k1t + k2t) == pytest.approx(90.39528 * MM, rel=1e-6)
     assert stab(ts, q, **FINE).stability == pytest.approx(-2.18585562, abs=1e-6)
     assert transmission_closed_form(ts, 0.03, 0.1, 0.07, False) == pytest.approx(-2.18585562, abs=1e-8)
@@ -106,8 +118,12 @@ def test_tc3_transmission_closed_form_stability():
     assert stab(ts8, q8, **FINE).stability == pytest.approx(0.10732474, abs=1e-7)
     assert stab(ts8, [0, 0, 0, 8 * MM], **FINE).stability == pytest.approx(1.91526909, abs=1e-7)
     # partial overlap on [10, 40] mm gives the same S (ℓ_i = 10 mm − β_i)
-    part = TubeSet((tube("T1", length=150 * MM, straight_length=100 * MM, curvature=30.0),
-                    tube("T2", length=100 * MM, straight_length=60 * MM, curvature=30.0)))
+    part = TubeSet(
+        (
+            tube("T1", length=150 * MM, straight_length=100 * MM, curvature=30.0),
+            tube("T2", length=100 * MM, straight_length=60 * MM, curvature=30.0),
+        )
+    )
     assert stab(part, [0, math.pi, 20 * MM, 40 * MM], **FINE).stability == pytest.approx(-2.18585562, abs=1e-6)
 
 
@@ -154,7 +170,7 @@ def test_tc4_straight_cantilever_compliance():
     # in the tip frame (= base frame here, since the tube is straight and ψ only spins it about z)
     Cm = st.compliance_material
     assert Cm[0, 4] == pytest.approx(ell**2 / (2 * EI), rel=1e-9)
-    assert Cm[1, 3] == pytest.approx(-ell**2 / (2 * EI), rel=1e-9)
+    assert Cm[1, 3] == pytest.approx(-(ell**2) / (2 * EI), rel=1e-9)
     assert Cm[3, 3] == pytest.approx(ell / EI, rel=1e-9) and Cm[4, 4] == pytest.approx(ell / EI, rel=1e-9)
     assert ell / EI == pytest.approx(43.895352, rel=1e-7)
     assert st.compliance[5, 5] == pytest.approx(0.0, abs=1e-12)  # Bishop frame does not twist
@@ -174,8 +190,11 @@ def test_tc5_curved_cantilever_with_transmission_twist():
     Cyy = (phi * s**2 - 2 * s * (1 - c) + phi / 2 - math.sin(2 * phi) / 4) / den
     Czz = (phi * c**2 + phi / 2 - 0.75 * math.sin(2 * phi)) / den
     Cyz = -(phi * s * c - c + c**2 - s**2 / 2) / den
-    Cxx = ((phi / 2 - math.sin(2 * phi) / 4) / den + (1.5 * phi - 2 * s + math.sin(2 * phi) / 4) / (GJ * k**3)
-           + b * (1 - c) ** 2 / (GJ * k**2))
+    Cxx = (
+        (phi / 2 - math.sin(2 * phi) / 4) / den
+        + (1.5 * phi - 2 * s + math.sin(2 * phi) / 4) / (GJ * k**3)
+        + b * (1 - c) ** 2 / (GJ * k**2)
+    )
     np.testing.assert_allclose([Cyy, Czz, Cyz, Cxx], [0.02272731, 0.01206612, 0.01621535, 0.09808643], atol=5e-9)
     np.testing.assert_allclose(st.tip_position / MM, [0, -22.9849, 42.0735], atol=5e-5)
     expected = np.array([[Cxx, 0, 0], [0, Cyy, Cyz], [0, Cyz, Czz]])
@@ -193,10 +212,14 @@ def test_tc6_table3_home(table3):
     np.testing.assert_allclose(st.tip_position / MM, [0, -39.6914, 34.1694], atol=1e-4)
     np.testing.assert_allclose(st.base_angles, 0, atol=1e-14)
     assert st.stability == pytest.approx(13.091007, abs=2e-6)
-    np.testing.assert_allclose(st.dalpha_dpsi, [[4.531327, -2.821765, -0.709562], [-1.078275, 3.075257, -0.996982],
-                                                [-0.050619, -0.338732, 1.389351]], atol=2e-6)
-    np.testing.assert_allclose(st.compliance_force, [[0.0315951, 0, 0], [0, 0.0020150, 0.0037569],
-                                                     [0, 0.0037569, 0.0103200]], atol=1e-7)
+    np.testing.assert_allclose(
+        st.dalpha_dpsi,
+        [[4.531327, -2.821765, -0.709562], [-1.078275, 3.075257, -0.996982], [-0.050619, -0.338732, 1.389351]],
+        atol=2e-6,
+    )
+    np.testing.assert_allclose(
+        st.compliance_force, [[0.0315951, 0, 0], [0, 0.0020150, 0.0037569], [0, 0.0037569, 0.0103200]], atol=1e-7
+    )
     assert st.sigma_c == pytest.approx(0.0315951, abs=1e-7)
 
 

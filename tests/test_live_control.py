@@ -9,14 +9,14 @@ import math
 import httpx
 import numpy as np
 import pytest
+from conftest import run_steps
 
 from app.cli import main as cli_main
 from app.live.server import App
-from ctr_core.logschema import read_csv
-from conftest import run_steps
 from ctr_core import presets, solve
 from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, evaluate_model, wdls_step
 from ctr_core.controller.guard import HELD, SHORTENED, advance
+from ctr_core.logschema import read_csv
 from ctr_core.plant import LAND_BUDGET, MAX_ITER, _Search
 from ctr_core.simulate import simulate
 from ctr_core.trajectories import Regulation, Torus
@@ -49,7 +49,7 @@ def test_threshold_excursion_neither_snaps_nor_runs_away(sess):
     assert s.error_model < 1e-5 and s.error_physical < 1e-5  # regained (before: 32–34 mm, then a snap)
     cols, rows = log_rows(sess)
     assert np.all(rows[:, cols.index("stability")] > 0)
-    psi = rows[:, cols.index("q_model_psi1"):cols.index("q_model_psi1") + 3]
+    psi = rows[:, cols.index("q_model_psi1") : cols.index("q_model_psi1") + 3]
     assert np.max(np.abs(psi)) < 2 * math.pi  # no wind-up (before: 12 turns)
 
 
@@ -89,8 +89,9 @@ def test_a_joint_at_its_limit_can_leave_it(table3):
     assert qd[3] < -1e-3  # leaves the limit at > 1 mm/s
     assert abs(qd_paper[3]) < 1e-6  # the paper's weight holds it there
     # pushed further into the limit, it is locked, both ways
-    _, qd_in, info, _ = wdls_step(table3.params, q, st.tip_position + np.array([0, 0, 0.02]), g, lim,
-                                  MODE_STABILITY, 2e-3, e)
+    _, qd_in, info, _ = wdls_step(
+        table3.params, q, st.tip_position + np.array([0, 0, 0.02]), g, lim, MODE_STABILITY, 2e-3, e
+    )
     assert qd_in[3] == 0.0 and info.limits_locked & 1  # r_1 locked
 
 
@@ -109,9 +110,14 @@ def test_out_of_reach_settles_still_and_says_so(table3, point_mm):
 
 def test_cli_summary_reports_reach(tmp_path):
     import json
+
     out = tmp_path / "oor"
-    assert cli_main(["simulate", "--trajectory", "regulate", "--point", "3,-37.69,32.17", "--duration", "3",
-                     "--out", str(out)]) == 0
+    assert (
+        cli_main(
+            ["simulate", "--trajectory", "regulate", "--point", "3,-37.69,32.17", "--duration", "3", "--out", str(out)]
+        )
+        == 0
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["reachable"] is False and s["out_of_reach_mm"] == pytest.approx(s["final_model_error_mm"])
     _, header, _ = read_csv((out / "log.csv").read_bytes())
@@ -194,8 +200,24 @@ def test_gains_outside_their_range_are_refused(sess):
 
 # ------------------------------------------------------------------------------------------ 8. the command line
 def test_negative_numbers_on_the_command_line(tmp_path):
-    assert cli_main(["simulate", "--trajectory", "regulate", "--point", "-3,0,60", "--duration", "0.2",
-                     "--threshold", "-0.5", "--out", str(tmp_path / "neg")]) == 0
+    assert (
+        cli_main(
+            [
+                "simulate",
+                "--trajectory",
+                "regulate",
+                "--point",
+                "-3,0,60",
+                "--duration",
+                "0.2",
+                "--threshold",
+                "-0.5",
+                "--out",
+                str(tmp_path / "neg"),
+            ]
+        )
+        == 0
+    )
 
 
 # ------------------------------------------------------------------------------------------ playback, re-sync
@@ -211,12 +233,12 @@ def test_torus_after_reset_equals_simulate(sess, table3):
     sess.play("torus")
     run(sess, 1.2)
     cols, rows = log_rows(sess)
-    mine = rows[start:start + 240]
+    mine = rows[start : start + 240]
     ref = simulate(table3, Torus(), duration=1.2, stability_aware=False, limits=presets.limits("table3"))
     c0 = cols.index("q_model_psi1")
-    np.testing.assert_allclose(mine[:, c0:c0 + 6], ref.log["q_model"], atol=1e-12)
+    np.testing.assert_allclose(mine[:, c0 : c0 + 6], ref.log["q_model"], atol=1e-12)
     p0 = cols.index("tip_physical_x")
-    np.testing.assert_allclose(mine[:, p0:p0 + 3], ref.log["tip_physical"], atol=1e-12)
+    np.testing.assert_allclose(mine[:, p0 : p0 + 3], ref.log["tip_physical"], atol=1e-12)
     t0 = mine[0, cols.index("time")]
     assert [round(e.time - t0, 9) for e in sess.snapshot().snaps] == [round(e.time, 9) for e in ref.snaps]
 
@@ -257,6 +279,7 @@ def live(tmp_path_factory):
 
 def wait_for(c, pred, timeout=15.0):
     import time
+
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         st = c.get("/api/state").json()
@@ -294,6 +317,7 @@ def test_http_threshold_excursion(live):
     wait_for(c, lambda s: s["model_error_mm"] < 0.01)
     assert c.put("/api/mode", json={"threshold": 10}).status_code == 200
     import time
+
     time.sleep(3.0)
     c.put("/api/mode", json={"threshold": 0})
     st = wait_for(c, lambda s: s["model_error_mm"] < 0.01, timeout=20.0)
@@ -345,7 +369,7 @@ def test_random_operator_aware_never_snaps(sess):
     cols, rows = log_rows(sess)
     assert rows.shape[0] == steps  # one row per period: the loop never stopped
     assert np.all(rows[:, cols.index("stability")] > 0) and np.all(rows[:, cols.index("stability_physical")] > 0)
-    assert np.all(np.isfinite(rows[:, cols.index("q_model_psi1"):cols.index("q_model_psi1") + 6]))
+    assert np.all(np.isfinite(rows[:, cols.index("q_model_psi1") : cols.index("q_model_psi1") + 6]))
 
 
 def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
@@ -353,6 +377,7 @@ def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
     joints to evaluating every period afresh, and does reuse it."""
     from ctr_core.plant import Plant
     from ctr_core.simulate import ModelCache, control_period, home
+
     g = Gains().to_array()
     lim = presets.limits("table3").to_array()
     traj = Torus()
@@ -365,8 +390,9 @@ def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
         for k in range(300):
             if cache is not None and cache.get(table3.params, q, MODE_STABILITY, g, 2e-3) is not None:
                 hits += 1
-            q, info, _, _ = control_period(table3.params, plant, q, traj(k * DT), g, lim, True, 0.0, 300.0, k * DT,
-                                           2e-3, None, False, cache)
+            q, info, _, _ = control_period(
+                table3.params, plant, q, traj(k * DT), g, lim, True, 0.0, 300.0, k * DT, 2e-3, None, False, cache
+            )
             qs.append(q)
         runs.append((np.array(qs), hits))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])

@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import MM, full_overlap_pair, two_tube_c
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, minimize_scalar
 
-from conftest import MM, full_overlap_pair, two_tube_c
 from ctr_core import solve
 from ctr_core.plant import Plant
 from ctr_core.simulate import simulate
@@ -18,8 +18,7 @@ from ctr_core.trajectories import Torus
 def base_relative_angle(c, length, theta_tip):
     """Closed-form model of two fully overlapping tubes without transmission: θ'' = c sin θ on [0, L] with
     θ(L) = θ_tip, θ'(L) = 0 (docs/model.md §3.3); returns θ(0), the relative actuator angle.  Independent scipy."""
-    sol = solve_ivp(lambda s, y: [y[1], c * math.sin(y[0])], [length, 0.0], [theta_tip, 0.0], rtol=1e-12,
-                    atol=1e-13)
+    sol = solve_ivp(lambda s, y: [y[1], c * math.sin(y[0])], [length, 0.0], [theta_tip, 0.0], rtol=1e-12, atol=1e-13)
     return sol.y[0, -1]
 
 
@@ -27,8 +26,9 @@ def test_two_tube_fold_snap_matches_closed_form():
     length = 50 * MM  # λ = 1.73 > π/2: past the design limit, so rotating tube 2 must snap
     ts = full_overlap_pair(length)
     c = two_tube_c(*ts)
-    fold = minimize_scalar(lambda t: -base_relative_angle(c, length, t), bounds=(1.0, math.pi), method="bounded",
-                           options={"xatol": 1e-10})
+    fold = minimize_scalar(
+        lambda t: -base_relative_angle(c, length, t), bounds=(1.0, math.pi), method="bounded", options={"xatol": 1e-10}
+    )
     theta_fold, alpha_fold = fold.x, base_relative_angle(c, length, fold.x)
     assert math.pi < alpha_fold < 3.3  # the branch through θ_L < π ends beyond α = π
 
@@ -59,8 +59,9 @@ def test_two_tube_fold_snap_matches_closed_form():
     np.testing.assert_allclose(after.base_angles, cmd, atol=1e-9)
     assert after.stability > 0 and after.stable and event.stability_after > 0
     theta_after = (plant.q[1] - plant.q[0]) % (2 * math.pi)
-    expected = brentq(lambda t: base_relative_angle(c, length, t) - rel, 2 * math.pi - theta_fold + 1e-6,
-                      2 * math.pi - 1e-9)
+    expected = brentq(
+        lambda t: base_relative_angle(c, length, t) - rel, 2 * math.pi - theta_fold + 1e-6, 2 * math.pi - 1e-9
+    )
     assert theta_after == pytest.approx(expected, abs=1e-5)
     assert event.tip_jump > 5 * MM
 

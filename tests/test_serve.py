@@ -11,16 +11,30 @@ import httpx
 import pytest
 
 from app.live.server import free_port
-
 from ctr_core.logschema import read_csv
 
 
 def start(tmp_path):
     api = free_port()
     view = free_port()
-    p = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(view), "--api-port", str(api),
-                          "--sessions-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "serve",
+            "--port",
+            str(view),
+            "--api-port",
+            str(api),
+            "--sessions-dir",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     url = f"http://127.0.0.1:{api}"
     t0 = time.monotonic()
     while time.monotonic() - t0 < 60:

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import run_steps as run
 
 import ctr_core.simulate as loop_mod  # the control-period body the Session runs
 from ctr_core.logschema import read_csv
-from conftest import run_steps as run
 
 
 def test_session_starts_at_home_and_tracks_a_target(sess):
@@ -68,8 +68,9 @@ def test_log_is_written_through_with_metadata(sess):
     assert meta["preset"] == "table3" and meta["version"] and meta["started_utc"] and "gains" in meta
     assert len(meta["tubes"]) == 3 and meta["r_max_m"] == [0.04] * 3
     np.testing.assert_allclose(rows[:, cols.index("time")], np.arange(40) * 0.005, atol=1e-12)
-    np.testing.assert_allclose(rows[-1, cols.index("target_x"):cols.index("target_x") + 3], [5e-3, -25e-3, 50e-3])
+    np.testing.assert_allclose(rows[-1, cols.index("target_x") : cols.index("target_x") + 3], [5e-3, -25e-3, 50e-3])
     import json
+
     j = json.loads(sess.log.json_bytes())
     assert len(j["rows"]) == 40 and j["columns"] == cols and j["metadata"]["preset"] == "table3"
     sess.stop()
@@ -105,6 +106,7 @@ def test_modes_pause_reset_preset_and_playback(sess):
     sess.home()
     from ctr_core import presets, solve
     from ctr_core.simulate import home
+
     home_tip = solve(presets.get("table4"), home(3), jacobian=False, compliance=False, backbone=False).tip_position
     np.testing.assert_allclose(sess.snapshot().target, home_tip, atol=1e-12)  # Home targets the home tip
     run(sess, 200)

@@ -4,15 +4,23 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import MM
+
 from ctr_core import presets, solve
 from ctr_core.controller import Gains
 from ctr_core.simulate import LOG_COLUMNS, home, simulate
 from ctr_core.trajectories import Regulation, Torus, Waypoints
 
-SUMMARY_KEYS = {"snaps", "min_stability", "mean_model_error_mm", "max_model_error_mm", "mean_physical_error_mm",
-                "final_sigma_c_mm_per_n", "steps", "wall_time_s"}
+SUMMARY_KEYS = {
+    "snaps",
+    "min_stability",
+    "mean_model_error_mm",
+    "max_model_error_mm",
+    "mean_physical_error_mm",
+    "final_sigma_c_mm_per_n",
+    "steps",
+    "wall_time_s",
+}
 
 
 def test_log_and_summary_layout(table3):
@@ -64,8 +72,12 @@ def test_compliance_modes_move_sigma_c_apart():
     assert sig["max"] > 1.2 * sig["min"]
     for r in runs.values():
         assert r.summary["mean_model_error_mm"] < 2.0
-    sched = simulate(ts, Regulation((1e-3, 1e-3, 55e-3), 2.0), stability_aware=False,
-                     compliance=lambda t: "max" if t < 1.0 else "min")
+    sched = simulate(
+        ts,
+        Regulation((1e-3, 1e-3, 55e-3), 2.0),
+        stability_aware=False,
+        compliance=lambda t: "max" if t < 1.0 else "min",
+    )
     a = sched.log["alpha_c"]
     assert np.all(a[:200] == 300.0) and np.all(a[200:] == -300.0)
 

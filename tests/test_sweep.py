@@ -16,8 +16,19 @@ from app.live.server import free_port
 from app.studies import bigmap
 from app.studies.sweep import SUMMARY_KEYS, parse_vary, read_rows, sweep
 
-BASE = {"preset": "table3", "trajectory": "torus", "controller": "aware", "threshold": 0.0, "compliance": "off",
-        "major_radius": 15.0, "minor_radius": 3.0, "turns": 5.0, "z_offset": 55.0, "duration": 1.0, "point": None}
+BASE = {
+    "preset": "table3",
+    "trajectory": "torus",
+    "controller": "aware",
+    "threshold": 0.0,
+    "compliance": "off",
+    "major_radius": 15.0,
+    "minor_radius": 3.0,
+    "turns": 5.0,
+    "z_offset": 55.0,
+    "duration": 1.0,
+    "point": None,
+}
 
 
 def read_summary(path):
@@ -69,14 +80,39 @@ def external_cluster(tmp_path):
     addr = f"tcp://127.0.0.1:{port}"
     dask = os.path.join(os.path.dirname(sys.executable), "dask")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--dashboard-address", "127.0.0.1:0"], env=env, cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--dashboard-address", "127.0.0.1:0"],
+            env=env,
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     time.sleep(1.5)
-    procs.append(subprocess.Popen([dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--host",
-                                   "127.0.0.1", "--dashboard-address", "127.0.0.1:0"], env=env, cwd=tmp_path,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    procs.append(
+        subprocess.Popen(
+            [
+                dask,
+                "worker",
+                addr,
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--host",
+                "127.0.0.1",
+                "--dashboard-address",
+                "127.0.0.1:0",
+            ],
+            env=env,
+            cwd=tmp_path,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    )
     from distributed import Client
+
     with Client(addr, timeout="30s") as c:
         c.wait_for_workers(2, timeout=60)
     yield addr
@@ -96,12 +132,14 @@ def test_sweep_on_a_cluster_by_address(tmp_path, external_cluster):
 
 def test_killing_a_worker_mid_sweep_loses_no_rows(tmp_path, external_cluster):
     from distributed import Client
+
     out = tmp_path / "sw"
     base = {**BASE, "duration": 6.0}  # ~0.4 s per run, so the kill lands while tasks run
     vary = ["aS=5,7,9,11,13,15"]
     box = {}
-    th = threading.Thread(target=lambda: box.update(r=sweep(base, vary, out, cluster=external_cluster,
-                                                            progress_bar=False)))
+    th = threading.Thread(
+        target=lambda: box.update(r=sweep(base, vary, out, cluster=external_cluster, progress_bar=False))
+    )
     th.start()
     t0 = time.monotonic()
     while not list((out / "parts").glob("*.parquet")) and time.monotonic() - t0 < 120:
@@ -122,6 +160,7 @@ def test_map_on_two_workers_equals_serial():
     np.testing.assert_array_equal(par["stable"], ser["stable"])
     from ctr_core import presets
     from ctr_core.maps import relative_angle_map
+
     whole = relative_angle_map(presets.get("table3"), (0.018, 0.021, 0.019), resolution=41)
     np.testing.assert_array_equal(par["stability"], whole.stability)
     wp = bigmap.compute("workspace", "table3", samples=30_000, chunk=10_000, bins=20, workers=2)
@@ -133,18 +172,42 @@ def test_map_on_two_workers_equals_serial():
 
 def test_map_command_writes_png_and_grid(tmp_path):
     from app.cli import main
-    assert main(["map", "workspace", "--samples", "5000", "--chunk", "2500", "--bins", "10", "--serial",
-                 "--no-progress", "--out", str(tmp_path)]) == 0
+
+    assert (
+        main(
+            [
+                "map",
+                "workspace",
+                "--samples",
+                "5000",
+                "--chunk",
+                "2500",
+                "--bins",
+                "10",
+                "--serial",
+                "--no-progress",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     d = np.load(tmp_path / "workspace.npz")
     assert d["stable"].shape == (10, 20) and (tmp_path / "workspace.png").stat().st_size > 5000
 
 
 def test_a_task_that_kills_its_worker_every_time_is_recorded_and_the_rest_finish():
-    from app.studies.engine import TaskFailed, engine, run_tasks
     from crashers import crash_on
+
+    from app.studies.engine import TaskFailed, engine, run_tasks
+
     results = {}
     with engine(workers=2) as client:
-        run_tasks(client, crash_on, [(k, v) for k, v in enumerate(["a", "crash", "b", "c"])],
-                  lambda k, r: results.update({k: r}))
+        run_tasks(
+            client,
+            crash_on,
+            [(k, v) for k, v in enumerate(["a", "crash", "b", "c"])],
+            lambda k, r: results.update({k: r}),
+        )
     assert results[0] == "a" and results[2] == "b" and results[3] == "c"
     assert isinstance(results[1], TaskFailed) and "KilledWorker" in results[1].error

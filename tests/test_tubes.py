@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import MM, tube
+
 from ctr_core import Tube, TubeSet, presets, solve
 from ctr_core.joints import beta_from_r, beta_jacobian, r_from_beta
 
@@ -20,18 +20,21 @@ def test_tube_stiffnesses_match_the_spec_numbers():
     assert t.torsional_stiffness == pytest.approx(t.bending_stiffness / 1.33, rel=1e-12)
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("inner_diameter", 1.1e-3, "inner_diameter"),
-    ("inner_diameter", 1.2e-3, "inner_diameter"),
-    ("straight_length", 0.2, "straight_length"),
-    ("length", float("nan"), "length"),
-    ("curvature", float("inf"), "curvature"),
-    ("curvature", -1.0, "curvature"),
-    ("outer_diameter", -1e-3, "outer_diameter"),
-    ("youngs_modulus", 0.0, "youngs_modulus"),
-    ("poisson_ratio", 0.6, "poisson_ratio"),
-    ("length", "long", "length"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("inner_diameter", 1.1e-3, "inner_diameter"),
+        ("inner_diameter", 1.2e-3, "inner_diameter"),
+        ("straight_length", 0.2, "straight_length"),
+        ("length", float("nan"), "length"),
+        ("curvature", float("inf"), "curvature"),
+        ("curvature", -1.0, "curvature"),
+        ("outer_diameter", -1e-3, "outer_diameter"),
+        ("youngs_modulus", 0.0, "youngs_modulus"),
+        ("poisson_ratio", 0.6, "poisson_ratio"),
+        ("length", "long", "length"),
+    ],
+)
 def test_invalid_tube_is_refused_with_the_field_named(field, value, match):
     with pytest.raises(ValueError, match=match):
         Tube(**{**GOOD, field: value})
@@ -92,19 +95,23 @@ def test_joint_maps_round_trip_for_any_n():
 
 
 def test_home_beta_of_table3():
-    np.testing.assert_allclose(beta_from_r(np.array([0.15, 0.1, 0.05]), np.array([0.02, 0.02, 0.02])) / MM,
-                               [-90, -60, -30], atol=1e-12)
+    np.testing.assert_allclose(
+        beta_from_r(np.array([0.15, 0.1, 0.05]), np.array([0.02, 0.02, 0.02])) / MM, [-90, -60, -30], atol=1e-12
+    )
 
 
-@pytest.mark.parametrize("q,match", [
-    ([0, 0, 0, 0.02, 0.02], r"shape \(6,\)"),
-    ([[0, 0, 0, 0.02, 0.02, 0.02]], r"shape \(6,\)"),
-    ([0, float("nan"), 0, 0.02, 0.02, 0.02], "psi_2L"),
-    ([0, 0, 0, 0.02, float("inf"), 0.02], "r_2"),
-    ([0, 0, 0, -0.001, 0.02, 0.02], "r_1 .* negative"),
-    ([0, 0, 0, 0.02, 0.02, 0.06], "tube 3 .* too short"),
-    ([0, 0, 0, 0.12, 0.02, 0.02], "tube 1 .* too short"),
-])
+@pytest.mark.parametrize(
+    "q,match",
+    [
+        ([0, 0, 0, 0.02, 0.02], r"shape \(6,\)"),
+        ([[0, 0, 0, 0.02, 0.02, 0.02]], r"shape \(6,\)"),
+        ([0, float("nan"), 0, 0.02, 0.02, 0.02], "psi_2L"),
+        ([0, 0, 0, 0.02, float("inf"), 0.02], "r_2"),
+        ([0, 0, 0, -0.001, 0.02, 0.02], "r_1 .* negative"),
+        ([0, 0, 0, 0.02, 0.02, 0.06], "tube 3 .* too short"),
+        ([0, 0, 0, 0.12, 0.02, 0.02], "tube 1 .* too short"),
+    ],
+)
 def test_bad_joints_are_refused_with_a_clear_message(table3, q, match):
     with pytest.raises(ValueError, match=match):
         solve(table3, q)

@@ -1,12 +1,12 @@
 """The live teleoperation server: one robot under real-time control, its 3D view and its HTTP API.
 
-    commands.py  the Robot state and the Commands that change it (validated, frozen, applied in the loop)
-    loop.py      ControlLoop: the real-time thread, the only writer of robot state; timing; the session log
-    snapshot.py  Snapshot (what the robot is doing now) and its builder
-    session.py   Session: the façade the GUI, API and scripts call
-    log.py       SessionLog: the CSV written as the session runs (schema: ctr_core/logschema.py)
-    scene.py     the 3D scene: tube meshes, target gizmo, ghost, snaps, reach cue
-    viewer.py    the viser GUI (tabs, controls, readouts, plots, maps) around the scene
-    meshes.py    tube mesh geometry;  heatmaps.py  the background S / σ_C maps
-    api.py       FastAPI routes;  server.py  App (Session + Viewer + API) and `serve`
+commands.py  the Robot state and the Commands that change it (validated, frozen, applied in the loop)
+loop.py      ControlLoop: the real-time thread, the only writer of robot state; timing; the session log
+snapshot.py  Snapshot (what the robot is doing now) and its builder
+session.py   Session: the façade the GUI, API and scripts call
+log.py       SessionLog: the CSV written as the session runs (schema: ctr_core/logschema.py)
+scene.py     the 3D scene: tube meshes, target gizmo, ghost, snaps, reach cue
+viewer.py    the viser GUI (tabs, controls, readouts, plots, maps) around the scene
+meshes.py    tube mesh geometry;  heatmaps.py  the background S / σ_C maps
+api.py       FastAPI routes;  server.py  App (Session + Viewer + API) and `serve`
 """

@@ -38,22 +38,35 @@ class Mode(BaseModel):
     model_config = ConfigDict(extra="forbid")
     stability_aware: bool | None = None
     compliance: Literal["off", "max", "min"] | None = None
-    threshold: float | None = Field(default=None, allow_inf_nan=False, ge=GAIN_RANGES["threshold"][0],
-                                    le=GAIN_RANGES["threshold"][1])
-    auto_resync: bool | None = Field(default=None, description="after each snap, the model takes the physical "
-                                                               "robot's state (tip sensing)")
+    threshold: float | None = Field(
+        default=None, allow_inf_nan=False, ge=GAIN_RANGES["threshold"][0], le=GAIN_RANGES["threshold"][1]
+    )
+    auto_resync: bool | None = Field(
+        default=None, description="after each snap, the model takes the physical robot's state (tip sensing)"
+    )
 
 
 def _gain_field(name: str):
     lo, hi = GAIN_RANGES[name]
-    return (float | None, Field(default=None, allow_inf_nan=False, ge=lo, le=hi,
-                                description=f"{GAIN_LABELS[name]}; valid range [{lo:g}, {hi:g}]"))
+    return (
+        float | None,
+        Field(
+            default=None,
+            allow_inf_nan=False,
+            ge=lo,
+            le=hi,
+            description=f"{GAIN_LABELS[name]}; valid range [{lo:g}, {hi:g}]",
+        ),
+    )
 
 
 # Any subset of the Table 1 gains (SI), each within its valid range: built from the gain table.
-GainsIn = create_model("GainsIn", __config__=ConfigDict(extra="forbid"),
-                       __doc__="Any subset of the Table 1 gains (SI), each within its valid range.",
-                       **{name: _gain_field(name) for name in GAIN_NAMES})
+GainsIn = create_model(
+    "GainsIn",
+    __config__=ConfigDict(extra="forbid"),
+    __doc__="Any subset of the Table 1 gains (SI), each within its valid range.",
+    **{name: _gain_field(name) for name in GAIN_NAMES},
+)
 
 
 class TrajectoryIn(BaseModel):
@@ -121,15 +134,19 @@ def state_json(session: Session) -> dict:
 
 
 def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
-    api = FastAPI(title="ctr-teleop", version=__version__,
-                  description="Scripting interface of the ctr-teleop simulator: one concentric tube robot under "
-                              "stability- and compliance-aware WDLS control (Anderson et al., IJRR 2024).")
+    api = FastAPI(
+        title="ctr-teleop",
+        version=__version__,
+        description="Scripting interface of the ctr-teleop simulator: one concentric tube robot under "
+        "stability- and compliance-aware WDLS control (Anderson et al., IJRR 2024).",
+    )
 
     @api.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
         # FastAPI's default echoes the input, which cannot be JSON when it is NaN/inf: keep only what and where
-        errors = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-                  for e in exc.errors()]
+        errors = [
+            {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()
+        ]
         return JSONResponse(status_code=422, content={"detail": errors})
 
     @api.exception_handler(TimeoutError)
@@ -143,8 +160,13 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.get("/api/health")
     def health():
-        return {"status": "ok", "version": __version__, "viewer_url": viewer_url, "running": session.running,
-                "time_s": session.snapshot().time_s}
+        return {
+            "status": "ok",
+            "version": __version__,
+            "viewer_url": viewer_url,
+            "running": session.running,
+            "time_s": session.snapshot().time_s,
+        }
 
     @api.get("/api/state")
     def get_state():
@@ -157,8 +179,9 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.put("/api/mode")
     def put_mode(m: Mode):
-        session.set_mode(stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold,
-                         auto_resync=m.auto_resync)
+        session.set_mode(
+            stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold, auto_resync=m.auto_resync
+        )
         return state_json(session)
 
     @api.put("/api/gains")
@@ -172,8 +195,14 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
         if tr.kind == "none":
             session.stop_trajectory()
         elif tr.kind == "torus":
-            session.play("torus", major_radius=tr.major_radius_mm * 1e-3, minor_radius=tr.minor_radius_mm * 1e-3,
-                         turns=tr.turns, z_offset=tr.z_offset_mm * 1e-3, duration=tr.duration_s)
+            session.play(
+                "torus",
+                major_radius=tr.major_radius_mm * 1e-3,
+                minor_radius=tr.minor_radius_mm * 1e-3,
+                turns=tr.turns,
+                z_offset=tr.z_offset_mm * 1e-3,
+                duration=tr.duration_s,
+            )
         else:
             if tr.point_mm is None:
                 raise ValueError("regulation needs point_mm: [x, y, z]")
@@ -208,8 +237,11 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.get("/api/log.csv")
     def log_csv():
-        return Response(session.log.csv_bytes(), media_type="text/csv",
-                        headers={"Content-Disposition": f'attachment; filename="{session.log.path.stem}.csv"'})
+        return Response(
+            session.log.csv_bytes(),
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="{session.log.path.stem}.csv"'},
+        )
 
     @api.get("/api/log.json")
     def log_json():

@@ -49,13 +49,23 @@ class Robot:
     cache: ModelCache = field(default_factory=ModelCache)
 
     @classmethod
-    def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> "Robot":
+    def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> Robot:
         tubes = presets.get(preset)
         limits = presets.limits(preset)
         q = home(tubes.n)
         plant = Plant(tubes, q, max_step=max_step, budget=LAND_BUDGET)
-        return cls(preset, tubes, limits, q, plant, plant.tip.copy(), gains, aware, compliance,
-                   monitor=Monitor(reach_limit(limits)))
+        return cls(
+            preset,
+            tubes,
+            limits,
+            q,
+            plant,
+            plant.tip.copy(),
+            gains,
+            aware,
+            compliance,
+            monitor=Monitor(reach_limit(limits)),
+        )
 
     def target_box(self) -> float:
         """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
@@ -99,12 +109,14 @@ class SetTarget(Command):
     target: np.ndarray
 
     @classmethod
-    def make(cls, p, robot: Robot) -> "SetTarget":
+    def make(cls, p, robot: Robot) -> SetTarget:
         p = finite_vector(p, 3, "target")
         box = robot.target_box()
         if np.max(np.abs(p)) > box:
-            raise ValueError(f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
-                             f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)")
+            raise ValueError(
+                f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
+                f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)"
+            )
         return cls(p)
 
     def apply(self, world) -> None:
@@ -119,7 +131,7 @@ class Resync(Command):
     """The model takes the physical robot's measured state (tip sensing)."""
 
     @classmethod
-    def make(cls, robot: Robot) -> "Resync":
+    def make(cls, robot: Robot) -> Resync:
         if robot.plant.snapping:
             raise ValueError("the robot is snapping; re-sync once it has landed")
         return cls()
@@ -141,7 +153,7 @@ class SetMode(Command):
     auto_resync: bool | None = None
 
     @classmethod
-    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None) -> "SetMode":
+    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None) -> SetMode:
         for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync)):
             if v is not None and not isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {v!r}")
@@ -152,8 +164,12 @@ class SetMode(Command):
             lo, hi = GAIN_RANGES["threshold"]
             if not lo <= threshold <= hi:
                 raise ValueError(f"threshold S* must lie in [{lo:g}, {hi:g}], got {threshold}")
-        return cls(None if stability_aware is None else bool(stability_aware), compliance, threshold,
-                   None if auto_resync is None else bool(auto_resync))
+        return cls(
+            None if stability_aware is None else bool(stability_aware),
+            compliance,
+            threshold,
+            None if auto_resync is None else bool(auto_resync),
+        )
 
     def apply(self, world) -> None:
         R = world.robot
@@ -174,7 +190,7 @@ class SetGains(Command):
     changes: tuple
 
     @classmethod
-    def make(cls, robot: Robot, **changes) -> "SetGains":
+    def make(cls, robot: Robot, **changes) -> SetGains:
         known = {f.name for f in fields(Gains)}
         bad = set(changes) - known
         if bad:
@@ -195,7 +211,7 @@ class SetPreset(Command):
     preset: str
 
     @classmethod
-    def make(cls, name: str) -> "SetPreset":
+    def make(cls, name: str) -> SetPreset:
         return cls(presets.get(name).name)  # raises ValueError for unknown names
 
     def apply(self, world) -> None:
@@ -213,7 +229,7 @@ class Play(Command):
     trajectory: object
 
     @classmethod
-    def make(cls, kind: str, robot: Robot, **params) -> "Play":
+    def make(cls, kind: str, robot: Robot, **params) -> Play:
         if kind == "torus":
             allowed = {"major_radius", "minor_radius", "turns", "z_offset", "duration"}
             bad = set(params) - allowed

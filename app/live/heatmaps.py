@@ -93,7 +93,7 @@ def _pixel(theta, n):
 
 def _dot(img, theta, n, half, color) -> None:
     r, c = _pixel(theta, n)
-    img[max(r - half, 0):r + half + 1, max(c - half, 0):c + half + 1] = color
+    img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = color
 
 
 def _render(m) -> tuple[np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ import json
 import math
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from ctr_core import logschema
@@ -27,7 +27,7 @@ class SessionLog:
     def __init__(self, directory, metadata: dict, n: int):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.now(timezone.utc)
+        stamp = datetime.now(UTC)
         self.metadata = {"started_utc": stamp.isoformat(timespec="seconds"), **metadata, "units": logschema.units(n)}
         base = stamp.strftime("session-%Y%m%dT%H%M%S")
         path = self.directory / f"{base}.csv"

@@ -188,8 +188,9 @@ class ControlLoop:
             recent.append(now)
         while recent and now - recent[0] > 1.0:
             recent.popleft()
-        self.rate_hz = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and \
-            recent[-1] > recent[0] else 0.0
+        self.rate_hz = (
+            (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 1 and recent[-1] > recent[0] else 0.0
+        )
 
     def _control_step(self, R: Robot) -> dict:
         """One control period: target → WDLS (eq 6) → plant → guarded Euler step.  Commits only if all succeed;
@@ -207,9 +208,22 @@ class ControlLoop:
             target = R.target
         trajectory_name = R.trajectory_name or ""
         sign = COMPLIANCE_MODES[R.compliance]
-        qn, info, ev, flags = control_period(P, R.plant, R.q, target, g.to_array(), R.limits.to_array(),
-                                             R.stability_aware, sign, abs(g.aC), t, self.max_step, R.monitor,
-                                             R.auto_resync, R.cache)
+        qn, info, ev, flags = control_period(
+            P,
+            R.plant,
+            R.q,
+            target,
+            g.to_array(),
+            R.limits.to_array(),
+            R.stability_aware,
+            sign,
+            abs(g.aC),
+            t,
+            self.max_step,
+            R.monitor,
+            R.auto_resync,
+            R.cache,
+        )
         if R.held:  # after Reset: stay exactly at home until the operator gives the next command
             qn = R.q.copy()
             flags |= HELD
@@ -221,25 +235,59 @@ class ControlLoop:
         phys = self._builder.physical(R, display)
         sigma_model = info.sigma_c
         if not np.isfinite(sigma_model):  # compliance off: the controller did not need it
-            sigma_model = phys.sigma_c if R.plant.coincident else \
-                kernel(P, R.q, self.max_step, 0.0, WANT_COMPLIANCE, EMPTY, 1e-6).sigma_c
+            sigma_model = (
+                phys.sigma_c
+                if R.plant.coincident
+                else kernel(P, R.q, self.max_step, 0.0, WANT_COMPLIANCE, EMPTY, 1e-6).sigma_c
+            )
         beta = beta_from_r(P[:, LEN].copy(), R.q[n:])
         err_m = float(np.linalg.norm(info.tip - target))
         err_p = float(np.linalg.norm(R.plant.tip - target))
-        values = dict(time=t, target=target, q_model=R.q, q_physical=R.plant.q, alpha=info.alpha, beta=beta,
-                      tip_model=info.tip, tip_physical=R.plant.tip, error_model=err_m, error_physical=err_p,
-                      stability=info.S, stability_physical=R.plant.stability, sigma_c=sigma_model,
-                      sigma_c_physical=phys.sigma_c, phi_rotation=info.phi_rotation,
-                      phi_translation=info.phi_translation, norm_qdot_r=info.norm_qdot_r,
-                      norm_qdot_s=info.norm_qdot_s, w_s=info.w_s, w_s_capped=info.w_s_capped,
-                      stability_aware=R.stability_aware, alpha_c=sign * abs(g.aC) if sign != 0.0 else 0.0,
-                      threshold=g.threshold, trajectory=trajectory_name, clamped=bool(flags & CLAMPED),
-                      snap=ev is not None, snapping=R.plant.snapping, guard=int(flags),
-                      reachable=R.monitor.reachable, out_of_reach=R.monitor.out_of_reach, step_time=0.0)
-        self._builder.last = dict(tip_model=info.tip.copy(), error_model=err_m, error_physical=err_p,
-                                  stability=float(info.S), sigma_c=float(phys.sigma_c),
-                                  phi_rotation=float(info.phi_rotation), phi_translation=float(info.phi_translation),
-                                  alpha=info.alpha.copy(), beta=beta, q_model=R.q.copy())
+        values = dict(
+            time=t,
+            target=target,
+            q_model=R.q,
+            q_physical=R.plant.q,
+            alpha=info.alpha,
+            beta=beta,
+            tip_model=info.tip,
+            tip_physical=R.plant.tip,
+            error_model=err_m,
+            error_physical=err_p,
+            stability=info.S,
+            stability_physical=R.plant.stability,
+            sigma_c=sigma_model,
+            sigma_c_physical=phys.sigma_c,
+            phi_rotation=info.phi_rotation,
+            phi_translation=info.phi_translation,
+            norm_qdot_r=info.norm_qdot_r,
+            norm_qdot_s=info.norm_qdot_s,
+            w_s=info.w_s,
+            w_s_capped=info.w_s_capped,
+            stability_aware=R.stability_aware,
+            alpha_c=sign * abs(g.aC) if sign != 0.0 else 0.0,
+            threshold=g.threshold,
+            trajectory=trajectory_name,
+            clamped=bool(flags & CLAMPED),
+            snap=ev is not None,
+            snapping=R.plant.snapping,
+            guard=int(flags),
+            reachable=R.monitor.reachable,
+            out_of_reach=R.monitor.out_of_reach,
+            step_time=0.0,
+        )
+        self._builder.last = dict(
+            tip_model=info.tip.copy(),
+            error_model=err_m,
+            error_physical=err_p,
+            stability=float(info.S),
+            sigma_c=float(phys.sigma_c),
+            phi_rotation=float(info.phi_rotation),
+            phi_translation=float(info.phi_translation),
+            alpha=info.alpha.copy(),
+            beta=beta,
+            q_model=R.q.copy(),
+        )
         R.q = qn
         R.time = t + g.dt
         R.step += 1
@@ -250,10 +298,17 @@ class ControlLoop:
         if self.log is not None:
             self.log.close()
         R = self.robot
-        meta = {"version": __version__, "preset": R.preset,
-                "tubes": [dict(asdict(t)) for t in R.tubes.tubes],
-                "gains": asdict(R.gains), "r_min_m": list(R.limits.r_min), "r_max_m": list(R.limits.r_max),
-                "dt_s": R.gains.dt, "rk4_max_step_m": self.max_step, "landing_rule": LANDING_RULE}
+        meta = {
+            "version": __version__,
+            "preset": R.preset,
+            "tubes": [dict(asdict(t)) for t in R.tubes.tubes],
+            "gains": asdict(R.gains),
+            "r_min_m": list(R.limits.r_min),
+            "r_max_m": list(R.limits.r_max),
+            "dt_s": R.gains.dt,
+            "rk4_max_step_m": self.max_step,
+            "landing_rule": LANDING_RULE,
+        }
         self.log = SessionLog(self.sessions_dir, meta, R.tubes.n)
 
     def publish(self) -> None:
@@ -261,6 +316,10 @@ class ControlLoop:
         if self._described is not R:  # a new robot (start, reset, preset): describe it before its first step
             self.describe_robot()
         st = self.step_times
-        stats = {"rate_hz": self.rate_hz, "step_time_ms": st[-1] * 1e3 if st else float("nan"),
-                 "last_error": self.last_error, "failures": self.failures}
+        stats = {
+            "rate_hz": self.rate_hz,
+            "step_time_ms": st[-1] * 1e3 if st else float("nan"),
+            "last_error": self.last_error,
+            "failures": self.failures,
+        }
         self.snapshot = self._builder.build(R, stats, self.log)

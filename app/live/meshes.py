@@ -30,14 +30,17 @@ def _frames(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c = t @ z
     v = np.cross(z, t)
     k = 1.0 / np.maximum(1.0 + c, 1e-9)
-    ex = np.stack([1 - k * (v[:, 1] ** 2 + v[:, 2] ** 2), v[:, 2] + k * v[:, 0] * v[:, 1],
-                   -v[:, 1] + k * v[:, 0] * v[:, 2]], axis=1)
+    ex = np.stack(
+        [1 - k * (v[:, 1] ** 2 + v[:, 2] ** 2), v[:, 2] + k * v[:, 0] * v[:, 1], -v[:, 1] + k * v[:, 0] * v[:, 2]],
+        axis=1,
+    )
     ey = np.cross(t, ex)
     return ex / np.linalg.norm(ex, axis=1, keepdims=True), ey / np.linalg.norm(ey, axis=1, keepdims=True)
 
 
-def tube_vertices(points: np.ndarray, s: np.ndarray, s_end: float, radius: float, rings: int = RINGS,
-                  sides: int = SIDES) -> np.ndarray:
+def tube_vertices(
+    points: np.ndarray, s: np.ndarray, s_end: float, radius: float, rings: int = RINGS, sides: int = SIDES
+) -> np.ndarray:
     """Vertices (rings·sides, 3) float32 of a tube of ``radius`` [m] along the backbone from s = 0 to ``s_end``.
 
     points (k,3) [m] and s (k,) increasing arc lengths [m] from the plate; the centreline is resampled linearly.

@@ -51,14 +51,22 @@ class RobotScene:
         pos, look = self.camera_for(self.session.snapshot().preset)
         self.server.initial_camera.position = pos
         self.server.initial_camera.look_at = look
-        sc.add_box("/plate", color=(150, 150, 160), dimensions=(0.04, 0.04, 0.002), position=(0, 0, -0.001),
-                   cast_shadow=False, receive_shadow=False)
+        sc.add_box(
+            "/plate",
+            color=(150, 150, 160),
+            dimensions=(0.04, 0.04, 0.002),
+            position=(0, 0, -0.001),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
         sc.add_frame("/base", axes_length=0.01, axes_radius=0.0004)
         snap = self.session.snapshot()
-        self.gizmo = sc.add_transform_controls("/target", scale=0.025, disable_rotations=True, depth_test=False,
-                                               position=tuple(snap.target))
-        self._target_ball = sc.add_icosphere("/target/ball", radius=0.0015, color=TARGET_OK, cast_shadow=False,
-                                             receive_shadow=False)
+        self.gizmo = sc.add_transform_controls(
+            "/target", scale=0.025, disable_rotations=True, depth_test=False, position=tuple(snap.target)
+        )
+        self._target_ball = sc.add_icosphere(
+            "/target/ball", radius=0.0015, color=TARGET_OK, cast_shadow=False, receive_shadow=False
+        )
 
         @self.gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
@@ -74,16 +82,29 @@ class RobotScene:
                 if not self._drag_noticed:  # one drag, at most one notice
                     self._drag_noticed = True
                     self._notify(event.client, "Target refused", str(exc), "red")
+
         self._target_ball_colour = TARGET_OK
-        self._reach_marker = sc.add_icosphere("/reach", radius=0.0012, color=(250, 180, 0), cast_shadow=False,
-                                              receive_shadow=False, visible=False)
+        self._reach_marker = sc.add_icosphere(
+            "/reach", radius=0.0012, color=(250, 180, 0), cast_shadow=False, receive_shadow=False, visible=False
+        )
         self._tube_handles: list = []
         self._ghost_handles: list = []
-        self._path = sc.add_spline_catmull_rom("/path", points=np.zeros((2, 3)), color=(200, 60, 60),
-                                               thickness=1.5, thickness_units="screen", visible=False)
-        self._target_line = sc.add_point_cloud("/target_trail", points=np.zeros((1, 3), np.float32),
-                                               colors=(230, 60, 60), point_size=0.0006, point_shape="circle",
-                                               precision="float32")
+        self._path = sc.add_spline_catmull_rom(
+            "/path",
+            points=np.zeros((2, 3)),
+            color=(200, 60, 60),
+            thickness=1.5,
+            thickness_units="screen",
+            visible=False,
+        )
+        self._target_line = sc.add_point_cloud(
+            "/target_trail",
+            points=np.zeros((1, 3), np.float32),
+            colors=(230, 60, 60),
+            point_size=0.0006,
+            point_shape="circle",
+            precision="float32",
+        )
 
     @staticmethod
     def camera_for(preset: str):
@@ -101,13 +122,30 @@ class RobotScene:
             h.remove()
         sc = self.server.scene
         empty = np.zeros((RINGS * SIDES, 3), np.float32)
-        self._tube_handles = [sc.add_mesh_simple(f"/robot/tube{i + 1}", vertices=empty, faces=self._faces,
-                                                 color=TUBE_COLOURS[i % len(TUBE_COLOURS)], cast_shadow=False,
-                                                 receive_shadow=False) for i in range(snap.n)]
-        self._ghost_handles = [sc.add_mesh_simple(f"/model/tube{i + 1}", vertices=empty, faces=self._faces,
-                                                  color=TUBE_COLOURS[i % len(TUBE_COLOURS)], opacity=0.3,
-                                                  cast_shadow=False, receive_shadow=False, visible=False)
-                               for i in range(snap.n)]
+        self._tube_handles = [
+            sc.add_mesh_simple(
+                f"/robot/tube{i + 1}",
+                vertices=empty,
+                faces=self._faces,
+                color=TUBE_COLOURS[i % len(TUBE_COLOURS)],
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            for i in range(snap.n)
+        ]
+        self._ghost_handles = [
+            sc.add_mesh_simple(
+                f"/model/tube{i + 1}",
+                vertices=empty,
+                faces=self._faces,
+                color=TUBE_COLOURS[i % len(TUBE_COLOURS)],
+                opacity=0.3,
+                cast_shadow=False,
+                receive_shadow=False,
+                visible=False,
+            )
+            for i in range(snap.n)
+        ]
         self._preset_drawn = snap.preset
 
     def draw(self, snap) -> bool:
@@ -118,13 +156,13 @@ class RobotScene:
         radii = snap.outer_diameters / 2
         with self.server.atomic():
             for i, h in enumerate(self._tube_handles):
-                h.vertices = tube_vertices(snap.backbone_physical, snap.backbone_physical_s, snap.tube_ends[i],
-                                           radii[i])
+                h.vertices = tube_vertices(
+                    snap.backbone_physical, snap.backbone_physical_s, snap.tube_ends[i], radii[i]
+                )
             ghost = snap.backbone_model is not None
             for i, h in enumerate(self._ghost_handles):
                 if ghost:
-                    h.vertices = tube_vertices(snap.backbone_model, snap.backbone_model_s, snap.tube_ends[i],
-                                               radii[i])
+                    h.vertices = tube_vertices(snap.backbone_model, snap.backbone_model_s, snap.tube_ends[i], radii[i])
                 if h.visible != ghost:
                     h.visible = ghost
             if not self.dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
@@ -145,8 +183,13 @@ class RobotScene:
             self._reach_marker.position = tuple(snap.tip_model)
             if not self._reach_noticed:
                 self._reach_noticed = True
-                self._notify(None, "Out of reach", f"the robot cannot get closer than "
-                             f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got", "yellow")
+                self._notify(
+                    None,
+                    "Out of reach",
+                    f"the robot cannot get closer than "
+                    f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got",
+                    "yellow",
+                )
         else:
             self._reach_noticed = False
         if self._reach_marker.visible == snap.reachable:
@@ -163,14 +206,36 @@ class RobotScene:
             ev = snap.snaps[k]
             sc = self.server.scene
             self._snap_handles += [
-                sc.add_icosphere(f"/snaps/{k}/before", radius=0.0012, color=(255, 170, 0),
-                                 position=tuple(ev.tip_before), cast_shadow=False, receive_shadow=False),
-                sc.add_icosphere(f"/snaps/{k}/after", radius=0.0012, color=(230, 0, 200),
-                                 position=tuple(ev.tip_after), cast_shadow=False, receive_shadow=False),
-                sc.add_line_segments(f"/snaps/{k}/jump", points=np.array([[ev.tip_before, ev.tip_after]]),
-                                     colors=(255, 120, 0), thickness=2.0, thickness_units="screen")]
-            self._notify(None, "Snap!", f"t = {ev.time:.2f} s: the robot snapped; its tip jumped "
-                         f"{ev.tip_jump * 1e3:.1f} mm (orange → magenta)", "orange")
+                sc.add_icosphere(
+                    f"/snaps/{k}/before",
+                    radius=0.0012,
+                    color=(255, 170, 0),
+                    position=tuple(ev.tip_before),
+                    cast_shadow=False,
+                    receive_shadow=False,
+                ),
+                sc.add_icosphere(
+                    f"/snaps/{k}/after",
+                    radius=0.0012,
+                    color=(230, 0, 200),
+                    position=tuple(ev.tip_after),
+                    cast_shadow=False,
+                    receive_shadow=False,
+                ),
+                sc.add_line_segments(
+                    f"/snaps/{k}/jump",
+                    points=np.array([[ev.tip_before, ev.tip_after]]),
+                    colors=(255, 120, 0),
+                    thickness=2.0,
+                    thickness_units="screen",
+                ),
+            ]
+            self._notify(
+                None,
+                "Snap!",
+                f"t = {ev.time:.2f} s: the robot snapped; its tip jumped {ev.tip_jump * 1e3:.1f} mm (orange → magenta)",
+                "orange",
+            )
         self._n_snaps_drawn = len(snap.snaps)
         traj = snap.trajectory
         if traj == "torus" and not self._path.visible:
@@ -179,6 +244,7 @@ class RobotScene:
                 pts = np.array([tr(t) for t in np.linspace(0, tr.duration, 400)])
                 self._path.remove()
                 self._path = self.server.scene.add_spline_catmull_rom(
-                    "/path", points=pts, color=(200, 60, 60), thickness=1.5, thickness_units="screen")
+                    "/path", points=pts, color=(200, 60, 60), thickness=1.5, thickness_units="screen"
+                )
         elif traj != "torus" and self._path.visible:
             self._path.visible = False

@@ -18,8 +18,15 @@ from .viewer import Viewer
 class App:
     """Session + Viewer + API, started and stopped together.  Ports 0 pick free ports (read them back)."""
 
-    def __init__(self, preset: str = "table3", host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000,
-                 sessions_dir="sessions", light: bool = True):
+    def __init__(
+        self,
+        preset: str = "table3",
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        api_port: int = 8000,
+        sessions_dir="sessions",
+        light: bool = True,
+    ):
         self.host = host
         self.session = Session(preset, sessions_dir)
         self.viewer = Viewer(self.session, host, port, light=light)
@@ -27,12 +34,13 @@ class App:
         self.api_port = api_port or free_port(host)
         self.viewer_url = f"http://{_display_host(host)}:{self.port}/"
         self.api_url = f"http://{_display_host(host)}:{self.api_port}/"
-        config = uvicorn.Config(make_api(self.session, self.viewer_url), host=host, port=self.api_port,
-                                log_level="warning", lifespan="off")
+        config = uvicorn.Config(
+            make_api(self.session, self.viewer_url), host=host, port=self.api_port, log_level="warning", lifespan="off"
+        )
         self._api = uvicorn.Server(config)
         self._api_thread = threading.Thread(target=self._api.run, name="ctr-api", daemon=True)
 
-    def start(self) -> "App":
+    def start(self) -> App:
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
         self.session.start()
         self.viewer.start()
@@ -69,8 +77,10 @@ def serve(preset: str, host: str, port: int, api_port: int, sessions_dir: str) -
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
     app = App(preset, host, port, api_port, sessions_dir).start()
-    print(f"ctr-teleop: {preset} robot at home, stability-aware, control at "
-          f"{1 / app.session.snapshot().gains.dt:.0f} Hz", flush=True)
+    print(
+        f"ctr-teleop: {preset} robot at home, stability-aware, control at {1 / app.session.snapshot().gains.dt:.0f} Hz",
+        flush=True,
+    )
     print(f"  3D view : {app.viewer_url}", flush=True)
     print(f"  API     : {app.api_url}  (docs {app.api_url}docs)", flush=True)
     print(f"  log     : {app.session.log.path}", flush=True)

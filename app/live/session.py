@@ -28,8 +28,15 @@ GAIN_NAMES = OPERATOR_GAINS  # the Table 1 gains the GUI and API expose (ctr_cor
 class Session:
     """One robot under real-time WDLS control (dt = 5 ms by default) with a snapping physical plant."""
 
-    def __init__(self, preset: str = "table3", sessions_dir="sessions", *, stability_aware: bool = True,
-                 gains: Gains | None = None, max_step: float = DEFAULT_STEP):
+    def __init__(
+        self,
+        preset: str = "table3",
+        sessions_dir="sessions",
+        *,
+        stability_aware: bool = True,
+        gains: Gains | None = None,
+        max_step: float = DEFAULT_STEP,
+    ):
         self.sessions_dir = sessions_dir
         self.max_step = max_step
         robot = C.Robot.at_home(presets.get(preset).name, gains or Gains(), stability_aware, "off", max_step)
@@ -82,10 +89,15 @@ class Session:
         pct = {f"p{p}": float(np.percentile(st, p)) for p in (50, 90, 99)} if st.size else {}
         stamps = np.array(list(L.step_stamps))
         gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
-        return {"steps": L.robot.step, "missed_deadlines": L.missed_deadlines, "resyncs": L.resyncs,
-                "priority": L.priority, "max_gap_ms": gap,
-                "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
-                "loop_rate_hz": L.rate_hz}
+        return {
+            "steps": L.robot.step,
+            "missed_deadlines": L.missed_deadlines,
+            "resyncs": L.resyncs,
+            "priority": L.priority,
+            "max_gap_ms": gap,
+            "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
+            "loop_rate_hz": L.rate_hz,
+        }
 
     def target_box(self) -> float:
         """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
@@ -107,8 +119,14 @@ class Session:
         snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""
         self._submit(C.Resync.make(self._loop.robot), wait)
 
-    def set_mode(self, stability_aware: bool | None = None, compliance: str | None = None,
-                 threshold: float | None = None, auto_resync: bool | None = None, wait: bool = True) -> None:
+    def set_mode(
+        self,
+        stability_aware: bool | None = None,
+        compliance: str | None = None,
+        threshold: float | None = None,
+        auto_resync: bool | None = None,
+        wait: bool = True,
+    ) -> None:
         self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync), wait)
 
     def set_gains(self, wait: bool = True, **changes) -> Gains:
@@ -142,8 +160,9 @@ class Session:
     def home(self, wait: bool = True) -> None:
         """Drive the tip back to the home tip position under the controller (the robot moves; nothing jumps)."""
         tubes = self._loop.robot.tubes
-        tip = solve(tubes, home(tubes.n), jacobian=False, compliance=False, backbone=False,
-                    max_step=self.max_step).tip_position
+        tip = solve(
+            tubes, home(tubes.n), jacobian=False, compliance=False, backbone=False, max_step=self.max_step
+        ).tip_position
         self.set_target(tip, wait)
 
     # ------------------------------------------------------------------ the loop

@@ -85,18 +85,24 @@ class SnapshotBuilder:
         self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
         self.bb_model = None
         self.diameters = np.array([t.outer_diameter for t in R.tubes.tubes])
-        self.last = dict(tip_model=sol.tip_position.copy(),
-                         error_model=float(np.linalg.norm(sol.tip_position - target)),
-                         error_physical=float(np.linalg.norm(R.plant.tip - target)), stability=float(sol.S),
-                         sigma_c=float(sol.sigma_c), phi_rotation=0.0, phi_translation=0.0,
-                         alpha=sol.alpha.copy(), beta=sol.beta.copy(), q_model=R.q.copy())
+        self.last = dict(
+            tip_model=sol.tip_position.copy(),
+            error_model=float(np.linalg.norm(sol.tip_position - target)),
+            error_physical=float(np.linalg.norm(R.plant.tip - target)),
+            stability=float(sol.S),
+            sigma_c=float(sol.sigma_c),
+            phi_rotation=0.0,
+            phi_translation=0.0,
+            alpha=sol.alpha.copy(),
+            beta=sol.beta.copy(),
+            q_model=R.q.copy(),
+        )
 
     def physical(self, R, display: bool):
         """Solve the physical robot (σ_C, and its backbone when ``display``); the model's backbone too if the two
         differ.  Returns the physical robot's Solution."""
         P = R.tubes.params
-        sol = kernel(P, R.plant.q, self.max_step, 0.0, WANT_COMPLIANCE | (WANT_BACKBONE if display else 0), EMPTY,
-                     1e-6)
+        sol = kernel(P, R.plant.q, self.max_step, 0.0, WANT_COMPLIANCE | (WANT_BACKBONE if display else 0), EMPTY, 1e-6)
         if display:
             self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
             if R.plant.coincident:
@@ -110,17 +116,48 @@ class SnapshotBuilder:
         last, bb_p, bb_m = self.last, self.bb_physical, self.bb_model
         lens = R.tubes.params[:, LEN]
         return Snapshot(
-            time_s=R.time, step=R.step, preset=R.preset, n=R.tubes.n, q_model=last["q_model"],
-            q_physical=R.plant.q.copy(), alpha=last["alpha"], beta=last["beta"], target=R.target_now(),
-            tip_model=last["tip_model"], tip_physical=R.plant.tip.copy(), error_model=last["error_model"],
-            error_physical=last["error_physical"], stability=last["stability"],
-            stability_physical=R.plant.stability, sigma_c=last["sigma_c"], phi_rotation=last["phi_rotation"],
-            phi_translation=last["phi_translation"], stability_aware=R.stability_aware, compliance=R.compliance,
-            threshold=R.gains.threshold, gains=R.gains, paused=R.paused, trajectory=R.trajectory_name,
-            coincident=R.plant.coincident, snaps=tuple(R.plant.events), backbone_physical=bb_p[0],
-            backbone_physical_s=bb_p[1], backbone_model=None if bb_m is None else bb_m[0],
-            backbone_model_s=None if bb_m is None else bb_m[1], tube_ends=last["beta"] + lens,
-            outer_diameters=self.diameters, loop_rate_hz=stats["rate_hz"], step_time_ms=stats["step_time_ms"],
-            last_error=stats["last_error"], failures=stats["failures"], log_path=str(log.path), log_rows=log.rows,
-            reachable=R.monitor.reachable, out_of_reach=R.monitor.out_of_reach, snapping=R.plant.snapping,
-            guard=R.guard, auto_resync=R.auto_resync, held=R.held)
+            time_s=R.time,
+            step=R.step,
+            preset=R.preset,
+            n=R.tubes.n,
+            q_model=last["q_model"],
+            q_physical=R.plant.q.copy(),
+            alpha=last["alpha"],
+            beta=last["beta"],
+            target=R.target_now(),
+            tip_model=last["tip_model"],
+            tip_physical=R.plant.tip.copy(),
+            error_model=last["error_model"],
+            error_physical=last["error_physical"],
+            stability=last["stability"],
+            stability_physical=R.plant.stability,
+            sigma_c=last["sigma_c"],
+            phi_rotation=last["phi_rotation"],
+            phi_translation=last["phi_translation"],
+            stability_aware=R.stability_aware,
+            compliance=R.compliance,
+            threshold=R.gains.threshold,
+            gains=R.gains,
+            paused=R.paused,
+            trajectory=R.trajectory_name,
+            coincident=R.plant.coincident,
+            snaps=tuple(R.plant.events),
+            backbone_physical=bb_p[0],
+            backbone_physical_s=bb_p[1],
+            backbone_model=None if bb_m is None else bb_m[0],
+            backbone_model_s=None if bb_m is None else bb_m[1],
+            tube_ends=last["beta"] + lens,
+            outer_diameters=self.diameters,
+            loop_rate_hz=stats["rate_hz"],
+            step_time_ms=stats["step_time_ms"],
+            last_error=stats["last_error"],
+            failures=stats["failures"],
+            log_path=str(log.path),
+            log_rows=log.rows,
+            reachable=R.monitor.reachable,
+            out_of_reach=R.monitor.out_of_reach,
+            snapping=R.plant.snapping,
+            guard=R.guard,
+            auto_resync=R.auto_resync,
+            held=R.held,
+        )

@@ -60,21 +60,31 @@ class Viewer:
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
             self.readout = g.add_markdown("…")
             with g.add_folder("Modes"):
-                self.cb_aware = g.add_checkbox("Stability-aware", snap.stability_aware,
-                                               hint="instability avoidance objective (eqs 15–16)")
-                self.dd_comp = g.add_dropdown("Compliance mode", tuple(COMPLIANCE_LABELS.values()),
-                                              initial_value=COMPLIANCE_LABELS[snap.compliance],
-                                              hint="stiffness tuning (eqs 19–20): maximise or minimise σ_C")
+                self.cb_aware = g.add_checkbox(
+                    "Stability-aware", snap.stability_aware, hint="instability avoidance objective (eqs 15–16)"
+                )
+                self.dd_comp = g.add_dropdown(
+                    "Compliance mode",
+                    tuple(COMPLIANCE_LABELS.values()),
+                    initial_value=COMPLIANCE_LABELS[snap.compliance],
+                    hint="stiffness tuning (eqs 19–20): maximise or minimise σ_C",
+                )
                 self.num_thr = g.add_number("Threshold S*", snap.threshold, min=-1.0, max=10.0, step=0.05)
             with g.add_folder("Robot"):
                 self.dd_preset = g.add_dropdown("Preset", presets.names(), initial_value=snap.preset)
                 self.btn_pause = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
                 self.btn_home = g.add_button("Home", icon=viser.Icon.HOME, hint="drive the tip back to home")
-                self.btn_reset = g.add_button("Reset", icon=viser.Icon.REFRESH,
-                                              hint="put the robot at home and hold it there until the next command")
-                self.btn_resync = g.add_button("Re-sync model to robot", icon=viser.Icon.REFRESH_DOT,
-                                               hint="after a snap: the model takes the physical robot's state "
-                                                    "(as tip sensing would), so tracking resumes")
+                self.btn_reset = g.add_button(
+                    "Reset",
+                    icon=viser.Icon.REFRESH,
+                    hint="put the robot at home and hold it there until the next command",
+                )
+                self.btn_resync = g.add_button(
+                    "Re-sync model to robot",
+                    icon=viser.Icon.REFRESH_DOT,
+                    hint="after a snap: the model takes the physical robot's state "
+                    "(as tip sensing would), so tracking resumes",
+                )
                 self.cb_resync = g.add_checkbox("Re-sync after each snap", snap.auto_resync)
             with g.add_folder("Trajectory"):
                 self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
@@ -83,26 +93,46 @@ class Viewer:
                 self.btn_play = g.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
                 self.btn_stop = g.add_button("Stop (free teleoperation)", icon=viser.Icon.PLAYER_STOP)
             with g.add_folder("Gains (Table 1, SI)", expand_by_default=False):
-                self.num_gains = {k: g.add_number(GAIN_LABELS[k], getattr(snap.gains, k), min=0.0, step=None)
-                                  for k in GAIN_NAMES}
+                self.num_gains = {
+                    k: g.add_number(GAIN_LABELS[k], getattr(snap.gains, k), min=0.0, step=None) for k in GAIN_NAMES
+                }
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             x = np.zeros(1)
             sc = {"x": viser.uplot.Scale(time=False, auto=True)}
-            self.plot_s = g.add_uplot((x, x, x), (viser.uplot.Series(label="t (s)"),
-                                                  viser.uplot.Series(label="S", stroke="green", width=2),
-                                                  viser.uplot.Series(label="S*", stroke="gray", width=1)),
-                                      title="Stability S", aspect=2.0, scales=sc)
-            self.plot_e = g.add_uplot((x, x, x), (viser.uplot.Series(label="t (s)"),
-                                                  viser.uplot.Series(label="model (mm)", stroke="blue", width=2),
-                                                  viser.uplot.Series(label="physical (mm)", stroke="red", width=2)),
-                                      title="Tip error (mm)", aspect=2.0, scales=sc)
-            self.plot_c = g.add_uplot((x, x), (viser.uplot.Series(label="t (s)"),
-                                               viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2)),
-                                      title="Compliance σ_C (mm/N, log scale: it diverges at a snap)", aspect=2.0,
-                                      scales={**sc, "y": viser.uplot.Scale(distr=3, log=10)})
+            self.plot_s = g.add_uplot(
+                (x, x, x),
+                (
+                    viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label="S", stroke="green", width=2),
+                    viser.uplot.Series(label="S*", stroke="gray", width=1),
+                ),
+                title="Stability S",
+                aspect=2.0,
+                scales=sc,
+            )
+            self.plot_e = g.add_uplot(
+                (x, x, x),
+                (
+                    viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label="model (mm)", stroke="blue", width=2),
+                    viser.uplot.Series(label="physical (mm)", stroke="red", width=2),
+                ),
+                title="Tip error (mm)",
+                aspect=2.0,
+                scales=sc,
+            )
+            self.plot_c = g.add_uplot(
+                (x, x),
+                (viser.uplot.Series(label="t (s)"), viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2)),
+                title="Compliance σ_C (mm/N, log scale: it diverges at a snap)",
+                aspect=2.0,
+                scales={**sc, "y": viser.uplot.Scale(distr=3, log=10)},
+            )
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):
-            g.add_markdown("Relative tip angles θ_2 (up) and θ_3 (right), −180°…180°, at the current r. "
-                           "Red: stability boundary; red dot: the robot; white: its trail.")
+            g.add_markdown(
+                "Relative tip angles θ_2 (up) and θ_3 (right), −180°…180°, at the current r. "
+                "Red: stability boundary; red dot: the robot; white: its trail."
+            )
             blank = np.zeros((RESOLUTION * UPSCALE, RESOLUTION * UPSCALE, 3), np.uint8)
             self.img_s = g.add_image(blank, label="S (truncated to 0…1)", format="jpeg")
             self.img_c = g.add_image(blank, label="σ_C (log scale, stable region)", format="jpeg")
@@ -120,17 +150,18 @@ class Viewer:
             def cb(event: viser.GuiEvent) -> None:
                 if self._syncing and event.client is None:  # our own sync from the render thread, not a user
                     return
-                self.events.append((time.perf_counter(), getattr(event.target, "label", "?"),
-                                    getattr(event.target, "value", None)))
+                self.events.append(
+                    (time.perf_counter(), getattr(event.target, "label", "?"), getattr(event.target, "value", None))
+                )
                 try:
                     fn(event)
                 except (ValueError, TimeoutError) as exc:
                     self._notify(event.client, "Refused", str(exc), "red")
+
             return cb
 
         rev = {v: k for k, v in COMPLIANCE_LABELS.items()}
-        self.cb_aware.on_update(guarded(lambda e: s.set_mode(stability_aware=bool(self.cb_aware.value),
-                                                             wait=False)))
+        self.cb_aware.on_update(guarded(lambda e: s.set_mode(stability_aware=bool(self.cb_aware.value), wait=False)))
         self.dd_comp.on_update(guarded(lambda e: s.set_mode(compliance=rev[self.dd_comp.value], wait=False)))
         self.num_thr.on_update(guarded(lambda e: s.set_mode(threshold=float(self.num_thr.value), wait=False)))
         self.dd_preset.on_update(guarded(lambda e: s.set_preset(self.dd_preset.value, wait=False)))
@@ -147,6 +178,7 @@ class Viewer:
                 s.play("torus", duration=dur, wait=False)
             else:
                 s.play("regulation", point=np.asarray(self.vec_point.value) * 1e-3, duration=dur, wait=False)
+
         self.btn_play.on_click(guarded(play))
         for k, h in self.num_gains.items():
             h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
@@ -155,7 +187,9 @@ class Viewer:
             def fn(e):
                 data = s.log.csv_bytes() if fmt == "csv" else s.log.json_bytes()
                 e.client.send_file_download(f"ctr-teleop-{s.log.path.stem}.{fmt}", data, save_immediately=True)
+
             return fn
+
         self.btn_csv.on_click(guarded(download("csv")))
         self.btn_json.on_click(guarded(download("json")))
 
@@ -200,16 +234,26 @@ class Viewer:
             self._hist.clear()
             self._trail.clear()
         self._sync_gui(snap)
-        self._hist.append((snap.time_s, snap.stability, snap.threshold, snap.error_model * 1e3,
-                           snap.error_physical * 1e3, snap.sigma_c * 1e3))
+        self._hist.append(
+            (
+                snap.time_s,
+                snap.stability,
+                snap.threshold,
+                snap.error_model * 1e3,
+                snap.error_physical * 1e3,
+                snap.sigma_c * 1e3,
+            )
+        )
         if self.frames_rendered % 3 == 0:
             h = np.array(self._hist)
             self.plot_s.data = (h[:, 0], h[:, 1], h[:, 2])
             self.plot_e.data = (h[:, 0], h[:, 3], h[:, 4])
             self.plot_c.data = (h[:, 0], h[:, 5])
             self.readout.content = self._readout(snap)
-            self.md_log.content = (f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
-                                   "written to disk as the session runs.")
+            self.md_log.content = (
+                f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
+                "written to disk as the session runs."
+            )
         self.frames_rendered += 1
 
     def _sync_gui(self, snap) -> None:
@@ -218,12 +262,23 @@ class Viewer:
         A handle is set only when the snapshot's value *changed* since the last sync: comparing handle and snapshot
         instead would undo a click whose command the control thread has not applied yet.
         """
-        values = {"aware": snap.stability_aware, "resync": snap.auto_resync,
-                  "comp": COMPLIANCE_LABELS[snap.compliance], "thr": snap.threshold,
-                  "preset": snap.preset, **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
-                  "pause": "Resume" if snap.paused else "Pause"}
-        handles = {"aware": self.cb_aware, "resync": self.cb_resync, "comp": self.dd_comp, "thr": self.num_thr, "preset": self.dd_preset,
-                   **{f"gain:{k}": h for k, h in self.num_gains.items()}}
+        values = {
+            "aware": snap.stability_aware,
+            "resync": snap.auto_resync,
+            "comp": COMPLIANCE_LABELS[snap.compliance],
+            "thr": snap.threshold,
+            "preset": snap.preset,
+            **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
+            "pause": "Resume" if snap.paused else "Pause",
+        }
+        handles = {
+            "aware": self.cb_aware,
+            "resync": self.cb_resync,
+            "comp": self.dd_comp,
+            "thr": self.num_thr,
+            "preset": self.dd_preset,
+            **{f"gain:{k}": h for k, h in self.num_gains.items()},
+        }
         self._syncing = True
         try:
             for key, value in values.items():
@@ -240,19 +295,22 @@ class Viewer:
     def _readout(self, snap) -> str:
         st = self.session.loop_stats()["step_time_ms"]
         err = f" — **{snap.last_error}**" if snap.last_error else ""
-        mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + \
-            (f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else "")
+        mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + (
+            f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else ""
+        )
         traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
         if not snap.reachable:
             err += f"  \n**target out of reach**: settled {snap.out_of_reach * 1e3:.2f} mm from it"
         if snap.snapping:
             err += "  \n**snapping** (the robot is in transit)"
-        return (f"t = {snap.time_s:.2f} s · {traj} · {mode}{' · **paused**' if snap.paused else ''}  \n"
-                f"S = {snap.stability:.3f} (S* = {snap.threshold:g}) · physical S = {snap.stability_physical:.3f}  \n"
-                f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N  \n"
-                f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm  \n"
-                f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
-                f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f}){err}")
+        return (
+            f"t = {snap.time_s:.2f} s · {traj} · {mode}{' · **paused**' if snap.paused else ''}  \n"
+            f"S = {snap.stability:.3f} (S* = {snap.threshold:g}) · physical S = {snap.stability_physical:.3f}  \n"
+            f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N  \n"
+            f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm  \n"
+            f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
+            f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f}){err}"
+        )
 
     def _render_maps(self, snap) -> None:
         if snap.n != 3:
@@ -266,7 +324,8 @@ class Viewer:
             return
         self.img_s.image, self.img_c.image = imgs
         m = self.heatmaps.map
-        self.md_maps.content = (f"map at r = {np.round(m.r * 1e3, 1).tolist()} mm · {m.stable.mean() * 100:.0f} % "
-                                f"stable · robot at θ = "
-                                f"{np.round(np.degrees(wrap(snap.q_physical[1:3] - snap.q_physical[0])), 0).tolist()}°")
-
+        self.md_maps.content = (
+            f"map at r = {np.round(m.r * 1e3, 1).tolist()} mm · {m.stable.mean() * 100:.0f} % "
+            f"stable · robot at θ = "
+            f"{np.round(np.degrees(wrap(snap.q_physical[1:3] - snap.q_physical[0])), 0).tolist()}°"
+        )

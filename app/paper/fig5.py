@@ -11,8 +11,10 @@ from ctr_core.maps import relative_angle_map, wrap
 from .common import MM, Run
 from .plotting import plt, save
 
-FIGURE = ("fig5_stability_map.png", "Fig. 5, the S map over relative tip angles at each snap's r, with before/after "
-          "points")
+FIGURE = (
+    "fig5_stability_map.png",
+    "Fig. 5, the S map over relative tip angles at each snap's r, with before/after points",
+)
 RESOLUTION = 121
 MAX_MAPS = 2
 
@@ -23,18 +25,27 @@ def runs() -> list[Run]:
 
 def _maps(R: dict) -> list:
     t3 = presets.get("table3")
-    return [(relative_angle_map(t3, ev.q_before[3:], resolution=RESOLUTION), ev)
-            for ev in R["fig4a_unaware"].snaps[:MAX_MAPS]]
+    return [
+        (relative_angle_map(t3, ev.q_before[3:], resolution=RESOLUTION), ev)
+        for ev in R["fig4a_unaware"].snaps[:MAX_MAPS]
+    ]
 
 
 def numbers(R: dict) -> dict:
     info = []
     for m, ev in _maps(R):
         b, a = ev.relative_angles()
-        info.append({"time_s": ev.time, "r_mm": (ev.q_before[3:] * MM).tolist(),
-                     "before_deg": np.degrees(b).tolist(), "after_deg": np.degrees(a).tolist(),
-                     "stability_after": ev.stability_after, "tip_jump_mm": ev.tip_jump * MM,
-                     "stable_fraction_of_map": float(m.stable.mean())})
+        info.append(
+            {
+                "time_s": ev.time,
+                "r_mm": (ev.q_before[3:] * MM).tolist(),
+                "before_deg": np.degrees(b).tolist(),
+                "after_deg": np.degrees(a).tolist(),
+                "stability_after": ev.stability_after,
+                "tip_jump_mm": ev.tip_jump * MM,
+                "stable_fraction_of_map": float(m.stable.mean()),
+            }
+        )
     return {"fig5": info}
 
 
@@ -48,8 +59,7 @@ def plot(R: dict, path) -> str:
     for ax, (m, ev) in zip(axes[0], maps):
         ext = np.degrees([m.theta3[0], m.theta3[-1], m.theta2[0], m.theta2[-1]])
         im = ax.imshow(np.clip(m.stability, 0, 1), origin="lower", extent=ext, aspect="auto", cmap="viridis")
-        ax.contour(np.degrees(m.theta3), np.degrees(m.theta2), m.stability, levels=[0.0], colors="red",
-                   linewidths=1.2)
+        ax.contour(np.degrees(m.theta3), np.degrees(m.theta2), m.stability, levels=[0.0], colors="red", linewidths=1.2)
         sel = (L["time"] > ev.time - 0.3) & (L["time"] < ev.time)
         th = np.degrees(wrap(L["q_physical"][sel, 1:n] - L["q_physical"][sel, :1]))
         ax.plot(th[:, 1], th[:, 0], ".", ms=1.5, color="white", label="robot trail (0.3 s)")

@@ -18,12 +18,16 @@ def runs() -> list[Run]:
 def numbers(R: dict) -> dict:
     L = R["fig4b_aware"].log
     low = L["stability"] < 1.0
-    return {"fig6": {"max_phi_rotation": float(np.max(L["phi_rotation"])),
-                     "max_phi_translation": float(np.max(L["phi_translation"])),
-                     "mean_phi_rotation_S_below_1": float(np.mean(L["phi_rotation"][low])),
-                     "mean_phi_rotation_S_above_1": float(np.mean(L["phi_rotation"][~low])),
-                     "mean_phi_translation_S_below_1": float(np.mean(L["phi_translation"][low])),
-                     "mean_phi_translation_S_above_1": float(np.mean(L["phi_translation"][~low]))}}
+    return {
+        "fig6": {
+            "max_phi_rotation": float(np.max(L["phi_rotation"])),
+            "max_phi_translation": float(np.max(L["phi_translation"])),
+            "mean_phi_rotation_S_below_1": float(np.mean(L["phi_rotation"][low])),
+            "mean_phi_rotation_S_above_1": float(np.mean(L["phi_rotation"][~low])),
+            "mean_phi_translation_S_below_1": float(np.mean(L["phi_translation"][low])),
+            "mean_phi_translation_S_above_1": float(np.mean(L["phi_translation"][~low])),
+        }
+    }
 
 
 def plot(R: dict, path) -> str:
@@ -45,12 +49,14 @@ def plot(R: dict, path) -> str:
 
 def rows(N: dict) -> list[str]:
     f = N["fig6"]
-    return [f"| Fig. 6: φ_s,ψL max; mean while S < 1 vs S ≥ 1 | {f['max_phi_rotation']:.2f}; "
-            f"{f['mean_phi_rotation_S_below_1']:.2f} vs {f['mean_phi_rotation_S_above_1']:.3f} | "
-            "prominent when S is low | |",
-            f"| Fig. 6: φ_s,r max; mean while S < 1 vs S ≥ 1 | {f['max_phi_translation']:.2f}; "
-            f"{f['mean_phi_translation_S_below_1']:.2f} vs {f['mean_phi_translation_S_above_1']:.3f} | "
-            "short bursts when S is low | |"]
+    return [
+        f"| Fig. 6: φ_s,ψL max; mean while S < 1 vs S ≥ 1 | {f['max_phi_rotation']:.2f}; "
+        f"{f['mean_phi_rotation_S_below_1']:.2f} vs {f['mean_phi_rotation_S_above_1']:.3f} | "
+        "prominent when S is low | |",
+        f"| Fig. 6: φ_s,r max; mean while S < 1 vs S ≥ 1 | {f['max_phi_translation']:.2f}; "
+        f"{f['mean_phi_translation_S_below_1']:.2f} vs {f['mean_phi_translation_S_above_1']:.3f} | "
+        "short bursts when S is low | |",
+    ]
 
 
 def notes(N: dict) -> list[str]:

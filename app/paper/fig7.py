@@ -15,10 +15,14 @@ THRESHOLDS = (0.0, 0.1, 0.2, 0.3)
 
 def runs() -> list[Run]:
     t3, lim3, torus = presets.get("table3"), presets.limits("table3"), Torus()
-    return [Run(f"fig7_threshold_{thr:g}",
-                lambda p, d, thr=thr: sim(t3, torus, duration=d, gains=Gains(threshold=thr), limits=lim3,
-                                          progress=p), 10.0)
-            for thr in THRESHOLDS[1:]]
+    return [
+        Run(
+            f"fig7_threshold_{thr:g}",
+            lambda p, d, thr=thr: sim(t3, torus, duration=d, gains=Gains(threshold=thr), limits=lim3, progress=p),
+            10.0,
+        )
+        for thr in THRESHOLDS[1:]
+    ]
 
 
 def _runs_by_threshold(R: dict) -> dict:
@@ -29,9 +33,13 @@ def numbers(R: dict) -> dict:
     out = {}
     for thr, res in _runs_by_threshold(R).items():
         s = res.summary
-        out[f"{thr:g}"] = {"min_stability": s["min_stability"], "holds": bool(s["min_stability"] >= thr),
-                           "approach_time_s": s["approach_time_s"], "mean_model_error_mm": s["mean_model_error_mm"],
-                           "snaps": s["snaps"]}
+        out[f"{thr:g}"] = {
+            "min_stability": s["min_stability"],
+            "holds": bool(s["min_stability"] >= thr),
+            "approach_time_s": s["approach_time_s"],
+            "mean_model_error_mm": s["mean_model_error_mm"],
+            "snaps": s["snaps"],
+        }
     return {"fig7": out}
 
 
@@ -55,9 +63,12 @@ def plot(R: dict, path) -> str:
 
 
 def rows(N: dict) -> list[str]:
-    return [f"| Fig. 7 S* = {thr}: min S; holds | {v['min_stability']:.3f}; "
-            f"{'yes' if v['holds'] else 'NO'} | holds | approach {v['approach_time_s']:.3f} s, mean error "
-            f"{v['mean_model_error_mm']:.2f} mm |" for thr, v in N["fig7"].items()]
+    return [
+        f"| Fig. 7 S* = {thr}: min S; holds | {v['min_stability']:.3f}; "
+        f"{'yes' if v['holds'] else 'NO'} | holds | approach {v['approach_time_s']:.3f} s, mean error "
+        f"{v['mean_model_error_mm']:.2f} mm |"
+        for thr, v in N["fig7"].items()
+    ]
 
 
 def notes(N: dict) -> list[str]:

@@ -18,19 +18,31 @@ MODES = (("nominal", "off"), ("maximise", "max"), ("minimise", "min"))
 
 def runs() -> list[Run]:
     ts, lim3, torus = presets.get("table3-stiffness"), presets.limits("table3"), Torus()
-    return [Run(f"fig8_{name}", lambda p, d, mode=mode: sim(ts, torus, duration=d, stability_aware=False,
-                                                            compliance=mode, limits=lim3, progress=p), 10.0)
-            for name, mode in MODES]
+    return [
+        Run(
+            f"fig8_{name}",
+            lambda p, d, mode=mode: sim(
+                ts, torus, duration=d, stability_aware=False, compliance=mode, limits=lim3, progress=p
+            ),
+            10.0,
+        )
+        for name, mode in MODES
+    ]
 
 
 def numbers(R: dict) -> dict:
     f8 = {k: R[f"fig8_{k}"] for k, _ in MODES}
     ratio = f8["maximise"].log["sigma_c"] / f8["minimise"].log["sigma_c"]
-    return {"fig8": {"final_sigma_c_mm_per_n": {k: v.summary["final_sigma_c_mm_per_n"] for k, v in f8.items()},
-                     "final_ratio_max_min": float(ratio[-1]), "max_ratio_max_min": float(np.max(ratio)),
-                     "mean_model_error_mm": {k: v.summary["mean_model_error_mm"] for k, v in f8.items()},
-                     "snaps": {k: v.summary["snaps"] for k, v in f8.items()},
-                     "min_stability": {k: v.summary["min_stability"] for k, v in f8.items()}}}
+    return {
+        "fig8": {
+            "final_sigma_c_mm_per_n": {k: v.summary["final_sigma_c_mm_per_n"] for k, v in f8.items()},
+            "final_ratio_max_min": float(ratio[-1]),
+            "max_ratio_max_min": float(np.max(ratio)),
+            "mean_model_error_mm": {k: v.summary["mean_model_error_mm"] for k, v in f8.items()},
+            "snaps": {k: v.summary["snaps"] for k, v in f8.items()},
+            "min_stability": {k: v.summary["min_stability"] for k, v in f8.items()},
+        }
+    }
 
 
 def plot(R: dict, path) -> str:
@@ -59,7 +71,9 @@ def rows(N: dict) -> list[str]:
 
 
 def notes(N: dict) -> list[str]:
-    return [f"- **Fig. 8 ratio.** Ours is {N['fig8']['final_ratio_max_min']:.2f} at the end of the torus; the paper "
-            "says 'nearly four'. The difference likely comes from details the paper does not print: the exact "
-            "compliance model (we use the variational C_f of the same Kirchhoff-rod model with no smoothing), the "
-            "joint limits, and how the minimisation handles being near its optimum."]
+    return [
+        f"- **Fig. 8 ratio.** Ours is {N['fig8']['final_ratio_max_min']:.2f} at the end of the torus; the paper "
+        "says 'nearly four'. The difference likely comes from details the paper does not print: the exact "
+        "compliance model (we use the variational C_f of the same Kirchhoff-rod model with no smoothing), the "
+        "joint limits, and how the minimisation handles being near its optimum."
+    ]

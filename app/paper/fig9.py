@@ -24,9 +24,21 @@ def schedule(t: float) -> str:
 
 def runs() -> list[Run]:
     ts, lim3 = presets.get("table3-stiffness"), presets.limits("table3")
-    return [Run("fig9_switching", lambda p, d: sim(ts, Regulation(POINT, DURATION), duration=d,
-                                                   stability_aware=False, compliance=schedule, limits=lim3,
-                                                   progress=p), DURATION)]
+    return [
+        Run(
+            "fig9_switching",
+            lambda p, d: sim(
+                ts,
+                Regulation(POINT, DURATION),
+                duration=d,
+                stability_aware=False,
+                compliance=schedule,
+                limits=lim3,
+                progress=p,
+            ),
+            DURATION,
+        )
+    ]
 
 
 def numbers(R: dict) -> dict:
@@ -35,19 +47,32 @@ def numbers(R: dict) -> dict:
     phases = []
     for i in range(4):
         t_end = 10.0 * (i + 1) - f9.config["dt_s"]
-        phases.append({"phase": f"{10 * i}-{10 * (i + 1)} s", "goal": schedule(10.0 * i + 1),
-                       "sigma_c_end_mm_per_n": float(at(f9, t_end, "sigma_c") * MM),
-                       "r_end_mm": (np.asarray(at(f9, t_end, "q_model"))[3:] * MM).tolist()})
+        phases.append(
+            {
+                "phase": f"{10 * i}-{10 * (i + 1)} s",
+                "goal": schedule(10.0 * i + 1),
+                "sigma_c_end_mm_per_n": float(at(f9, t_end, "sigma_c") * MM),
+                "r_end_mm": (np.asarray(at(f9, t_end, "q_model"))[3:] * MM).tolist(),
+            }
+        )
     after = L9["time"] >= 0.5
     above = np.flatnonzero(L9["error_model"] >= 1e-4)
-    settle = float(L9["time"][above[-1] + 1]) if above.size and above[-1] + 1 < len(L9["time"]) else (
-        0.0 if not above.size else None)
+    settle = (
+        float(L9["time"][above[-1] + 1])
+        if above.size and above[-1] + 1 < len(L9["time"])
+        else (0.0 if not above.size else None)
+    )
     err_after = L9["error_model"][after]
-    return {"fig9": {"phases": phases,
-                     "max_error_after_0.5s_mm": float(np.max(err_after) * MM) if err_after.size else None,
-                     "mean_error_after_0.5s_mm": float(np.mean(err_after) * MM) if err_after.size else None,
-                     "stays_below_0.1mm_from_s": settle,
-                     "snaps": f9.summary["snaps"], "min_stability": f9.summary["min_stability"]}}
+    return {
+        "fig9": {
+            "phases": phases,
+            "max_error_after_0.5s_mm": float(np.max(err_after) * MM) if err_after.size else None,
+            "mean_error_after_0.5s_mm": float(np.mean(err_after) * MM) if err_after.size else None,
+            "stays_below_0.1mm_from_s": settle,
+            "snaps": f9.summary["snaps"],
+            "min_stability": f9.summary["min_stability"],
+        }
+    }
 
 
 def plot(R: dict, path) -> str:
@@ -76,12 +101,16 @@ def plot(R: dict, path) -> str:
 
 def rows(N: dict) -> list[str]:
     f9 = N["fig9"]
-    out = [f"| Fig. 9 {ph['phase']} ({ph['goal']}imise): σ_C at the end; r | {ph['sigma_c_end_mm_per_n']:.1f} mm/N; "
-           f"{', '.join(f'{v:.1f}' for v in ph['r_end_mm'])} mm | switches clearly; r_3 → 0 when maximising | |"
-           for ph in f9["phases"]]
-    out.append(f"| Fig. 9: regulation error after 0.5 s, max (mean); stays < 0.1 mm from | "
-               f"{f9['max_error_after_0.5s_mm']:.3f} ({f9['mean_error_after_0.5s_mm']:.3f}) mm; "
-               f"t = {f9['stays_below_0.1mm_from_s']} s | < 0.1 mm from 0.5 s on | |")
+    out = [
+        f"| Fig. 9 {ph['phase']} ({ph['goal']}imise): σ_C at the end; r | {ph['sigma_c_end_mm_per_n']:.1f} mm/N; "
+        f"{', '.join(f'{v:.1f}' for v in ph['r_end_mm'])} mm | switches clearly; r_3 → 0 when maximising | |"
+        for ph in f9["phases"]
+    ]
+    out.append(
+        f"| Fig. 9: regulation error after 0.5 s, max (mean); stays < 0.1 mm from | "
+        f"{f9['max_error_after_0.5s_mm']:.3f} ({f9['mean_error_after_0.5s_mm']:.3f}) mm; "
+        f"t = {f9['stays_below_0.1mm_from_s']} s | < 0.1 mm from 0.5 s on | |"
+    )
     return out
 
 

@@ -34,6 +34,7 @@ def run_all(progress_bar: bool = True, scale: float = 1.0) -> dict:
     bar = None
     if progress_bar:
         from tqdm import tqdm
+
         bar = tqdm(total=total, unit="step", desc="reproduce", dynamic_ncols=True)
     results = {}
     done = 0
@@ -48,6 +49,7 @@ def run_all(progress_bar: bool = True, scale: float = 1.0) -> dict:
                 k = int(frac * steps)
                 bar.update(k - last[0])
                 last[0] = k
+
         results[run.key] = run(progress, scale)
         done += steps
         if bar is not None:
@@ -88,8 +90,12 @@ def report(N: dict, wall: float) -> str:
     lines += ["", "## Where we differ, and why we think so", ""]
     for fig in FIGURES:
         lines += fig.notes(N)
-    lines += ["- Rows with no comparison are the paper's qualitative claims; check them against the figures.", "",
-              "## Figures", ""]
+    lines += [
+        "- Rows with no comparison are the paper's qualitative claims; check them against the figures.",
+        "",
+        "## Figures",
+        "",
+    ]
     lines += [f"- `{fig.FIGURE[0]}`: {fig.FIGURE[1]}" for fig in FIGURES]
     lines.append("")
     return "\n".join(lines)

@@ -24,8 +24,9 @@ def plane_chunk(task) -> tuple:
     from ctr_core.maps import relative_angle_map
 
     preset, r, th2, th3, compliance, a = task
-    m = relative_angle_map(presets.get(preset), np.asarray(r), theta2=np.asarray(th2), theta3=np.asarray(th3),
-                           compliance=compliance)
+    m = relative_angle_map(
+        presets.get(preset), np.asarray(r), theta2=np.asarray(th2), theta3=np.asarray(th3), compliance=compliance
+    )
     return a, m.stability, m.stable, m.sigma_c
 
 
@@ -41,11 +42,12 @@ def plane_tasks(preset, r, resolution, compliance, chunk):
     grid = np.linspace(-math.pi, math.pi, resolution)
     rows = max(1, chunk // resolution)
     for a in range(0, resolution, rows):
-        yield a, (preset, list(r), grid[a:a + rows].tolist(), grid.tolist(), compliance, a)
+        yield a, (preset, list(r), grid[a : a + rows].tolist(), grid.tolist(), compliance, a)
 
 
 def workspace_edges(preset, bins):
     from ctr_core import presets
+
     ts = presets.get(preset)
     reach = float(sum(presets.limits(preset).r_max))  # no tip is farther from the plate than all exposed length
     reach = min(reach, float(ts.params[0, 4]))
@@ -60,8 +62,21 @@ def workspace_tasks(preset, samples, seed, chunk, bins):
         yield k, (preset, count, seed * 1_000_003 + k, R_edges, z_edges)
 
 
-def compute(kind, preset, *, r=(0.02, 0.02, 0.02), resolution=201, samples=100_000, seed=0, bins=60,
-            chunk=20_000, cluster=None, workers=None, serial=False, progress_bar=False) -> dict:
+def compute(
+    kind,
+    preset,
+    *,
+    r=(0.02, 0.02, 0.02),
+    resolution=201,
+    samples=100_000,
+    seed=0,
+    bins=60,
+    chunk=20_000,
+    cluster=None,
+    workers=None,
+    serial=False,
+    progress_bar=False,
+) -> dict:
     """The map as a dict of arrays (same numbers serially or on any number of workers)."""
     if kind not in KINDS:
         raise ValueError(f"map kind must be one of {KINDS}, got {kind!r}")
@@ -77,6 +92,7 @@ def compute(kind, preset, *, r=(0.02, 0.02, 0.02), resolution=201, samples=100_0
         def take(key, res):
             acc["stable"] += res[0]
             acc["unstable"] += res[1]
+
         result = lambda: {"R_edges": R_edges, "z_edges": z_edges, **acc}
     else:
         if not (isinstance(resolution, int) and 2 <= resolution <= 20001):
@@ -89,14 +105,22 @@ def compute(kind, preset, *, r=(0.02, 0.02, 0.02), resolution=201, samples=100_0
 
         def take(key, res):
             a, s, st, sg = res
-            S[a:a + len(s)], stable[a:a + len(s)], sig[a:a + len(s)] = s, st, sg
+            S[a : a + len(s)], stable[a : a + len(s)], sig[a : a + len(s)] = s, st, sg
+
         grid = np.linspace(-math.pi, math.pi, resolution)
-        result = lambda: {"theta2": grid, "theta3": grid, "r": np.asarray(r, float), "stability": S,
-                          "stable": stable, "sigma_c": sig}
+        result = lambda: {
+            "theta2": grid,
+            "theta3": grid,
+            "r": np.asarray(r, float),
+            "stability": S,
+            "stable": stable,
+            "sigma_c": sig,
+        }
     t0 = time.perf_counter()
     bar = None
     if progress_bar:
         from tqdm import tqdm
+
         bar = tqdm(total=len(tasks), unit="chunk", desc=f"map {kind}", dynamic_ncols=True)
     if serial:
         for key, task in tasks:
@@ -113,6 +137,7 @@ def compute(kind, preset, *, r=(0.02, 0.02, 0.02), resolution=201, samples=100_0
                 failures.append(res.error)
             else:
                 take(key, res)
+
         with engine(cluster, workers) as client:
             run_tasks(client, fn, iter(tasks), on_result, progress=(bar.update if bar is not None else None))
         if failures:
@@ -127,6 +152,7 @@ def compute(kind, preset, *, r=(0.02, 0.02, 0.02), resolution=201, samples=100_0
 
 def write(kind, data: dict, out_dir, preset) -> list:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -142,8 +168,9 @@ def write(kind, data: dict, out_dir, preset) -> list:
         ax.imshow(cls.T, origin="lower", extent=ext, aspect="equal", cmap=cmap, vmin=0, vmax=2)
         ax.set_xlabel("R = √(x²+y²) [mm]")
         ax.set_ylabel("z [mm]")
-        ax.set_title(f"{preset}: reachable stably (green) / only unstably (red), "
-                     f"{int(st.sum() + un.sum())} poses", fontsize=9)
+        ax.set_title(
+            f"{preset}: reachable stably (green) / only unstably (red), {int(st.sum() + un.sum())} poses", fontsize=9
+        )
     else:
         deg = np.degrees(data["theta2"])
         ext = [deg[0], deg[-1], deg[0], deg[-1]]

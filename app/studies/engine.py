@@ -12,8 +12,8 @@ it gives up on gets one more try on its own before it is reported as failed.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from contextlib import contextmanager
-from typing import Callable, Iterable
 
 __all__ = ["engine", "run_tasks", "TaskFailed"]
 
@@ -27,6 +27,7 @@ class TaskFailed:
 
 def _warm() -> float:
     from ctr_core import warm_up
+
     return warm_up()
 
 
@@ -37,16 +38,28 @@ def engine(cluster: str | None = None, workers: int | None = None):
     from distributed import Client, LocalCluster
 
     _warm()  # the driver fills the compile cache first; workers then only load it
-    dask.config.set({"distributed.scheduler.allowed-failures": 3, "distributed.worker.daemon": False,
-                     "distributed.worker.profile.enabled": False})  # its 10 ms stack sampling costs ~10 % here
+    dask.config.set(
+        {
+            "distributed.scheduler.allowed-failures": 3,
+            "distributed.worker.daemon": False,
+            "distributed.worker.profile.enabled": False,
+        }
+    )  # its 10 ms stack sampling costs ~10 % here
     if cluster:
         client = Client(cluster, timeout="20s")
         lc = None
     else:
         cores = os.cpu_count() or 1
         n = max(1, min(workers or cores, cores))
-        lc = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None, scheduler_port=0, silence_logs=40)
+        lc = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            scheduler_port=0,
+            silence_logs=40,
+        )
         client = Client(lc)
     try:
         client.wait_for_workers(1, timeout=60)
@@ -58,8 +71,9 @@ def engine(cluster: str | None = None, workers: int | None = None):
             lc.close()
 
 
-def run_tasks(client, fn: Callable, items: Iterable, on_result: Callable, in_flight: int | None = None,
-              progress=None) -> None:
+def run_tasks(
+    client, fn: Callable, items: Iterable, on_result: Callable, in_flight: int | None = None, progress=None
+) -> None:
     """Submit fn(item) for every (key, item) of ``items`` with at most ``in_flight`` pending; call
     ``on_result(key, result_or_TaskFailed)`` as each finishes (in completion order)."""
     from distributed import KilledWorker, as_completed

@@ -36,18 +36,39 @@ TRAJ_MM = ("major_radius", "minor_radius", "z_offset")
 TRAJ_OTHER = ("turns", "duration")
 TUBE = {"curvature": ("curvature", 1.0), "straight_length": ("straight_length", 1e-3), "length": ("length", 1e-3)}
 TEXT = {"compliance": ("off", "max", "min"), "controller": ("aware", "unaware")}
-SUMMARY_KEYS = ("snaps", "min_stability", "min_physical_stability", "approach_time_s", "mean_model_error_mm",
-                "max_model_error_mm", "mean_physical_error_mm", "max_physical_error_mm", "final_model_error_mm",
-                "final_physical_error_mm", "initial_sigma_c_mm_per_n", "final_sigma_c_mm_per_n", "w_s_capped_steps",
-                "clamped_steps", "steps", "median_step_ms", "wall_time_s")
+SUMMARY_KEYS = (
+    "snaps",
+    "min_stability",
+    "min_physical_stability",
+    "approach_time_s",
+    "mean_model_error_mm",
+    "max_model_error_mm",
+    "mean_physical_error_mm",
+    "max_physical_error_mm",
+    "final_model_error_mm",
+    "final_physical_error_mm",
+    "initial_sigma_c_mm_per_n",
+    "final_sigma_c_mm_per_n",
+    "w_s_capped_steps",
+    "clamped_steps",
+    "steps",
+    "median_step_ms",
+    "wall_time_s",
+)
 
 
 _TUBE_RE = re.compile(r"^(curvature|straight_length|length)(\d+)$")
 
 
 def known_name(name: str) -> bool:
-    return (name in GAINS or name in TRAJ_MM or name in TRAJ_OTHER or name in TEXT or name == "alpha_c"
-            or _TUBE_RE.match(name) is not None)
+    return (
+        name in GAINS
+        or name in TRAJ_MM
+        or name in TRAJ_OTHER
+        or name in TEXT
+        or name == "alpha_c"
+        or _TUBE_RE.match(name) is not None
+    )
 
 
 def parse_vary(items: list[str], samples: int | None, seed: int) -> tuple[list, list]:
@@ -121,14 +142,20 @@ def build(base: dict, case: dict):
         gains = gains.replace(aC=abs(a))
     duration = float(opts.get("duration", 10.0))
     if opts["trajectory"] == "torus":
-        traj = Torus(opts["major_radius"] * 1e-3, opts["minor_radius"] * 1e-3, opts["turns"],
-                     opts["z_offset"] * 1e-3, duration)
+        traj = Torus(
+            opts["major_radius"] * 1e-3, opts["minor_radius"] * 1e-3, opts["turns"], opts["z_offset"] * 1e-3, duration
+        )
     else:
         if opts.get("point") is None:
             raise ValueError("trajectory regulate needs a point")
         traj = Regulation(tuple(np.asarray(opts["point"], float) * 1e-3), duration)
-    kw = dict(duration=duration, stability_aware=opts["controller"] == "aware", compliance=compliance, gains=gains,
-              limits=presets.limits(opts["preset"]))
+    kw = dict(
+        duration=duration,
+        stability_aware=opts["controller"] == "aware",
+        compliance=compliance,
+        gains=gains,
+        limits=presets.limits(opts["preset"]),
+    )
     return tubes, traj, kw
 
 
@@ -187,9 +214,18 @@ def read_rows(parts: Path) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------- the command
-def sweep(base: dict, vary: list[str], out_dir, *, samples: int | None = None, seed: int = 0,
-          cluster: str | None = None, workers: int | None = None, objective: str = "snaps,mean_physical_error_mm",
-          progress_bar: bool = True) -> dict:
+def sweep(
+    base: dict,
+    vary: list[str],
+    out_dir,
+    *,
+    samples: int | None = None,
+    seed: int = 0,
+    cluster: str | None = None,
+    workers: int | None = None,
+    objective: str = "snaps,mean_physical_error_mm",
+    progress_bar: bool = True,
+) -> dict:
     """Run (or resume) the sweep into out_dir; write summary.csv, report.md and plots.  Returns counts."""
     from .engine import TaskFailed, engine, run_tasks
 
@@ -204,26 +240,34 @@ def sweep(base: dict, vary: list[str], out_dir, *, samples: int | None = None, s
         todo.append((rid, case))
     have = done_ids(parts)
     missing = [(rid, case) for rid, case in todo if rid not in have]
-    (out / "sweep.json").write_text(json.dumps({"base": base, "vary": vary, "names": names, "samples": samples,
-                                                "seed": seed, "runs": len(todo)}, indent=2))
+    (out / "sweep.json").write_text(
+        json.dumps(
+            {"base": base, "vary": vary, "names": names, "samples": samples, "seed": seed, "runs": len(todo)}, indent=2
+        )
+    )
     t0 = time.perf_counter()
     if missing:
         bar = None
         if progress_bar:
             from tqdm import tqdm
-            bar = tqdm(total=len(todo), initial=len(todo) - len(missing), unit="run", desc="sweep",
-                       dynamic_ncols=True)
+
+            bar = tqdm(total=len(todo), initial=len(todo) - len(missing), unit="run", desc="sweep", dynamic_ncols=True)
 
         def on_result(rid, row):
             if isinstance(row, TaskFailed):
                 case = dict(missing_map[rid])
-                row = {"run_id": rid, **case, **{k: None for k in SUMMARY_KEYS}, "status": "failed",
-                       "error": row.error}
+                row = {"run_id": rid, **case, **{k: None for k in SUMMARY_KEYS}, "status": "failed", "error": row.error}
             write_part(parts, row)
+
         missing_map = {rid: case for rid, case in missing}
         with engine(cluster, workers) as client:
-            run_tasks(client, run_case, ((rid, (rid, base, case)) for rid, case in missing), on_result,
-                      progress=(bar.update if bar is not None else None))
+            run_tasks(
+                client,
+                run_case,
+                ((rid, (rid, base, case)) for rid, case in missing),
+                on_result,
+                progress=(bar.update if bar is not None else None),
+            )
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
@@ -246,8 +290,10 @@ def write_summary(out: Path, names: list, rows: list) -> None:
 
 
 def _score(r, keys):
-    return tuple(float("inf") if r.get(k) is None or (isinstance(r.get(k), float) and math.isnan(r.get(k)))
-                 else r.get(k) for k in keys)
+    return tuple(
+        float("inf") if r.get(k) is None or (isinstance(r.get(k), float) and math.isnan(r.get(k))) else r.get(k)
+        for k in keys
+    )
 
 
 def write_report(out: Path, names: list, rows: list, objective: str, random: bool) -> None:
@@ -257,13 +303,21 @@ def write_report(out: Path, names: list, rows: list, objective: str, random: boo
         raise ValueError(f"objective keys must be summary keys {SUMMARY_KEYS}, got {bad}")
     ok = [r for r in rows if r["status"] == "ok"]
     best = sorted(ok, key=lambda r: _score(r, keys))[:5]
-    lines = ["# Sweep report", "", f"{len(rows)} runs, {len(ok)} ok, {len(rows) - len(ok)} failed or stopped. "
-             f"Varied: {', '.join(names)}. Objective: {' then '.join(keys)} (lower is better).", "",
-             "## Best settings", "", "| " + " | ".join(names + keys + ["mean_model_error_mm", "min_stability"]) + " |",
-             "|" + "---|" * (len(names) + len(keys) + 2)]
+    lines = [
+        "# Sweep report",
+        "",
+        f"{len(rows)} runs, {len(ok)} ok, {len(rows) - len(ok)} failed or stopped. "
+        f"Varied: {', '.join(names)}. Objective: {' then '.join(keys)} (lower is better).",
+        "",
+        "## Best settings",
+        "",
+        "| " + " | ".join(names + keys + ["mean_model_error_mm", "min_stability"]) + " |",
+        "|" + "---|" * (len(names) + len(keys) + 2),
+    ]
     for r in best:
-        lines.append("| " + " | ".join(_fmt(r.get(k)) for k in names + keys + ["mean_model_error_mm",
-                                                                             "min_stability"]) + " |")
+        lines.append(
+            "| " + " | ".join(_fmt(r.get(k)) for k in names + keys + ["mean_model_error_mm", "min_stability"]) + " |"
+        )
     fails = [r for r in rows if r["status"] != "ok"]
     if fails:
         lines += ["", "## Failed runs", ""]
@@ -283,6 +337,7 @@ def _fmt(v) -> str:
 
 def _plots(out: Path, names: list, rows: list, metric: str, random: bool) -> list:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -311,8 +366,9 @@ def _plots(out: Path, names: list, rows: list, metric: str, random: bool) -> lis
         fig, ax = plt.subplots(figsize=(6, 4.5))
         sc = ax.scatter([r[a] for r in rows], [r[b] for r in rows], c=[r.get(metric) for r in rows], cmap="viridis")
         snapped = [r for r in rows if (r.get("snaps") or 0) > 0]
-        ax.scatter([r[a] for r in snapped], [r[b] for r in snapped], facecolors="none", edgecolors="red", s=80,
-                   label="snapped")
+        ax.scatter(
+            [r[a] for r in snapped], [r[b] for r in snapped], facecolors="none", edgecolors="red", s=80, label="snapped"
+        )
         ax.set_xlabel(a)
         ax.set_ylabel(b)
         ax.legend()

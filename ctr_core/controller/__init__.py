@@ -1,22 +1,58 @@
 """The WDLS resolved-rates controller (paper §2.2) and the per-period rules of the live loop.
 
-    gains.py       Gains: the one table of gains, ranges, labels (Tables 1–2)
-    objectives.py  each objective of eq 5 as an Objective(H, c): tracking, damping, stability, compliance;
-                   the joint-limit weight (eqs 7–20)
-    gradients.py   ∇S and ∇σ_C by centred differences (§2.2.4)
-    wdls.py        eq 6 assembled (with the joint limits as a constraint), eqs 23–24: evaluate_model + law
-    guard.py       what one Euler step may do: rate limits, no step into instability, no overshoot
-    reach.py       settling, reach and the saddle escape over several periods
+gains.py       Gains: the one table of gains, ranges, labels (Tables 1–2)
+objectives.py  each objective of eq 5 as an Objective(H, c): tracking, damping, stability, compliance;
+               the joint-limit weight (eqs 7–20)
+gradients.py   ∇S and ∇σ_C by centred differences (§2.2.4)
+wdls.py        eq 6 assembled (with the joint limits as a constraint), eqs 23–24: evaluate_model + law
+guard.py       what one Euler step may do: rate limits, no step into instability, no overshoot
+reach.py       settling, reach and the saddle escape over several periods
 """
 
 from ..joints import JointLimits
 from .gains import GAIN_LABELS, GAIN_RANGES, GAIN_UNITS, OPERATOR_GAINS, Gains
-from .objectives import Objective, damping_weight, joint_limit_gradient, joint_limit_weight, stability_weight, \
-    tracking_velocity
-from .wdls import MODE_COMPLIANCE, MODE_PAPER_LIMITS, MODE_STABILITY, Evaluation, StepInfo, StepResult, \
-    evaluate_model, law, step, wdls_step
+from .objectives import (
+    Objective,
+    damping_weight,
+    joint_limit_gradient,
+    joint_limit_weight,
+    stability_weight,
+    tracking_velocity,
+)
+from .wdls import (
+    MODE_COMPLIANCE,
+    MODE_PAPER_LIMITS,
+    MODE_STABILITY,
+    Evaluation,
+    StepInfo,
+    StepResult,
+    evaluate_model,
+    law,
+    step,
+    wdls_step,
+)
 
-__all__ = ["Gains", "GAIN_RANGES", "GAIN_LABELS", "GAIN_UNITS", "OPERATOR_GAINS", "JointLimits", "Objective",
-           "Evaluation", "StepInfo", "StepResult", "wdls_step", "evaluate_model", "law", "step", "MODE_STABILITY",
-           "MODE_COMPLIANCE", "MODE_PAPER_LIMITS", "damping_weight", "joint_limit_gradient", "joint_limit_weight",
-           "stability_weight", "tracking_velocity"]
+__all__ = [
+    "Gains",
+    "GAIN_RANGES",
+    "GAIN_LABELS",
+    "GAIN_UNITS",
+    "OPERATOR_GAINS",
+    "JointLimits",
+    "Objective",
+    "Evaluation",
+    "StepInfo",
+    "StepResult",
+    "wdls_step",
+    "evaluate_model",
+    "law",
+    "step",
+    "MODE_STABILITY",
+    "MODE_COMPLIANCE",
+    "MODE_PAPER_LIMITS",
+    "damping_weight",
+    "joint_limit_gradient",
+    "joint_limit_weight",
+    "stability_weight",
+    "tracking_velocity",
+]

@@ -15,8 +15,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 
-def _gain(default: float, unit: str, label: str, range_: tuple[float, float] | None = None,
-          operator: bool = False):
+def _gain(default: float, unit: str, label: str, range_: tuple[float, float] | None = None, operator: bool = False):
     """A Gains field: ``range_`` is the operator-settable interval, ``operator`` puts it in the GUI and API."""
     return field(default=default, metadata={"unit": unit, "label": label, "range": range_, "operator": operator})
 
@@ -64,14 +63,15 @@ class Gains:
             if not lo <= v <= hi:
                 raise ValueError(f"gain {name} = {v:g} is outside its valid range [{lo:g}, {hi:g}]")
         if not (0.0 < self.psidot_max <= 100.0 and 0.0 < self.rdot_max <= 1.0 and 0.0 < self.dt <= 0.1):
-            raise ValueError("rate limits and dt must be positive (psidot_max <= 100 rad/s, rdot_max <= 1 m/s, "
-                             "dt <= 0.1 s)")
+            raise ValueError(
+                "rate limits and dt must be positive (psidot_max <= 100 rad/s, rdot_max <= 1 m/s, dt <= 0.1 s)"
+            )
 
     def to_array(self) -> np.ndarray:
         """(len(fields),) float64 in field order: what the compiled code reads with the G_* indices."""
         return np.array([getattr(self, f.name) for f in fields(self)], dtype=np.float64)
 
-    def replace(self, **changes) -> "Gains":
+    def replace(self, **changes) -> Gains:
         return Gains(**{**asdict(self), **changes})
 
 

@@ -33,8 +33,20 @@ from ..kinematics import WANT_STABILITY, kernel
 from .gains import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR
 from .wdls import evaluate_model, law
 
-__all__ = ["advance", "error_hessian", "half_sq_error", "stability_at", "HALVINGS", "PHI_TOL", "RATE_LIMITED", "SHORTENED", "HELD", "OVERSHOOT",
-           "NONFINITE_RATE", "CLAMPED"]
+__all__ = [
+    "advance",
+    "error_hessian",
+    "half_sq_error",
+    "stability_at",
+    "HALVINGS",
+    "PHI_TOL",
+    "RATE_LIMITED",
+    "SHORTENED",
+    "HELD",
+    "OVERSHOOT",
+    "NONFINITE_RATE",
+    "CLAMPED",
+]
 
 HALVINGS = 5  # the stability guard tries s = dt, dt/2, … dt/32, then holds
 PHI_TOL = 0.25  # reversal of the law's rate (relative) that counts as an overshoot

@@ -19,8 +19,24 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .gains import G_A0, G_AC, G_AD, G_AJ, G_AS, G_BR, G_BT, G_CAP, G_DT, G_EMAX, G_EMIN, G_KC, G_RHO, G_THR, \
-    G_VMAX, G_VMIN
+from .gains import (
+    G_A0,
+    G_AC,
+    G_AD,
+    G_AJ,
+    G_AS,
+    G_BR,
+    G_BT,
+    G_CAP,
+    G_DT,
+    G_EMAX,
+    G_EMIN,
+    G_KC,
+    G_RHO,
+    G_THR,
+    G_VMAX,
+    G_VMIN,
+)
 
 
 class Objective(NamedTuple):

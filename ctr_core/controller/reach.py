@@ -59,8 +59,9 @@ class Monitor:
             self.still = 0
             self.tested = False
 
-    def escape(self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float,
-               aware: bool = False) -> np.ndarray | None:
+    def escape(
+        self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float, aware: bool = False
+    ) -> np.ndarray | None:
         """A displacement of q (2N,) [rad, m] off a saddle of the tracking error, or None (module docstring)."""
         self._new_target(target)
         if self.still < WINDOW or error <= REACH_TOL or self.kicks >= MAX_KICKS or self.tested:
@@ -78,10 +79,12 @@ class Monitor:
         if not ways:
             return None
         if aware and len(ways) > 1:
+
             def lowest_s(k):
                 probe = np.zeros_like(q)
                 probe[:n] = PROBE * V[:, k]
                 return min(stability_at(P, q + probe, h_max), stability_at(P, q - probe, h_max))
+
             ways.sort(key=lambda k: -lowest_s(k))
         d = np.zeros_like(q)
         d[:n] = KICK * V[:, ways[0]]

@@ -24,8 +24,15 @@ from ..kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STAB
 from ..kinematics.linalg import solve_spd
 from .gains import G_AJ, Gains
 from .gradients import fd_gradients
-from .objectives import compliance, damping, joint_limit_gradient, stability, stability_weight, tracking, \
-    tracking_velocity
+from .objectives import (
+    compliance,
+    damping,
+    joint_limit_gradient,
+    stability,
+    stability_weight,
+    tracking,
+    tracking_velocity,
+)
 
 MODE_STABILITY = 1  # instability avoidance objective on (eqs 15–16)
 MODE_COMPLIANCE = 2  # stiffness tuning objective on (eqs 19–20)
@@ -82,8 +89,7 @@ def evaluate_model(P, q, g, mode, h_max, steps_in):
     gC = np.zeros(2 * n)
     if sol.code == 0 and (want_S or want_C):
         gS, gC = fd_gradients(P, q, h_max, sol.steps, g, want_S, want_C, sol.S, sol.sigma_c)
-    return Evaluation(sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, gS, gC,
-                      sol.steps)
+    return Evaluation(sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, gS, gC, sol.steps)
 
 
 @njit(cache=True)
@@ -190,20 +196,51 @@ def law(ev, q, p_des, g, limits, mode):
         M += obj.H
         rhs_c = obj.c
     dJ = joint_limit_gradient(q, limits)
-    qr, qs, qc, relaxed, locked = solve_with_limits(M, dJ, q, limits, g, track.c, rhs_s, rhs_c, want_S, want_C,
-                                                    (mode & MODE_PAPER_LIMITS) != 0)
+    qr, qs, qc, relaxed, locked = solve_with_limits(
+        M, dJ, q, limits, g, track.c, rhs_s, rhs_c, want_S, want_C, (mode & MODE_PAPER_LIMITS) != 0
+    )
     qdot = qr + qs + qc
-    info = StepInfo(ev.tip, ne, ev.S, ev.sigma_c if want_C else np.nan, ws, capped, _phi(qs, qr, 0, n),
-                    _phi(qs, qr, n, m), math.sqrt(np.sum(qr * qr)), math.sqrt(np.sum(qs * qs)),
-                    math.sqrt(np.sum(qc * qc)), ev.min_det, ev.min_det > 0.0 and ev.S > 0.0, relaxed, locked,
-                    ev.alpha)
+    info = StepInfo(
+        ev.tip,
+        ne,
+        ev.S,
+        ev.sigma_c if want_C else np.nan,
+        ws,
+        capped,
+        _phi(qs, qr, 0, n),
+        _phi(qs, qr, n, m),
+        math.sqrt(np.sum(qr * qr)),
+        math.sqrt(np.sum(qs * qs)),
+        math.sqrt(np.sum(qc * qc)),
+        ev.min_det,
+        ev.min_det > 0.0 and ev.S > 0.0,
+        relaxed,
+        locked,
+        ev.alpha,
+    )
     return qdot, info
 
 
 @njit(cache=True)
 def _invalid_info(n):
-    return StepInfo(np.full(3, np.nan), np.nan, np.nan, np.nan, np.nan, False, np.nan, np.nan, np.nan, np.nan,
-                    np.nan, np.nan, False, 0, 0, np.full(n, np.nan))
+    return StepInfo(
+        np.full(3, np.nan),
+        np.nan,
+        np.nan,
+        np.nan,
+        np.nan,
+        False,
+        np.nan,
+        np.nan,
+        np.nan,
+        np.nan,
+        np.nan,
+        np.nan,
+        False,
+        0,
+        0,
+        np.full(n, np.nan),
+    )
 
 
 @njit(cache=True)
@@ -231,9 +268,18 @@ class StepResult:
         return getattr(self.__dict__["info"], name)
 
 
-def step(tubes, q, target, *, gains: Gains | None = None, limits: JointLimits | None = None,
-         stability_aware: bool = True, compliance: bool = False, max_step: float = DEFAULT_STEP,
-         steps=None) -> StepResult:
+def step(
+    tubes,
+    q,
+    target,
+    *,
+    gains: Gains | None = None,
+    limits: JointLimits | None = None,
+    stability_aware: bool = True,
+    compliance: bool = False,
+    max_step: float = DEFAULT_STEP,
+    steps=None,
+) -> StepResult:
     """Python entry to :func:`wdls_step` (validates its inputs; raises ValueError on bad ones)."""
     from ..joints import BAD_SHAPE, check_joints, pose_error
     from ..tubes import LEN, as_tube_set

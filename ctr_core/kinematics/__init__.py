@@ -11,5 +11,15 @@ measure S, the hybrid Jacobian and the tip compliance together.
 from .kernel import WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, Solution, kernel, tip_position
 from .state import DEFAULT_STEP, State, solve
 
-__all__ = ["solve", "State", "DEFAULT_STEP", "kernel", "tip_position", "Solution", "WANT_JACOBIAN",
-           "WANT_COMPLIANCE", "WANT_BACKBONE", "WANT_STABILITY"]
+__all__ = [
+    "solve",
+    "State",
+    "DEFAULT_STEP",
+    "kernel",
+    "tip_position",
+    "Solution",
+    "WANT_JACOBIAN",
+    "WANT_COMPLIANCE",
+    "WANT_BACKBONE",
+    "WANT_STABILITY",
+]

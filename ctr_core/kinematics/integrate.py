@@ -98,7 +98,7 @@ def integrate(P, psi_tip, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nod
     inode = 0
     if want_nodes:
         node_s[0] = max(s_tip, 0.0)
-        node_y[0, :] = y[2 * n:2 * n + 12]
+        node_y[0, :] = y[2 * n : 2 * n + 12]
         inode = 1
 
     for k in range(nseg - 1, -1, -1):
@@ -108,8 +108,9 @@ def integrate(P, psi_tip, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nod
             present[i], curved[i] = tube_flags(P, beta, i, lo, hi)
         above = 0.5 * (lo + hi) > 0.0
         if nbeta > 0:
-            beta_jumps(y, k + 1, bps, n, P, beta, smooth, base + (ncol - nbeta) * W, W, F, fa, fb, ua, ub,
-                        pres_b, curv_b)
+            beta_jumps(
+                y, k + 1, bps, n, P, beta, smooth, base + (ncol - nbeta) * W, W, F, fa, fb, ua, ub, pres_b, curv_b
+            )
         ns = steps[k]
         hstep = (hi - lo) / ns
         s = hi
@@ -136,7 +137,7 @@ def integrate(P, psi_tip, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nod
                 min_det = min(min_det, det(Psi, n))
             if want_nodes:
                 node_s[inode] = s
-                node_y[inode, :] = y[2 * n:2 * n + 12]
+                node_y[inode, :] = y[2 * n : 2 * n + 12]
                 inode += 1
         orthonormalise(y, 2 * n)
         for i in range(n):

@@ -88,8 +88,26 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     node_R = np.empty((0, 3, 3))
     steps = np.empty(0, dtype=np.int64)
     if code != OK:
-        return Solution(code, bad, p_tip, R_tip, alpha, beta, np.nan, np.nan, A, dadb, J, C, Cm, np.nan,
-                        node_s, node_p, node_R, steps)
+        return Solution(
+            code,
+            bad,
+            p_tip,
+            R_tip,
+            alpha,
+            beta,
+            np.nan,
+            np.nan,
+            A,
+            dadb,
+            J,
+            C,
+            Cm,
+            np.nan,
+            node_s,
+            node_p,
+            node_R,
+            steps,
+        )
     psi = q[:n].copy()
     beta = beta_from_r(P[:, LEN].copy(), q[n:])
     want_J = (what & WANT_JACOBIAN) != 0
@@ -101,8 +119,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     nbeta = n if analytic_r else 0
     ncol = (n if want_S else 0) + nwr + nbeta
     ngeom = ncol if (want_J or want_C) else 0
-    y0, min_det, ns, ny, steps = integrate(P, psi, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nodes,
-                                           steps_in)
+    y0, min_det, ns, ny, steps = integrate(P, psi, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nodes, steps_in)
     # tip pose in the base frame: R_tip = R₀ᵀ, p_tip = −R₀ᵀ p₀ (§2.3)
     r0 = 2 * n
     for a in range(3):
@@ -150,7 +167,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
         if want_J:
             J[:, :n] = X[:, :n]
             if analytic_r:
-                Jb = X[:, ncol - nbeta:]
+                Jb = X[:, ncol - nbeta :]
                 for k in range(n):  # J_r = J_β T: column k = Σ_{i≤k} J_β[:, i]
                     for i in range(k + 1):
                         J[:, n + k] += Jb[:, i]
@@ -158,9 +175,9 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
                 r_columns_fd(P, q, h_max, smooth, steps, fd_step, J)
         if want_C:
             # C = X_w − X_ψ A⁻¹ B (§5.2): base twist per tip-frame wrench; then wrench rotated from the base frame
-            Bm = dal[:, n:n + 6].copy()
+            Bm = dal[:, n : n + 6].copy()
             AiB = solve_linear(A, Bm)
-            Ct = X[:, n:n + 6].copy()
+            Ct = X[:, n : n + 6].copy()
             for a in range(6):
                 for b in range(6):
                     for k in range(n):
@@ -193,7 +210,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
         node_s = np.empty(k)
         node_p = np.empty((k, 3))
         node_R = np.empty((k, 3, 3))
-        p0 = y0[r0 + 9:r0 + 12]
+        p0 = y0[r0 + 9 : r0 + 12]
         for t in range(k):  # base frame: p_b = R₀ᵀ (p − p₀), R_b = R₀ᵀ R; stored base→tip
             src = k - 1 - t
             node_s[t] = ns[src]
@@ -207,8 +224,9 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
                     for b in range(3):
                         acc += R_tip[a, b] * ny[src, 3 * b + c2]
                     node_R[t, a, c2] = acc
-    return Solution(code, bad, p_tip, R_tip, alpha, beta, S, min_det, A, dadb, J, C, Cm, sigma_c,
-                    node_s, node_p, node_R, steps)
+    return Solution(
+        code, bad, p_tip, R_tip, alpha, beta, S, min_det, A, dadb, J, C, Cm, sigma_c, node_s, node_p, node_R, steps
+    )
 
 
 @njit(cache=True)
@@ -260,11 +278,22 @@ def kernel_packed(P, q, h_max, smooth, what, steps_in, fd_step):
     buf[3] = k
     buf[4] = nseg
     o = _HEADER
-    for arr in (sol.tip_position.ravel(), sol.tip_rotation.ravel(), sol.alpha, sol.beta, sol.A.ravel(),
-                sol.dalpha_dbeta.ravel(), sol.J.ravel(), sol.C.ravel(), sol.C_material.ravel(), sol.node_s,
-                sol.node_p.ravel(), sol.node_R.ravel()):
+    for arr in (
+        sol.tip_position.ravel(),
+        sol.tip_rotation.ravel(),
+        sol.alpha,
+        sol.beta,
+        sol.A.ravel(),
+        sol.dalpha_dbeta.ravel(),
+        sol.J.ravel(),
+        sol.C.ravel(),
+        sol.C_material.ravel(),
+        sol.node_s,
+        sol.node_p.ravel(),
+        sol.node_R.ravel(),
+    ):
         m = arr.shape[0]
-        buf[o:o + m] = arr
+        buf[o : o + m] = arr
         o += m
     for i in range(nseg):
         buf[o + i] = sol.steps[i]

@@ -137,8 +137,9 @@ def rhs(y, s, n, P, beta, present, curved, above, smooth, ncol, ngeom, nwr, F, u
                 dy[o + i] = y[o + n + i] * P[i, INVKT]
                 if invK != 0.0:
                     # δm_i' = k_ib [(F_i·u_B) δψ_i + F_iᵀ 𝐉 δu_B]
-                    dy[o + n + i] = P[i, KB] * ((F[i, 0] * ux + F[i, 1] * uy) * y[o + i]
-                                                + F[i, 1] * dux - F[i, 0] * duy)
+                    dy[o + n + i] = P[i, KB] * (
+                        (F[i, 0] * ux + F[i, 1] * uy) * y[o + i] + F[i, 1] * dux - F[i, 0] * duy
+                    )
                 else:
                     dy[o + n + i] = 0.0
             else:
@@ -177,8 +178,13 @@ def breakpoints(P, beta, s_tip, smooth):
     raw[m] = s_tip
     m += 1
     for i in range(n):
-        pts = (beta[i], beta[i] + P[i, LS], beta[i] + P[i, LEN],
-               beta[i] + P[i, LS] + smooth, beta[i] + P[i, LEN] - smooth)
+        pts = (
+            beta[i],
+            beta[i] + P[i, LS],
+            beta[i] + P[i, LEN],
+            beta[i] + P[i, LS] + smooth,
+            beta[i] + P[i, LEN] - smooth,
+        )
         cnt = 5 if smooth > 0.0 else 3
         for k in range(cnt):
             v = pts[k]

@@ -17,10 +17,21 @@ _EMPTY_STEPS = np.empty(0, dtype=np.int64)
 
 def _layout(n: int, k: int, nseg: int) -> dict:
     """Offsets and shapes of the fields in the flat buffer written by :func:`kernel_packed`."""
-    fields = (("tip_position", (3,)), ("tip_rotation", (3, 3)), ("base_angles", (n,)), ("beta", (n,)),
-              ("dalpha_dpsi", (n, n)), ("dalpha_dbeta", (n, n)), ("_jacobian", (6, 2 * n)),
-              ("_compliance", (6, 6)), ("compliance_material", (6, 6)), ("backbone_s", (k,)),
-              ("backbone", (k, 3)), ("backbone_rotations", (k, 3, 3)), ("_steps", (nseg,)))
+    fields = (
+        ("tip_position", (3,)),
+        ("tip_rotation", (3, 3)),
+        ("base_angles", (n,)),
+        ("beta", (n,)),
+        ("dalpha_dpsi", (n, n)),
+        ("dalpha_dbeta", (n, n)),
+        ("_jacobian", (6, 2 * n)),
+        ("_compliance", (6, 6)),
+        ("compliance_material", (6, 6)),
+        ("backbone_s", (k,)),
+        ("backbone", (k, 3)),
+        ("backbone_rotations", (k, 3, 3)),
+        ("_steps", (nseg,)),
+    )
     out, off = {}, _HEADER
     for name, shape in fields:
         size = int(np.prod(shape))
@@ -128,17 +139,30 @@ class State:
 
     @property
     def r(self) -> np.ndarray:
-        return self.q[self._n:]
+        return self.q[self._n :]
 
     def __repr__(self) -> str:
         p = self.tip_position * 1e3
-        return (f"State(tip=({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm, S={self.stability:.6g}"
-                + (f", sigma_C={self.sigma_c * 1e3:.4g} mm/N" if self._what & WANT_COMPLIANCE else "") + ")")
+        return (
+            f"State(tip=({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) mm, S={self.stability:.6g}"
+            + (f", sigma_C={self.sigma_c * 1e3:.4g} mm/N" if self._what & WANT_COMPLIANCE else "")
+            + ")"
+        )
 
 
-def solve(tubes, q, *, jacobian: bool = True, compliance: bool = True, backbone: bool = True,
-          stability: bool = True, max_step: float = DEFAULT_STEP, smoothing: float = 0.0,
-          steps=None, fd_step: float = 1e-6) -> State:
+def solve(
+    tubes,
+    q,
+    *,
+    jacobian: bool = True,
+    compliance: bool = True,
+    backbone: bool = True,
+    stability: bool = True,
+    max_step: float = DEFAULT_STEP,
+    smoothing: float = 0.0,
+    steps=None,
+    fd_step: float = 1e-6,
+) -> State:
     """Solve the unloaded CTR model at joints q.
 
     Args:
@@ -161,8 +185,12 @@ def solve(tubes, q, *, jacobian: bool = True, compliance: bool = True, backbone:
         raise ValueError(f"max_step must be a positive number of metres, got {max_step!r}")
     if not (smoothing >= 0.0 and math.isfinite(smoothing)):
         raise ValueError(f"smoothing must be a non-negative width in metres, got {smoothing!r}")
-    what = ((WANT_JACOBIAN if jacobian else 0) | (WANT_COMPLIANCE if compliance else 0)
-            | (WANT_BACKBONE if backbone else 0) | (WANT_STABILITY if stability else 0))
+    what = (
+        (WANT_JACOBIAN if jacobian else 0)
+        | (WANT_COMPLIANCE if compliance else 0)
+        | (WANT_BACKBONE if backbone else 0)
+        | (WANT_STABILITY if stability else 0)
+    )
     st_in = _EMPTY_STEPS if steps is None else np.asarray(steps, dtype=np.int64)
     code, bad, buf = kernel_packed(ts.params, qa, max_step, smoothing, what, st_in, fd_step)
     if code != OK:

@@ -1,0 +1,55 @@
+"""The reproduction's figure modules (app/paper/): each figure's numbers from short runs, each PNG written."""
+
+import json
+
+import pytest
+
+from app.paper import fig4, fig7, fig8, reproduce
+from app.paper.reproduce import FIGURES, numbers, plan, report, run_all
+
+SCALE = 0.03  # every run 3 % of its length: 0.3 s of torus, 1.2 s of Fig. 9, 0.9 s of §4.2
+
+
+@pytest.fixture(scope="module")
+def short_runs():
+    return run_all(progress_bar=False, scale=SCALE)
+
+
+def test_plan_holds_every_run_once():
+    keys = [r.key for r in plan()]
+    assert len(keys) == len(set(keys)) == 16
+    assert keys[:3] == ["fig4a_unaware", "fig4b_aware", "regulation_aware"]
+    assert all(r.steps(SCALE) == round(r.duration * SCALE / 0.005) for r in plan())
+
+
+def test_each_figures_numbers_come_from_its_runs(short_runs):
+    R = short_runs
+    assert all(len(res.log["time"]) == run.steps(SCALE) for run in plan() for res in [R[run.key]])
+    N4 = fig4.numbers(R)
+    assert N4["fig4a"]["snaps"] == len(R["fig4a_unaware"].snaps)
+    assert N4["fig4b"]["min_stability"] == pytest.approx(float(R["fig4b_aware"].log["stability"].min()))
+    N7 = fig7.numbers(R)["fig7"]
+    assert list(N7) == ["0", "0.1", "0.2", "0.3"] and N7["0"]["min_stability"] == N4["fig4b"]["min_stability"]
+    N8 = fig8.numbers(R)["fig8"]
+    ratio = R["fig8_maximise"].log["sigma_c"][-1] / R["fig8_minimise"].log["sigma_c"][-1]
+    assert N8["final_ratio_max_min"] == pytest.approx(ratio)
+    N = numbers(R)
+    for fig in FIGURES:  # every module's section is in results.json and its rows render
+        for key in fig.numbers(R):
+            assert key in N
+        assert all(row.startswith("| ") and row.endswith(" |") for row in fig.rows(N))
+    text = report(N, 1.0)
+    assert text.count("| Fig. 7 S* = ") == 4 and "§4.2 maximised σ_C vs assumed travel" in text
+    for fig in FIGURES:
+        assert fig.FIGURE[0] in text
+
+
+def test_reproduce_writes_every_figure_and_the_report(tmp_path):
+    N = reproduce(tmp_path, progress_bar=False, scale=SCALE)
+    for fig in FIGURES:
+        png = tmp_path / fig.FIGURE[0]
+        assert png.stat().st_size > 10_000, png  # written and not blank
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["fig4a"]["snaps"] == N["fig4a"]["snaps"] and "sec42" in saved
+    assert (tmp_path / "report.md").read_text().startswith("# ctr-teleop — reproduction")
