@@ -2,7 +2,7 @@
 
     python bench/control_step.py [--repeat N]
 
-The compiled step (ctr_core.controller.wdls_step) does a nominal solve with the Jacobian and 12 centred-difference
+The compiled step (ctr_core.controller.wdls.wdls_step) does a nominal solve with the Jacobian and 12 centred-difference
 solves for ∇S (and ∇σ_C).  The baseline does the same with the solve_ivp model of bench/kinematics.py and numpy's
 linear algebra.  One core; medians; ratio measured in the same run.
 """
@@ -22,10 +22,6 @@ from kinematics import Baseline, median_time  # noqa: E402
 
 from ctr_core import presets  # noqa: E402
 from ctr_core.controller import (  # noqa: E402
-    G_A0,
-    G_AC,
-    G_AS,
-    G_KC,
     MODE_COMPLIANCE,
     MODE_STABILITY,
     Gains,
@@ -36,6 +32,7 @@ from ctr_core.controller import (  # noqa: E402
     tracking_velocity,
     wdls_step,
 )
+from ctr_core.controller.gains import G_A0, G_AC, G_AS, G_KC  # noqa: E402
 
 
 def baseline_step(base, q, target, g, lim, compliance):
