@@ -177,24 +177,30 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from ctr_core import presets
 
-    from .studies.sweep import sweep
+    from .studies.sweep import base_case, sweep
 
     presets.get(args.preset)
     if args.trajectory == "regulate" and args.point is None:
         raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
-    base = {
-        "preset": args.preset,
-        "trajectory": args.trajectory,
-        "controller": args.controller,
-        "threshold": args.threshold,
-        "compliance": args.compliance,
-        "major_radius": args.major_radius,
-        "minor_radius": args.minor_radius,
-        "turns": args.turns,
-        "z_offset": args.z_offset,
-        "duration": args.duration if args.duration is not None else 10.0,
-        "point": [v * 1e3 for v in args.point] if args.point is not None else None,
+    changes = {
+        k: getattr(args, k)
+        for k in (
+            "preset",
+            "trajectory",
+            "controller",
+            "threshold",
+            "compliance",
+            "major_radius",
+            "minor_radius",
+            "turns",
+            "z_offset",
+        )
     }
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if args.point is not None:
+        changes["point"] = [v * 1e3 for v in args.point]
+    base = base_case(**changes)
     if not args.vary:
         raise ValueError("give at least one --vary NAME=v1,v2,... (or NAME=lo:hi with --samples)")
     r = sweep(

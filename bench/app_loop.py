@@ -38,8 +38,8 @@ def measure(app: App, seconds: float) -> dict:
     snap = s.snapshot()
     wall = time.perf_counter() - w0
     steps = snap.step - st0
-    recent = np.array(list(s._step_times))[-min(steps, len(s._step_times)) :] * 1e3
-    stamps = np.array(list(s._step_stamps))
+    recent = np.array(list(s.step_times))[-min(steps, len(s.step_times)) :] * 1e3
+    stamps = np.array(list(s.step_stamps))
     return {
         "steps": steps,
         "missed": s.missed_deadlines - m0,

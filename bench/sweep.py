@@ -17,22 +17,10 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from app.studies.engine import engine, run_tasks  # noqa: E402
-from app.studies.sweep import run_case, run_id  # noqa: E402
+from app.studies.sweep import base_case, run_case, run_id  # noqa: E402
 from ctr_core import warm_up  # noqa: E402
 
-BASE = {
-    "preset": "table3",
-    "trajectory": "torus",
-    "controller": "aware",
-    "threshold": 0.0,
-    "compliance": "off",
-    "major_radius": 15.0,
-    "minor_radius": 3.0,
-    "turns": 5.0,
-    "z_offset": 55.0,
-    "duration": 8.0,
-    "point": None,
-}
+BASE = base_case(duration=8.0)
 
 
 def tasks(n, duration):

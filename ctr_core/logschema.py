@@ -18,7 +18,6 @@ import numpy as np
 __all__ = [
     "Column",
     "COLUMNS",
-    "columns",
     "csv_names",
     "units",
     "flatten",
@@ -94,11 +93,6 @@ COLUMNS = (
     Column("out_of_reach", "1", "m", "remaining error when out of reach, else 0"),
     Column("step_time", "1", "s", "wall time of the control step"),
 )
-
-
-def columns(n: int) -> list[tuple[str, int]]:
-    """(key, width) of every column for an N-tube robot, in order."""
-    return [(c.key, c.size(n)) for c in COLUMNS]
 
 
 def csv_names(n: int) -> list[str]:

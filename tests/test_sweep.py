@@ -14,21 +14,9 @@ import pytest
 
 from app.live.server import free_port
 from app.studies import bigmap
-from app.studies.sweep import SUMMARY_KEYS, parse_vary, read_rows, sweep
+from app.studies.sweep import SUMMARY_KEYS, base_case, parse_vary, read_rows, sweep
 
-BASE = {
-    "preset": "table3",
-    "trajectory": "torus",
-    "controller": "aware",
-    "threshold": 0.0,
-    "compliance": "off",
-    "major_radius": 15.0,
-    "minor_radius": 3.0,
-    "turns": 5.0,
-    "z_offset": 55.0,
-    "duration": 1.0,
-    "point": None,
-}
+BASE = base_case(duration=1.0)
 
 
 def read_summary(path):

@@ -16,7 +16,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from ctr_core import logschema
-from ctr_core.logschema import read_csv  # noqa: F401 (re-exported for readers of session files)
 
 FLUSH_S = 0.25
 

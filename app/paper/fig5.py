@@ -23,12 +23,18 @@ def runs() -> list[Run]:
     return []  # uses fig4's unaware run
 
 
+_computed: tuple = (None, [])  # (the unaware run the maps were computed for, the maps): numbers and plot share them
+
+
 def _maps(R: dict) -> list:
-    t3 = presets.get("table3")
-    return [
-        (relative_angle_map(t3, ev.q_before[3:], resolution=RESOLUTION), ev)
-        for ev in R["fig4a_unaware"].snaps[:MAX_MAPS]
-    ]
+    """The S map at each of the first MAX_MAPS snaps' r, with its SnapEvent (computed once per run)."""
+    global _computed
+    run = R["fig4a_unaware"]
+    if _computed[0] is not run:  # the run itself is held, not its id (a freed object's id can be reused)
+        t3 = presets.get("table3")
+        maps = [(relative_angle_map(t3, ev.q_before[3:], resolution=RESOLUTION), ev) for ev in run.snaps[:MAX_MAPS]]
+        _computed = (run, maps)
+    return _computed[1]
 
 
 def numbers(R: dict) -> dict:

@@ -60,6 +60,27 @@ SUMMARY_KEYS = (
 _TUBE_RE = re.compile(r"^(curvature|straight_length|length)(\d+)$")
 
 
+def base_case(**changes) -> dict:
+    """A sweep's base case: ``simulate``'s defaults (the CLI's, lengths in mm, duration in s) with ``changes``."""
+    case = {
+        "preset": "table3",
+        "trajectory": "torus",
+        "controller": "aware",
+        "threshold": 0.0,
+        "compliance": "off",
+        "major_radius": 15.0,
+        "minor_radius": 3.0,
+        "turns": 5.0,
+        "z_offset": 55.0,
+        "duration": 10.0,
+        "point": None,
+    }
+    unknown = set(changes) - set(case)
+    if unknown:
+        raise ValueError(f"unknown base-case key(s) {sorted(unknown)}; known: {sorted(case)}")
+    return {**case, **changes}
+
+
 def known_name(name: str) -> bool:
     return (
         name in GAINS
