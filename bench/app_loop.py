@@ -150,7 +150,7 @@ def random_operator(app: App, seconds: float, seed: int = 1) -> dict:
         time.sleep(float(rng.uniform(0.1, 1.5)))
     s.set_gains(**{n: getattr(Gains(), n) for n in names})
     cols, rows = _log_since(app, row0)
-    st = rows[:, cols.index("step_time_s")] * 1e3
+    st = rows[:, cols.index("step_time")] * 1e3
     snap = s.snapshot()
     return {
         "steps": len(rows),
@@ -175,7 +175,7 @@ def snap_steps(app: App) -> dict:
     time.sleep(10.5)
     cols, rows = _log_since(app, row0)
     s.set_mode(stability_aware=True)
-    st = rows[:, cols.index("step_time_s")] * 1e3
+    st = rows[:, cols.index("step_time")] * 1e3
     during = (rows[:, cols.index("snapping")] > 0) | (rows[:, cols.index("snap")] > 0)
     return {
         "snaps": len(s.snapshot().snaps),
