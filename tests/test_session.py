@@ -119,3 +119,16 @@ def test_playback_ends_and_holds_its_last_point(sess):
     s = sess.snapshot()
     assert s.trajectory is None
     np.testing.assert_allclose(s.target, [5e-3, 5e-3, 50e-3])
+
+
+def test_state_after_a_command_reports_errors_against_the_new_target(sess):
+    """A snapshot published right after Set target pairs the new target with errors measured against it (it used
+    to carry the previous step's errors: 0 mm at home although the new target is 22 mm away)."""
+    run(sess, 1)
+    target = np.array([5e-3, -25e-3, 50e-3])
+    sess.set_target(target)
+    s = sess.snapshot()
+    np.testing.assert_array_equal(s.target, target)
+    assert s.error_physical == pytest.approx(np.linalg.norm(s.tip_physical - target), rel=1e-12)
+    assert s.error_model == pytest.approx(np.linalg.norm(s.tip_model - target), rel=1e-12)
+    assert s.error_physical > 0.02  # 22 mm from home

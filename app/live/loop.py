@@ -97,6 +97,7 @@ class ControlLoop:
         """Queue a validated command (or, with no control thread, apply it at once in the caller's thread)."""
         if not self.running:
             command.apply(self)
+            self._builder.retarget(self.robot)
             self.publish()
             return
         done = threading.Event()
@@ -151,6 +152,7 @@ class ControlLoop:
                 self.last_error = f"command {type(command).__name__} failed: {exc!r}"
             done.append(ev)
         if done:
+            self._builder.retarget(self.robot)
             self.publish()
             for ev in done:
                 ev.set()

@@ -98,6 +98,15 @@ class SnapshotBuilder:
             q_model=R.q.copy(),
         )
 
+    def retarget(self, R) -> None:
+        """After commands: the errors against the target now in force (a new target, a trajectory started), so a
+        snapshot never pairs a new target with the errors of the old one."""
+        if not self.last:
+            return
+        target = R.target_now()
+        self.last["error_model"] = float(np.linalg.norm(self.last["tip_model"] - target))
+        self.last["error_physical"] = float(np.linalg.norm(R.plant.tip - target))
+
     def physical(self, R, display: bool):
         """Solve the physical robot (σ_C, and its backbone when ``display``); the model's backbone too if the two
         differ.  Returns the physical robot's Solution."""
