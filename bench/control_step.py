@@ -1,15 +1,23 @@
-"""Benchmark: one WDLS control step (stability-aware, and stiffness-tuning) against a numpy/scipy baseline step.
+"""Benchmark: the compiled solves and WDLS control steps against a numpy/scipy baseline step.
 
-    python bench/control_step.py [--repeat N]
+    python bench/control_step.py [--repeat N] [--json]
 
-The compiled step (ctr_core.controller.wdls.wdls_step) does a nominal solve with the Jacobian and 12 centred-difference
-solves for ∇S (and ∇σ_C).  The baseline does the same with the solve_ivp model of bench/kinematics.py and numpy's
-linear algebra.  One core; medians; ratio measured in the same run.
+Four medians on one core, at the pose q = [0.1, 0.5, −0.3 rad; 21, 19.5, 20 mm] of the Table 3 robot:
+
+* stability_solve_us — one stability-only solve (tip, α, S) in the compiled kernel;
+* full_solve_us — one solve with S, the hybrid Jacobian and the compliance (no backbone);
+* aware_step_us — a stability-aware WDLS step (ctr_core.controller.wdls.wdls_step: one J+S solve and the 12
+  perturbed solves of ∇S, then eq 6);
+* stiffness_step_us — a stiffness-tuning step (one J+C+S solve and 12 perturbed C+S solves for ∇σ_C).
+
+The baseline does each step with the solve_ivp model of bench/kinematics.py and numpy's linear algebra, in the same
+run; the ratio is baseline / compiled.  ``--json`` prints one JSON line instead of the table.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
@@ -33,6 +41,11 @@ from ctr_core.controller import (  # noqa: E402
     wdls_step,
 )
 from ctr_core.controller.gains import G_A0, G_AC, G_AS, G_KC  # noqa: E402
+from ctr_core.kinematics import WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel  # noqa: E402
+
+Q = np.array([0.1, 0.5, -0.3, 21e-3, 19.5e-3, 20e-3])
+TARGET = np.array([0.01, 0.0, 0.05])
+TARGETS_US = {"stability_solve_us": 8, "full_solve_us": 25, "aware_step_us": 100, "stiffness_step_us": 200}
 
 
 def baseline_step(base, q, target, g, lim, compliance):
@@ -61,36 +74,53 @@ def baseline_step(base, q, target, g, lim, compliance):
     return np.linalg.solve(M, b)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=1000)
-    ap.add_argument("--baseline-repeat", type=int, default=3)
-    args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+def measure(repeat: int, baseline_repeat: int) -> dict:
     tubes = presets.get("table3")
     P = tubes.params
     g = Gains().to_array()
     lim = JointLimits.uniform(3, 1e-3, 40e-3).to_array()
-    q = np.array([0.4, -0.9, 1.7, 14e-3, 17e-3, 22e-3])
-    target = np.array([0.01, 0.0, 0.05])
     empty = np.empty(0, np.int64)
     base = Baseline(tubes)
-    print("control-step benchmark — table3 robot, one core")
-    for name, mode, target_us in (
-        ("stability-aware", MODE_STABILITY, 500),
-        ("stiffness-tuning", MODE_COMPLIANCE, 1000),
-    ):
-        t = median_time(lambda: wdls_step(P, q, target, g, lim, mode, 2e-3, empty), args.repeat)
-        tb = median_time(
-            lambda: baseline_step(base, q, target, g, lim, mode == MODE_COMPLIANCE), args.baseline_repeat, warm=0
+    out = {}
+    out["stability_solve_us"] = 1e6 * median_time(lambda: kernel(P, Q, 2e-3, 0.0, WANT_STABILITY, empty, 1e-6), repeat)
+    what = WANT_STABILITY | WANT_JACOBIAN | WANT_COMPLIANCE
+    out["full_solve_us"] = 1e6 * median_time(lambda: kernel(P, Q, 2e-3, 0.0, what, empty, 1e-6), repeat)
+    out["baseline_stability_solve_us"] = 1e6 * median_time(lambda: base.stability(Q), baseline_repeat, warm=1)
+    out["baseline_full_solve_us"] = 1e6 * median_time(lambda: base.full(Q), baseline_repeat, warm=1)
+    for key, mode in (("aware_step_us", MODE_STABILITY), ("stiffness_step_us", MODE_COMPLIANCE)):
+        out[key] = 1e6 * median_time(lambda: wdls_step(P, Q, TARGET, g, lim, mode, 2e-3, empty), repeat)
+        comp = mode == MODE_COMPLIANCE
+        out["baseline_" + key] = 1e6 * median_time(
+            lambda: baseline_step(base, Q, TARGET, g, lim, comp), baseline_repeat, warm=0
         )
-        qd = wdls_step(P, q, target, g, lim, mode, 2e-3, empty)[1]
-        qb = baseline_step(base, q, target, g, lim, mode == MODE_COMPLIANCE)
+        qd = wdls_step(P, Q, TARGET, g, lim, mode, 2e-3, empty)[1]
+        qb = baseline_step(base, Q, TARGET, g, lim, comp)
+        out[key.replace("_us", "_rel_diff")] = float(np.linalg.norm(qd - qb) / np.linalg.norm(qd))
+    for key in TARGETS_US:
+        out[key.replace("_us", "_ratio")] = out["baseline_" + key] / out[key]
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=2000)
+    ap.add_argument("--baseline-repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true", help="print one JSON line")
+    args = ap.parse_args(argv)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    out = measure(args.repeat, args.baseline_repeat)
+    if args.json:
+        print(json.dumps({k: round(v, 4) if "diff" not in k else v for k, v in out.items()}))
+        return
+    print("control-step benchmark — table3 robot, q = [0.1, 0.5, -0.3 rad; 21, 19.5, 20 mm], one core, medians")
+    for key, target in TARGETS_US.items():
+        extra = ""
+        if key.endswith("step_us"):
+            extra = f"   |qdot - baseline| / |qdot| = {out[key.replace('_us', '_rel_diff')]:.1e}"
         print(
-            f"  {name:17s}: median {t * 1e6:7.1f} us   baseline {tb * 1e3:8.1f} ms   ratio {tb / t:6.0f}x   "
-            f"(target <= {target_us} us)   |qdot - baseline| / |qdot| = "
-            f"{np.linalg.norm(qd - qb) / np.linalg.norm(qd):.1e}"
+            f"  {key:19s} {out[key]:8.1f} us   baseline {out['baseline_' + key] / 1e3:8.2f} ms   "
+            f"ratio {out[key.replace('_us', '_ratio')]:6.0f}x   (target <= {target} us){extra}"
         )
 
 
