@@ -5,40 +5,41 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..kinematics import WANT_COMPLIANCE, WANT_STABILITY, kernel
+from ..kinematics import batch_solve
 from .gains import G_FDA, G_FDL
 
 
 @njit(cache=True)
 def fd_gradients(P, q, h_max, steps, g, want_S, want_C, S0, sigma0):
     """Centred differences of S and σ_C over q (2N,): 0.05° for ψ_L, 0.01 mm for r (Gains.fd_angle, fd_length),
-    reusing the nominal RK4 step counts ``steps`` so that each difference is of one smooth map.  A perturbation
-    the joints cannot take (r < 0, tube too short) falls back to a one-sided difference against the nominal
-    values S0, sigma0 [m/N].  Returns (∇S (2N,), ∇σ_C (2N,)); ∇S is zero unless ``want_S``."""
-    n = P.shape[0]
-    gS = np.zeros(2 * n)
-    gC = np.zeros(2 * n)
-    what = WANT_STABILITY | (WANT_COMPLIANCE if want_C else 0)
-    for k in range(2 * n):
-        h = g[G_FDA] if k < n else g[G_FDL]
-        vals = np.zeros((2, 2))
-        ok = np.zeros(2, dtype=np.bool_)
-        for side in range(2):
-            qq = q.copy()
-            qq[k] += h if side == 0 else -h
-            sol = kernel(P, qq, h_max, 0.0, what, steps, 1e-6)
-            if sol.code == 0:
-                ok[side] = True
-                vals[side, 0] = sol.S
-                vals[side, 1] = sol.sigma_c
-        if ok[0] and ok[1]:
-            gS[k] = (vals[0, 0] - vals[1, 0]) / (2 * h)
-            gC[k] = (vals[0, 1] - vals[1, 1]) / (2 * h)
-        elif ok[0] or ok[1]:
-            sgn = 1.0 if ok[0] else -1.0
-            j = 0 if ok[0] else 1
-            gS[k] = sgn * (vals[j, 0] - S0) / h
-            gC[k] = sgn * (vals[j, 1] - sigma0) / h
+    reusing the nominal RK4 step counts ``steps`` so that each difference is of one smooth map.  The 4N perturbed
+    robots are solved side by side (kinematics.batch_solve).  A perturbation the joints cannot take (r < 0, tube
+    too short) falls back to a one-sided difference against the nominal values S0, sigma0 [m/N].
+    Returns (∇S (2N,), ∇σ_C (2N,)); ∇S is zero unless ``want_S``, ∇σ_C unless ``want_C``."""
+    m = q.shape[0]
+    Q = np.empty((2 * m, m))
+    for k in range(m):
+        h = g[G_FDA] if k < m // 2 else g[G_FDL]
+        Q[2 * k] = q
+        Q[2 * k + 1] = q
+        Q[2 * k, k] += h
+        Q[2 * k + 1, k] -= h
+    ok, _, Sv, sig = batch_solve(P, Q, h_max, 0.0, steps, False, True, want_C, True)
+    gS = np.zeros(m)
+    gC = np.zeros(m)
+    for k in range(m):
+        h = g[G_FDA] if k < m // 2 else g[G_FDL]
+        p, n = 2 * k, 2 * k + 1
+        if ok[p] and ok[n]:
+            gS[k] = (Sv[p] - Sv[n]) / (2 * h)
+            gC[k] = (sig[p] - sig[n]) / (2 * h)
+        elif ok[p] or ok[n]:
+            sgn = 1.0 if ok[p] else -1.0
+            j = p if ok[p] else n
+            gS[k] = sgn * (Sv[j] - S0) / h
+            gC[k] = sgn * (sig[j] - sigma0) / h
     if not want_S:
         gS[:] = 0.0
+    if not want_C:
+        gC[:] = 0.0
     return gS, gC

@@ -8,7 +8,7 @@ measure S, the hybrid Jacobian and the tip compliance together.
     state.py      :func:`solve` → :class:`State`, the Python API
 """
 
-from .kernel import WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, Solution, kernel, tip_position
+from .kernel import WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, Solution, batch_solve, kernel
 from .state import DEFAULT_STEP, State, solve
 
 __all__ = [
@@ -16,7 +16,7 @@ __all__ = [
     "State",
     "DEFAULT_STEP",
     "kernel",
-    "tip_position",
+    "batch_solve",
     "Solution",
     "WANT_JACOBIAN",
     "WANT_COMPLIANCE",

@@ -1,4 +1,5 @@
-"""The tip→base RK4 pass of the unloaded CTR model with its variational equations (docs/model.md §2.7).
+"""The tip→base RK4 pass of the unloaded CTR model with its variational equations (docs/model.md §2.7), for
+``LANES`` robots side by side.
 
 The model (docs/model.md §2; Rucker 2010 / Dupont 2010 in the Bishop-frame form of Gilbert 2016,
 paper §2.1): with the tip angles ψ_L as joint variables the torsion problem is an initial value problem from the
@@ -9,12 +10,16 @@ tip s = s_L down to the most proximal actuator s = β_min.  Along the way we car
 * 6 columns ∂/∂(f, τ) of a tip wrench — the tip compliance C = X_w − X_ψ A⁻¹ B (§5.2);
 * N columns ∂/∂β_j with breakpoint jump terms — the r columns of the Jacobian (§4.2 option B).
 
-State layout of the flat RK4 vector y:
-    y[0:N] ψ_i,  y[N:2N] m_i (torsional moments),  y[2N:2N+9] R (row-major),  y[2N+9:2N+12] p,
-    y[2N+12:4N+12] (cos ψ_i, sin ψ_i) pairs, integrated as e_i' = 𝐉 e_i ψ_i' so the RHS needs no trigonometry;
+Lanes.  The state is an array Y (rows, LANES): column b is one lane, a robot with its own ψ_L and β carrying ``ncl``
+variational columns.  One solve spreads its columns over the lanes (all lanes then hold the same robot, see
+kernel.py); the finite differences of ∇S and ∇σ_C put one perturbed robot in each lane (gradients.py).  All lanes
+of one pass share the breakpoint structure and the RK4 step counts (:func:`lane_groups` makes such batches).
+
+Rows of a lane:
+    0:N ψ_i,  N:2N m_i (torsional moments),  2N:2N+9 R (row-major),  2N+9:2N+12 p,
+    2N+12:4N+12 (cos ψ_i, sin ψ_i) pairs, integrated as e_i' = 𝐉 e_i ψ_i' so the RHS needs no trigonometry;
     then per variational column c, at offset o = 4N+12 + c·W with W = 2N+6 (W = 2N when no column needs ω, δp):
-    y[o:o+N] δψ,  y[o+N:o+2N] δm,  y[o+2N:o+2N+3] ω (body rotation δR = R ω̂),  y[o+2N+3:o+2N+6] δp.
-Column order: ψ_L columns, then wrench columns (f_x f_y f_z τ_x τ_y τ_z, tip frame), then β columns.
+    o:o+N δψ,  o+N:o+2N δm,  o+2N:o+2N+3 ω (body rotation δR = R ω̂),  o+2N+3:o+2N+6 δp.
 
 Only s ∈ [0, s_L] is integrated.  Behind the plate (s < 0) the tubes are straight and torque-free in bending, so
 m is constant and ψ linear in s: α_i = ψ_i(0) + β_i m_i(0)/k_it (§2.5), and the same closed form maps each
@@ -29,141 +34,255 @@ import numpy as np
 from numba import njit
 
 from ..tubes import LEN, LS
+from .lanes import LANES, add, ld, mul, scale, st
 from .linalg import det, orthonormalise
 from .rhs import MERGE_TOL, NOM, breakpoints, nominal_rhs, rhs, tube_flags
 
+SMOOTH_STEPS = 4  # RK4 steps across each curvature-smoothing interval (docs/model.md §2.6)
+
 
 @njit(cache=True)
-def integrate(P, psi_tip, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nodes, steps_in):
-    """One RK4 pass from the tip s_L down to the plate s = 0 (docs/model.md §2.7, with §3.2/§4/§5.2 columns).
-
-    Args:
-        P: (N, k) tube parameters (TubeSet.params; columns named in tubes.py).  psi_tip: (N,) ψ_L [rad].  beta: (N,) β [m].
-        h_max: largest RK4 step [m]; a segment of length ℓ takes ⌈ℓ/h_max⌉ equal steps.
-        smooth: curvature smoothing width [m] (0 = sharp steps).
-        ncol: number of variational columns; ngeom of them carry (ω, δp); nwr wrench columns start at index N;
-        nbeta β columns are the last ``nbeta`` columns (they receive the breakpoint jump terms).
-        want_nodes: store backbone nodes.  steps_in: (nseg,) step counts to reuse, or an empty array.
-    Returns:
-        y (state at s = 0), min_det (smallest det Ψ over the integration nodes, +inf if ncol < N),
-        node_s (k,), node_y (k, 12) [R row-major, p] in tip coordinates ordered tip→base, steps (nseg,).
-    """
-    n = beta.shape[0]
-    W = 2 * n + (6 if ngeom > 0 else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
-    base = 4 * n + NOM
-    size = base + ncol * W
-    s_tip = -1e300
-    for i in range(n):
-        s_tip = max(s_tip, beta[i] + P[i, LEN])
-    y = np.zeros(size)
-    y[:n] = psi_tip
-    y[2 * n] = 1.0
-    y[2 * n + 4] = 1.0
-    y[2 * n + 8] = 1.0
-    for i in range(n):
-        y[2 * n + NOM + 2 * i] = math.cos(psi_tip[i])
-        y[2 * n + NOM + 2 * i + 1] = math.sin(psi_tip[i])
-    for c in range(min(ncol, n)):  # Ψ(s_L) = I
-        y[base + c * W + c] = 1.0
-    for w in range(nwr):  # wrench columns: δm_1 = 1 in the τ_z column (§5.2)
-        if w == 5:
-            y[base + (n + w) * W + n] = 1.0
-    bps = breakpoints(P, beta, max(s_tip, 0.0), smooth)
+def segment_steps(P, beta, bps, h_max, smooth):
+    """RK4 step counts (nseg,) for the segments between breakpoints bps (nseg+1,) [m] of the robot at β (N,) [m]:
+    ⌈ℓ/h_max⌉ equal steps, and on a curvature-smoothing ramp (docs/model.md §2.6), where the precurvature changes
+    fastest, steps no longer than smooth / SMOOTH_STEPS."""
     nseg = bps.shape[0] - 1
     steps = np.empty(max(nseg, 0), dtype=np.int64)
+    for k in range(nseg):
+        ell = bps[k + 1] - bps[k]
+        steps[k] = max(1, int(math.ceil(ell / h_max - 1e-9)))
+        if smooth > 0.0:
+            for i in range(beta.shape[0]):
+                _, cu = tube_flags(P, beta[i], i, bps[k], bps[k + 1])
+                sig = 0.5 * (bps[k] + bps[k + 1]) - beta[i]
+                if cu and (sig < P[i, LS] + smooth or sig > P[i, LEN] - smooth):
+                    steps[k] = max(steps[k], int(math.ceil(SMOOTH_STEPS * ell / smooth - 1e-9)))
+    return steps
+
+
+@njit(cache=True)
+def segment_code(P, beta, lo, hi):
+    """The tube flags of one segment as an integer (bits 2i, 2i+1: tube i present, curved)."""
+    code = 0
+    for i in range(beta.shape[0]):
+        pr, cu = tube_flags(P, beta[i], i, lo, hi)
+        code |= (1 if pr else 0) << (2 * i)
+        code |= (1 if cu else 0) << (2 * i + 1)
+    return code
+
+
+@njit(cache=True)
+def structure(P, beta, smooth):
+    """Breakpoints (nseg+1,) and segment flag codes (nseg,) of the robot at β (N,) [m]."""
+    s_tip = -1e300
+    for i in range(beta.shape[0]):
+        s_tip = max(s_tip, beta[i] + P[i, LEN])
+    bps = breakpoints(P, beta, max(s_tip, 0.0), smooth)
+    codes = np.empty(max(bps.shape[0] - 1, 0), dtype=np.int64)
+    for k in range(codes.shape[0]):
+        codes[k] = segment_code(P, beta, bps[k], bps[k + 1])
+    return bps, codes
+
+
+@njit(cache=True)
+def lane_groups(P, betas, smooth):
+    """Batches of at most LANES robots (betas (B, N) [m]) sharing the breakpoint structure that :func:`integrate`
+    needs: the same number of segments and the same tubes present and curved on each.  Returns (group (B,), count):
+    robot b goes to batch group[b]; batches are filled in order."""
+    B = betas.shape[0]
+    group = np.full(B, -1, dtype=np.int64)
+    count = 0
+    for lead in range(B):
+        if group[lead] >= 0:
+            continue
+        _, c0 = structure(P, betas[lead], smooth)
+        group[lead] = count
+        size = 1
+        for b in range(lead + 1, B):
+            if size == LANES:
+                break
+            if group[b] >= 0:
+                continue
+            _, cb = structure(P, betas[b], smooth)
+            if cb.shape[0] == c0.shape[0] and np.all(cb == c0):
+                group[b] = count
+                size += 1
+        count += 1
+    return group, count
+
+
+@njit(cache=True)
+def integrate(
+    P, psi, beta, h_max, smooth, Z0, ncl, geom, frame, forced, Fdir, Tdir, jb, want_nodes, want_det, steps_in
+):
+    """One RK4 pass from the tip s_L down to the plate s = 0 for LANES robots (docs/model.md §2.7, with the
+    §3.2/§4/§5.2 columns).
+
+    Args:
+        P: (N, k) tube parameters (TubeSet.params; columns named in tubes.py).
+        psi, beta: (N, LANES) ψ_L [rad] and β [m] of each lane (lane 0 decides the segments; see lane_groups).
+        h_max: largest RK4 step [m].  smooth: curvature smoothing width [m] (0 = sharp steps).
+        Z0: (ncl·W, LANES) the variational columns at the tip.  geom: columns carry (ω, δp).  frame: integrate R, p
+        (geometry columns need them).  forced, Fdir, Tdir (3·ncl, LANES): the tip-wrench columns (rhs.rhs).
+        jb: (ncl, LANES) column c of lane b is ∂/∂β_jb (gets the breakpoint jump terms), or −1.
+        want_nodes: store lane 0's backbone nodes.  want_det: track det Ψ(s) of the ψ_L columns, which are the
+        first N columns in the order (lane 0 slots 0..ncl−1, lane 1 ...).
+        steps_in: (nseg,) step counts to reuse, or an empty array (then segment_steps).
+    Returns:
+        Y (rows, LANES) at s = 0, min_det (smallest det Ψ over the nodes, +inf unless want_det),
+        node_s (k,), node_y (k, 12) [R row-major, p] of lane 0 in tip coordinates ordered tip→base, steps (nseg,).
+    """
+    n = P.shape[0]
+    W = 2 * n + (6 if geom else 0)
+    base = 4 * n + NOM
+    size = base + ncl * W
+    r0 = 2 * n
+    Y = np.zeros((size, LANES))
+    for b in range(LANES):
+        for i in range(n):
+            Y[i, b] = psi[i, b]
+            Y[r0 + NOM + 2 * i, b] = math.cos(psi[i, b])
+            Y[r0 + NOM + 2 * i + 1, b] = math.sin(psi[i, b])
+        Y[r0, b] = 1.0
+        Y[r0 + 4, b] = 1.0
+        Y[r0 + 8, b] = 1.0
+    Y[base:, :] = Z0
+    b0 = beta[:, 0].copy()
+    bps0, _ = structure(P, b0, smooth)
+    nbp = bps0.shape[0]
+    nseg = nbp - 1
+    bps = np.empty((nbp, LANES))
+    for b in range(LANES):
+        if b > 0 and np.any(beta[:, b] != b0):
+            bb, _ = structure(P, beta[:, b].copy(), smooth)
+            if bb.shape[0] != nbp:
+                raise ValueError("integrate: the lanes of one pass must share their breakpoint structure")
+            bps[:, b] = bb
+        else:
+            bps[:, b] = bps0
+    if steps_in.shape[0] == nseg:
+        steps = np.maximum(steps_in, 1)
+    else:
+        steps = segment_steps(P, b0, bps0, h_max, smooth)
     total = 0
     for k in range(nseg):
-        if steps_in.shape[0] == nseg:
-            steps[k] = max(steps_in[k], 1)
-        else:
-            steps[k] = max(1, int(math.ceil((bps[k + 1] - bps[k]) / h_max - 1e-9)))
         total += steps[k]
     nnodes = total + 1 if want_nodes else 0
     node_s = np.empty(nnodes)
     node_y = np.empty((nnodes, 12))
-    F = np.empty((n, 2))
-    u = np.empty(2)
-    kk = np.zeros((4, size))  # entries a column does not integrate stay zero
-    yt = np.empty(size)
+    # scratch, allocated once per pass
+    F = np.empty((2 * n, LANES))
+    # the RHS's one work array: rows 0:size the stage's state, then k1 … k4 (rows a pass does not integrate stay 0)
+    K = np.zeros((5 * size, LANES))
     present = np.zeros(n, dtype=np.bool_)
     curved = np.zeros(n, dtype=np.bool_)
-    pres_b = np.zeros(n, dtype=np.bool_)
-    curv_b = np.zeros(n, dtype=np.bool_)
-    fa = np.empty(size)
-    fb = np.empty(size)
-    ua = np.empty(2)
-    ub = np.empty(2)
+    JW = np.zeros((3 * base, LANES))  # beta_jumps' work array
     Psi = np.empty((n, n))
+    M3 = np.empty((3, 3))
+    R9 = np.empty(9)
+    inv_smooth = 1.0 / smooth if smooth > 0.0 else 0.0
+    jumps = False
+    for c in range(ncl):
+        for b in range(LANES):
+            jumps = jumps or jb[c, b] >= 0
     min_det = np.inf
     inode = 0
     if want_nodes:
-        node_s[0] = max(s_tip, 0.0)
-        node_y[0, :] = y[2 * n : 2 * n + 12]
+        node_s[0] = bps0[nseg]
+        node_y[0, :] = Y[r0 : r0 + 12, 0]
         inode = 1
 
     for k in range(nseg - 1, -1, -1):
-        lo = bps[k]
-        hi = bps[k + 1]
         for i in range(n):
-            present[i], curved[i] = tube_flags(P, beta, i, lo, hi)
-        above = 0.5 * (lo + hi) > 0.0
-        if nbeta > 0:
-            beta_jumps(
-                y, k + 1, bps, n, P, beta, smooth, base + (ncol - nbeta) * W, W, F, fa, fb, ua, ub, pres_b, curv_b
-            )
+            present[i], curved[i] = tube_flags(P, b0[i], i, bps0[k], bps0[k + 1])
+        if jumps:
+            beta_jumps(Y, k + 1, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW)
         ns = steps[k]
-        hstep = (hi - lo) / ns
-        s = hi
-        hh = -hstep  # integrate towards the base
+        hh = (  # integrate towards the base: h = −(hi − lo)/ns in each lane
+            -((bps[k + 1, 0] - bps[k, 0]) / ns),
+            -((bps[k + 1, 1] - bps[k, 1]) / ns),
+            -((bps[k + 1, 2] - bps[k, 2]) / ns),
+            -((bps[k + 1, 3] - bps[k, 3]) / ns),
+        )
+        half = scale(hh, 0.5)
+        sixth = (hh[0] / 6.0, hh[1] / 6.0, hh[2] / 6.0, hh[3] / 6.0)
+        s = ld(bps, k + 1)
         for _ in range(ns):
-            for stage in range(4):  # classic RK4, one call site so the RHS can be inlined
+            for stage in range(4):  # classic RK4, one call site so that the RHS is inlined once
                 if stage == 0:
                     for i in range(size):
-                        yt[i] = y[i]
+                        st(K, i, ld(Y, i))
                     ss = s
                 else:
-                    c = hh if stage == 3 else 0.5 * hh
+                    cst = hh if stage == 3 else half
+                    prev = size * stage
                     for i in range(size):
-                        yt[i] = y[i] + c * kk[stage - 1, i]
-                    ss = s + c
-                rhs(yt, ss, n, P, beta, present, curved, above, smooth, ncol, ngeom, nwr, F, u, kk[stage])
+                        st(K, i, add(ld(Y, i), mul(cst, ld(K, prev + i))))
+                    ss = add(s, cst)
+                rhs(
+                    K,
+                    size * (stage + 1),
+                    ss,
+                    n,
+                    P,
+                    beta,
+                    present,
+                    curved,
+                    inv_smooth,
+                    frame,
+                    ncl,
+                    geom,
+                    forced,
+                    Fdir,
+                    Tdir,
+                    F,
+                )
             for i in range(size):
-                y[i] += hh / 6.0 * (kk[0, i] + 2.0 * (kk[1, i] + kk[2, i]) + kk[3, i])
-            s += hh
-            if ncol >= n:  # conjugate-point check: det Ψ(s) at every node (§3.2 robustness note)
+                inc = add(
+                    add(ld(K, size + i), scale(add(ld(K, 2 * size + i), ld(K, 3 * size + i)), 2.0)), ld(K, 4 * size + i)
+                )
+                st(Y, i, add(ld(Y, i), mul(sixth, inc)))
+            s = add(s, hh)
+            if want_det:  # conjugate-point check: det Ψ(s) at every node (§3.2 robustness note)
                 for a in range(n):
-                    for b in range(n):
-                        Psi[a, b] = y[base + b * W + a]
+                    for c in range(n):
+                        Psi[a, c] = Y[base + (c % ncl) * W + a, c // ncl]
                 min_det = min(min_det, det(Psi, n))
             if want_nodes:
-                node_s[inode] = s
-                node_y[inode, :] = y[2 * n : 2 * n + 12]
+                node_s[inode] = s[0]
+                node_y[inode, :] = Y[r0 : r0 + 12, 0]
                 inode += 1
-        orthonormalise(y, 2 * n)
+        if frame:
+            orthonormalise(Y, r0, LANES, M3, R9)
         for i in range(n):
-            e = 2 * n + NOM + 2 * i
-            nrm = math.sqrt(y[e] ** 2 + y[e + 1] ** 2)
-            y[e] /= nrm
-            y[e + 1] /= nrm
-    if nbeta > 0:
-        beta_jumps(y, 0, bps, n, P, beta, smooth, base + (ncol - nbeta) * W, W, F, fa, fb, ua, ub, pres_b, curv_b)
-    return y, min_det, node_s, node_y, steps
+            e = r0 + NOM + 2 * i
+            for b in range(LANES):
+                nrm = math.sqrt(Y[e, b] ** 2 + Y[e + 1, b] ** 2)
+                Y[e, b] /= nrm
+                Y[e + 1, b] /= nrm
+    if jumps:
+        beta_jumps(Y, 0, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW)
+    return Y, min_det, node_s, node_y, steps
 
 
 @njit(cache=True)
-def beta_jumps(y, m, bps, n, P, beta, smooth, o_beta, W, F, fa, fb, ua, ub, pres, curv):
+def beta_jumps(Y, m, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW):
     """Jump terms of the β columns at breakpoint node bps[m] (docs/model.md §4.2 B, one-sided for increasing β).
 
     Moving a breakpoint of tube j up by ε turns the sliver (b, b+ε) from `flags above b` into `flags above b with
     tube j in its state below b`, so z_j += f(above) − f(above, j switched), evaluated at the state y(b).  Above the
     tip there is no robot: f(above) = 0 there, which gives the tip shift z_j = −f(s_L⁻) of the distal-most tube.
-    """
+    Lane 0 decides where tube j's breakpoints are (lanes with β columns hold one robot).  JW (3·(4N+12), LANES)
+    is scratch: the nominal state, then f(above), then f(switched)."""
     nseg = bps.shape[0] - 1
-    b = bps[m]
+    b = bps[m, 0]
+    s = ld(bps, m)
     is_tip = m == nseg
-    nom = 4 * n + NOM
+    base = 4 * n + NOM
+    pres = np.zeros(n, dtype=np.bool_)
+    curv = np.zeros(n, dtype=np.bool_)
     for j in range(n):
-        bj = beta[j]
+        bj = beta[j, 0]
         if not (abs(b - bj) < MERGE_TOL or abs(b - bj - P[j, LS]) < MERGE_TOL or abs(b - bj - P[j, LEN]) < MERGE_TOL):
             continue
         for i in range(n):
@@ -171,22 +290,26 @@ def beta_jumps(y, m, bps, n, P, beta, smooth, o_beta, W, F, fa, fb, ua, ub, pres
                 pres[i] = False
                 curv[i] = False
             else:
-                pres[i], curv[i] = tube_flags(P, beta, i, b, bps[m + 1])
-        nominal_rhs(y, b, n, P, beta, pres, curv, True, smooth, F, ua, fa)
+                pres[i], curv[i] = tube_flags(P, beta[i, 0], i, b, bps[m + 1, 0])
+        JW[:base, :] = Y[:base, :]
+        uax, uay, _ = nominal_rhs(JW, base, s, n, P, beta, pres, curv, inv_smooth, True, F)
         if m > 0:
-            pres[j], curv[j] = tube_flags(P, beta, j, bps[m - 1], b)
+            pres[j], curv[j] = tube_flags(P, bj, j, bps[m - 1, 0], b)
         else:  # just behind the plate
-            pres[j], curv[j] = tube_flags(P, beta, j, -2.0 * MERGE_TOL, 0.0)
-        nominal_rhs(y, b, n, P, beta, pres, curv, True, smooth, F, ub, fb)
+            pres[j], curv[j] = tube_flags(P, bj, j, -2.0 * MERGE_TOL, 0.0)
+        ubx, uby, _ = nominal_rhs(JW, 2 * base, s, n, P, beta, pres, curv, inv_smooth, True, F)
         if is_tip:
-            for i in range(nom):
-                fa[i] = 0.0
-            ua[0] = 0.0
-            ua[1] = 0.0
-        o = o_beta + j * W
-        for i in range(2 * n):
-            y[o + i] += fa[i] - fb[i]
-        y[o + 2 * n] += ua[0] - ub[0]
-        y[o + 2 * n + 1] += ua[1] - ub[1]
-        for r in range(3):  # δp: p' = R e3 on both sides, except at the tip where it switches on
-            y[o + 2 * n + 3 + r] += fa[2 * n + 9 + r] - fb[2 * n + 9 + r]
+            JW[base : 2 * base, :] = 0.0
+            uax = (0.0, 0.0, 0.0, 0.0)
+            uay = (0.0, 0.0, 0.0, 0.0)
+        for c in range(ncl):
+            o = base + c * W
+            for lane in range(LANES):
+                if jb[c, lane] != j:
+                    continue
+                for i in range(2 * n):
+                    Y[o + i, lane] += JW[base + i, lane] - JW[2 * base + i, lane]
+                Y[o + 2 * n, lane] += uax[lane] - ubx[lane]
+                Y[o + 2 * n + 1, lane] += uay[lane] - uby[lane]
+                for r in range(3):  # δp: p' = R e3 on both sides, except at the tip where it switches on
+                    Y[o + 2 * n + 3 + r, lane] += JW[base + 2 * n + 9 + r, lane] - JW[2 * base + 2 * n + 9 + r, lane]

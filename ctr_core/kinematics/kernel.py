@@ -10,7 +10,8 @@ from numba import njit
 
 from ..joints import OK, beta_from_r, check_joints
 from ..tubes import INVKT, LEN
-from .integrate import integrate
+from .integrate import integrate, lane_groups
+from .lanes import LANES
 from .linalg import det, largest_singular_value_3x3, solve_linear
 from .rhs import NOM
 
@@ -60,6 +61,108 @@ def column_twist(y0, o, n, Rtip, ptip, out, col):
     out[3, col] = -wx
     out[4, col] = -wy
     out[5, col] = -wz
+
+
+@njit(cache=True)
+def spread_columns(n, npsi, nwr, nbeta, geom):
+    """One robot's variational columns spread over the lanes (integrate.py): column c — the ψ_L columns, then the
+    wrench columns (f_x f_y f_z τ_x τ_y τ_z, tip frame), then the β columns — is slot c % ncl of lane c // ncl.
+    Returns (ncl, Z0, Fdir, Tdir, jb) as :func:`integrate.integrate` takes them."""
+    ncol = npsi + nwr + nbeta
+    ncl = (ncol + LANES - 1) // LANES
+    W = 2 * n + (6 if geom else 0)
+    Z0 = np.zeros((ncl * W, LANES))
+    Fdir = np.zeros((3 * ncl, LANES))
+    Tdir = np.zeros((3 * ncl, LANES))
+    jb = np.full((ncl, LANES), -1, dtype=np.int64)
+    for c in range(ncol):
+        lane = c // ncl
+        o = (c % ncl) * W
+        if c < npsi:
+            Z0[o + c, lane] = 1.0  # Ψ(s_L) = I
+        elif c < npsi + nwr:
+            w = c - npsi
+            if w < 3:
+                Fdir[3 * (c % ncl) + w, lane] = 1.0
+            else:
+                Tdir[3 * (c % ncl) + w - 3, lane] = 1.0
+            if w == 5:  # δm_1 = 1 in the τ_z column (§5.2)
+                Z0[o + n, lane] = 1.0
+        else:
+            jb[c % ncl, lane] = c - npsi - nwr
+    return ncl, Z0, Fdir, Tdir, jb
+
+
+@njit(cache=True)
+def gather_columns(Y, n, ncol, ncl, W):
+    """The flat one-robot state (4N+12 + ncol·W,) at s = 0 from a pass over :func:`spread_columns`' lanes."""
+    base = 4 * n + NOM
+    y0 = np.empty(base + ncol * W)
+    y0[:base] = Y[:base, 0]
+    for c in range(ncol):
+        o = base + (c % ncl) * W
+        for k in range(W):
+            y0[base + c * W + k] = Y[o + k, c // ncl]
+    return y0
+
+
+@njit(cache=True)
+def lane_state(Y, lane):
+    """Lane ``lane`` of a pass as a flat state vector (rows,)."""
+    y0 = np.empty(Y.shape[0])
+    for i in range(Y.shape[0]):
+        y0[i] = Y[i, lane]
+    return y0
+
+
+@njit(cache=True)
+def tip_pose(y0, n):
+    """Tip pose in the base frame from the state at s = 0: R_tip = R₀ᵀ, p_tip = −R₀ᵀ p₀ (§2.3)."""
+    r0 = 2 * n
+    R_tip = np.empty((3, 3))
+    p_tip = np.empty(3)
+    for a in range(3):
+        for b in range(3):
+            R_tip[a, b] = y0[r0 + 3 * b + a]
+    for a in range(3):
+        p_tip[a] = -(R_tip[a, 0] * y0[r0 + 9] + R_tip[a, 1] * y0[r0 + 10] + R_tip[a, 2] * y0[r0 + 11])
+    return R_tip, p_tip
+
+
+@njit(cache=True)
+def actuator_columns(y0, n, ncol, W, beta, P):
+    """Each column's actuator-angle sensitivity (N, ncol), δα_i = δψ_i(0) + β_i δm_i(0)/k_it (§2.5)."""
+    base = 4 * n + NOM
+    dal = np.empty((n, ncol))
+    for c in range(ncol):
+        o = base + c * W
+        for i in range(n):
+            dal[i, c] = y0[o + i] + beta[i] * y0[o + n + i] * P[i, INVKT]
+    return dal
+
+
+@njit(cache=True)
+def tip_compliance(X, dal, A, R_tip, n, nw):
+    """C = X_w − X_ψ A⁻¹ B (§5.2) for the first ``nw`` wrench columns (3: forces only, 6: forces and moments),
+    X (6, ≥N+nw) the columns' base twists, dal (N, ≥N+nw) their actuator sensitivities.  The wrench is rotated
+    from the tip frame to the base frame.  Returns (C (6, 6), base frame, columns ≥ nw zero; Ct (6, nw) per
+    tip-frame wrench; A⁻¹B (N, nw))."""
+    AiB = solve_linear(A, dal[:, n : n + nw].copy())
+    Ct = X[:, n : n + nw].copy()
+    for a in range(6):
+        for b in range(nw):
+            for k in range(n):
+                Ct[a, b] -= X[a, k] * AiB[k, b]
+    C = np.zeros((6, 6))
+    for a in range(6):
+        for b in range(nw):
+            acc = 0.0
+            bb = b - 3 if b >= 3 else b
+            off = 3 if b >= 3 else 0
+            for k in range(3):
+                acc += Ct[a, off + k] * R_tip[bb, k]  # R₀ = R_tipᵀ
+            C[a, b] = acc
+    return C, Ct, AiB
 
 
 @njit(cache=True)
@@ -118,26 +221,26 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     nwr = 6 if want_C else 0
     nbeta = n if analytic_r else 0
     ncol = (n if want_S else 0) + nwr + nbeta
-    ngeom = ncol if (want_J or want_C) else 0
-    y0, min_det, ns, ny, steps = integrate(P, psi, beta, h_max, smooth, ncol, ngeom, nwr, nbeta, want_nodes, steps_in)
-    # tip pose in the base frame: R_tip = R₀ᵀ, p_tip = −R₀ᵀ p₀ (§2.3)
+    geom = want_J or want_C
+    npsi = n if want_S else 0
+    ncl, Z0, Fdir, Tdir, jb = spread_columns(n, npsi, nwr, nbeta, geom)
+    psiL = np.empty((n, LANES))
+    betaL = np.empty((n, LANES))
+    for b in range(LANES):
+        psiL[:, b] = psi
+        betaL[:, b] = beta
+    Y, min_det, ns, ny, steps = integrate(
+        P, psiL, betaL, h_max, smooth, Z0, ncl, geom, True, nwr > 0, Fdir, Tdir, jb, want_nodes, want_S, steps_in
+    )
+    W = 2 * n + (6 if geom else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
+    y0 = gather_columns(Y, n, ncol, ncl, W)
+    R_tip, p_tip = tip_pose(y0, n)
     r0 = 2 * n
-    for a in range(3):
-        for b in range(3):
-            R_tip[a, b] = y0[r0 + 3 * b + a]
-    for a in range(3):
-        p_tip[a] = -(R_tip[a, 0] * y0[r0 + 9] + R_tip[a, 1] * y0[r0 + 10] + R_tip[a, 2] * y0[r0 + 11])
     # straight transmission: α_i = ψ_i(0) + β_i m_i(0)/k_it (§2.5)
     for i in range(n):
         alpha[i] = y0[i] + beta[i] * y0[n + i] * P[i, INVKT]
-    W = 2 * n + (6 if ngeom > 0 else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
     base = 4 * n + NOM
-    # each column's actuator-angle sensitivity, δα_i = δψ_i(0) + β_i δm_i(0)/k_it
-    dal = np.empty((n, ncol))
-    for c in range(ncol):
-        o = base + c * W
-        for i in range(n):
-            dal[i, c] = y0[o + i] + beta[i] * y0[o + n + i] * P[i, INVKT]
+    dal = actuator_columns(y0, n, ncol, W, beta, P)
     S = np.nan
     if want_S:
         A[:, :] = dal[:, :n]
@@ -162,7 +265,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
             dadb[j, j] += y0[n + j] * P[j, INVKT]
     if want_J or want_C:
         X = np.zeros((6, ncol))
-        for c in range(ngeom):
+        for c in range(ncol):
             column_twist(y0, base + c * W, n, R_tip, p_tip, X, c)
         if want_J:
             J[:, :n] = X[:, :n]
@@ -174,23 +277,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
             else:
                 r_columns_fd(P, q, h_max, smooth, steps, fd_step, J)
         if want_C:
-            # C = X_w − X_ψ A⁻¹ B (§5.2): base twist per tip-frame wrench; then wrench rotated from the base frame
-            Bm = dal[:, n : n + 6].copy()
-            AiB = solve_linear(A, Bm)
-            Ct = X[:, n : n + 6].copy()
-            for a in range(6):
-                for b in range(6):
-                    for k in range(n):
-                        Ct[a, b] -= X[a, k] * AiB[k, b]
-            R0 = R_tip.T.copy()
-            for a in range(6):
-                for b in range(6):
-                    acc = 0.0
-                    bb = b - 3 if b >= 3 else b
-                    off = 3 if b >= 3 else 0
-                    for k in range(3):
-                        acc += Ct[a, off + k] * R0[k, bb]
-                    C[a, b] = acc
+            C, Ct, AiB = tip_compliance(X, dal, A, R_tip, n, 6)
             # tip-frame compliance with tube 1's material rotation: rotate rows into the tip frame, add δψ_1L
             for a in range(6):
                 aa = a - 3 if a >= 3 else a
@@ -198,7 +285,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
                 for b in range(6):
                     acc = 0.0
                     for k in range(3):
-                        acc += R0[aa, k] * Ct[off + k, b]
+                        acc += R_tip[k, aa] * Ct[off + k, b]
                     Cm[a, b] = acc
             for b in range(6):
                 Cm[5, b] -= AiB[0, b]
@@ -230,33 +317,102 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
 
 
 @njit(cache=True)
-def tip_position(P, psi, beta, h_max, smooth, steps_in):
-    """Tip position in the base frame (3,) [m] for ψ_L (N,) and β (N,) — the nominal pass only."""
-    n = beta.shape[0]
-    y0, _, _, _, _ = integrate(P, psi, beta, h_max, smooth, 0, 0, 0, 0, False, steps_in)
-    r0 = 2 * n
-    p = np.empty(3)
-    for a in range(3):
-        p[a] = -(y0[r0 + a] * y0[r0 + 9] + y0[r0 + 3 + a] * y0[r0 + 10] + y0[r0 + 6 + a] * y0[r0 + 11])
-    return p
+def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
+    """Solve B robots at joints Q (B, 2N) [rad, m], LANES at a time, for what the finite differences need: the
+    tip position, S, and σ_C (perturbed solves of J's r columns with smoothing, of ∇S and of ∇σ_C).
+
+    Each lane is one robot carrying the ψ_L columns (for S) and, for σ_C, the three tip-force columns with their
+    geometry.  ``steps_in`` (nseg,) RK4 step counts are shared by every batch whose segments match them (each
+    difference is then of one smooth map), else chosen from h_max [m].  ``check``: refuse joints the tubes cannot
+    take (joints.check_joints); those robots get ok = False.
+    Returns (ok (B,), tip (B, 3) [m], S (B,), σ_C (B,) [m/N]); entries not asked for are NaN."""
+    n = P.shape[0]
+    B = Q.shape[0]
+    L = P[:, LEN].copy()
+    ok = np.zeros(B, dtype=np.bool_)
+    tips = np.full((B, 3), np.nan)
+    Sv = np.full(B, np.nan)
+    sig = np.full(B, np.nan)
+    idx = np.empty(B, dtype=np.int64)
+    nv = 0
+    for b in range(B):
+        code = OK
+        if check:
+            code, _ = check_joints(L, Q[b])
+        if code == OK:
+            idx[nv] = b
+            nv += 1
+    betas = np.empty((nv, n))
+    for k in range(nv):
+        betas[k] = beta_from_r(L, Q[idx[k], n:].copy())
+    group, count = lane_groups(P, betas, smooth)
+    frame = want_tip or want_C
+    npsi = n if (want_S or want_C) else 0
+    nwr = 3 if want_C else 0
+    ncl = npsi + nwr
+    W = 2 * n + (6 if want_C else 0)
+    base = 4 * n + NOM
+    Z0 = np.zeros((ncl * W, LANES))
+    Fdir = np.zeros((3 * ncl, LANES))
+    Tdir = np.zeros((3 * ncl, LANES))
+    jb = np.full((ncl, LANES), -1, dtype=np.int64)
+    for c in range(npsi):
+        Z0[c * W + c, :] = 1.0  # Ψ(s_L) = I
+    for w in range(nwr):
+        Fdir[3 * (npsi + w) + w, :] = 1.0
+    psiL = np.empty((n, LANES))
+    betaL = np.empty((n, LANES))
+    members = np.empty(LANES, dtype=np.int64)
+    R_tip = np.eye(3)
+    p_tip = np.zeros(3)
+    X = np.zeros((6, ncl))
+    for gi in range(count):
+        m = 0
+        for k in range(nv):
+            if group[k] == gi:
+                members[m] = k
+                m += 1
+        for lane in range(LANES):
+            k = members[lane if lane < m else 0]  # spare lanes repeat the batch's first robot
+            psiL[:, lane] = Q[idx[k], :n]
+            betaL[:, lane] = betas[k]
+        Y, _, _, _, _ = integrate(
+            P, psiL, betaL, h_max, smooth, Z0, ncl, want_C, frame, want_C, Fdir, Tdir, jb, False, False, steps_in
+        )
+        for lane in range(m):
+            b = idx[members[lane]]
+            ok[b] = True
+            y0 = lane_state(Y, lane)
+            if frame:
+                R_tip, p_tip = tip_pose(y0, n)
+                tips[b] = p_tip
+            if npsi > 0:
+                dal = actuator_columns(y0, n, ncl, W, betaL[:, lane].copy(), P)
+                A = dal[:, :n].copy()
+                Sv[b] = det(A, n)
+                if want_C:
+                    for c in range(ncl):
+                        column_twist(y0, base + c * W, n, R_tip, p_tip, X, c)
+                    C, _, _ = tip_compliance(X, dal, A, R_tip, n, 3)
+                    sig[b] = largest_singular_value_3x3(C[:3, :3].copy())
+    return ok, tips, Sv, sig
 
 
 @njit(cache=True)
 def r_columns_fd(P, q, h_max, smooth, steps, fd_step, J):
     """Central differences of the tip position in r (used with curvature smoothing), same step counts."""
     n = P.shape[0]
-    L = P[:, LEN].copy()
-    psi = q[:n].copy()
+    Q = np.empty((2 * n, 2 * n))
     for k in range(n):
-        qp = q[n:].copy()
-        qm = q[n:].copy()
-        qp[k] += fd_step
-        qm[k] = max(qm[k] - fd_step, 0.0)
-        dr = qp[k] - qm[k]
-        pp = tip_position(P, psi, beta_from_r(L, qp), h_max, smooth, steps)
-        pm = tip_position(P, psi, beta_from_r(L, qm), h_max, smooth, steps)
+        Q[2 * k] = q
+        Q[2 * k + 1] = q
+        Q[2 * k, n + k] += fd_step
+        Q[2 * k + 1, n + k] = max(q[n + k] - fd_step, 0.0)
+    _, tips, _, _ = batch_solve(P, Q, h_max, smooth, steps, True, False, False, False)
+    for k in range(n):
+        dr = Q[2 * k, n + k] - Q[2 * k + 1, n + k]
         for a in range(3):
-            J[a, n + k] = (pp[a] - pm[a]) / dr
+            J[a, n + k] = (tips[2 * k, a] - tips[2 * k + 1, a]) / dr
 
 
 _HEADER = 5  # S, min_det, sigma_c, node count, segment count

@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def det(A, n):
     """Determinant of the leading n×n block of A (Gaussian elimination with partial pivoting)."""
     if n == 1:
@@ -108,28 +108,27 @@ def largest_singular_value_3x3(C):
     return math.sqrt(max(lam, 0.0))
 
 
-@njit(cache=True)
-def orthonormalise(y, r0):
-    """Pull the rotation stored row-major at y[r0:r0+9] back onto SO(3) with one Newton step of the polar
-    decomposition, R ← R (3I − RᵀR)/2.  Unlike Gram–Schmidt it treats all axes alike, so it keeps the model's
-    symmetry under a global rotation of the tip angles."""
-    M = np.empty((3, 3))
-    for a in range(3):
-        for b in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += y[r0 + 3 * k + a] * y[r0 + 3 * k + b]
-            M[a, b] = -0.5 * acc
-        M[a, a] += 1.5
-    Rn = np.empty(9)
-    for a in range(3):
-        for b in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += y[r0 + 3 * a + k] * M[k, b]
-            Rn[3 * a + b] = acc
-    for i in range(9):
-        y[r0 + i] = Rn[i]
+@njit(cache=True, inline="always")
+def orthonormalise(Y, r0, lanes, M, Rn):
+    """Pull the rotation stored row-major at rows r0:r0+9 of Y (rows, lanes) back onto SO(3), in every lane, with
+    one Newton step of the polar decomposition, R ← R (3I − RᵀR)/2.  Unlike Gram–Schmidt it treats all axes alike,
+    so it keeps the model's symmetry under a global rotation of the tip angles.  M (3, 3), Rn (9,) are scratch."""
+    for lane in range(lanes):
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += Y[r0 + 3 * k + a, lane] * Y[r0 + 3 * k + b, lane]
+                M[a, b] = -0.5 * acc
+            M[a, a] += 1.5
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for k in range(3):
+                    acc += Y[r0 + 3 * a + k, lane] * M[k, b]
+                Rn[3 * a + b] = acc
+        for i in range(9):
+            Y[r0 + i, lane] = Rn[i]
 
 
 @njit(cache=True)

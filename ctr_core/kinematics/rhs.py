@@ -1,9 +1,12 @@
 """Right-hand side of the unloaded CTR model along arc length, and where it is discontinuous (docs/model.md §2).
 
-Compiled numba functions over the flat state vector laid out in :mod:`ctr_core.kinematics.integrate`:
-``nominal_rhs`` is the model itself (bending, torsion, frame and position), ``rhs`` adds the variational columns
-(∂/∂ψ_L for S and the Jacobian, ∂/∂(f, τ) for the compliance), ``breakpoints`` lists the arc lengths where a tube
-starts, ends or starts to curve.  Units: SI.
+The RHS works on LANES robots at once (lanes.py): a state array is (rows, LANES), one column per lane, and each
+row is read and written as a tuple of LANES floats so that the compiler turns every operation into one SIMD
+instruction.  A lane is one robot (its own ψ_L and β) carrying ``ncl`` variational columns; the rows of a lane
+are laid out in :mod:`ctr_core.kinematics.integrate`.  ``nominal_rhs`` is the model itself (bending, torsion,
+frame and position), ``rhs`` adds the variational columns (∂/∂ψ_L for S and the Jacobian, ∂/∂(f, τ) for the
+compliance, ∂/∂β for the r columns), ``breakpoints`` lists the arc lengths where a tube starts, ends or starts to
+curve.  Units: SI.
 """
 
 from __future__ import annotations
@@ -12,164 +15,170 @@ import numpy as np
 from numba import njit
 
 from ..tubes import INVKT, KAPPA, KB, LEN, LS
+from .lanes import LANES, ZERO, add, ld, mul, neg, scale, st, sub
 
 MERGE_TOL = 1e-12  # [m] breakpoints closer than this are one breakpoint
 NOM = 12  # nominal states besides the 4N torsion states: R (9) + p (3)
 
+__all__ = ["LANES", "MERGE_TOL", "NOM", "nominal_rhs", "rhs", "tube_flags", "breakpoints"]
+
 
 @njit(cache=True, inline="always")
-def curvature(P, beta, i, s, curved, smooth):
-    """Local precurvature κ_i(σ) of tube i at arc length s [1/m]; optional C¹ smoothstep ramps of width ``smooth``
-    at the curvature onset and at the distal end (the lab library's mollifier, docs/model.md §2.6)."""
-    if not curved:
-        return 0.0
-    k = P[i, KAPPA]
-    if smooth <= 0.0:
-        return k
-    sig = s - beta[i]
-    x = min((sig - P[i, LS]) / smooth, (P[i, LEN] - sig) / smooth)
-    if x < 1.0:
-        x = max(x, 0.0)
-        k *= x * x * (3.0 - 2.0 * x)
-    return k
+def smoothstep(kap, s, beta, ls, ln, inv_smooth):
+    """κ · h(x), x = min(σ − L_s, L − σ)/w clamped to [0, 1], h(x) = x²(3 − 2x): the C¹ ramps of width w over which
+    the smoothed precurvature rises at the curvature onset and falls at the distal end (docs/model.md §2.6), for
+    one lane at arc length s, σ = s − β [m]."""
+    sig = s - beta
+    x = min(min((sig - ls) * inv_smooth, (ln - sig) * inv_smooth), 1.0)
+    x = max(x, 0.0)
+    return kap * (x * x * (3.0 - 2.0 * x))
 
 
-@njit(cache=True)
-def nominal_rhs(y, s, n, P, beta, present, curved, above, smooth, F, u, dy):
-    """Nominal RHS (docs/model.md §2.1–2.3) into dy[0:2N+12]; fills F (N,2) Bishop-frame precurvatures and
-    u (2,) the bending curvature u_B; returns K = Σ k_ib over present tubes."""
+@njit(cache=True, inline="always")
+def nominal_rhs(X, o, s, n, P, beta, present, curved, inv_smooth, frame, F):
+    """Nominal RHS (docs/model.md §2.1–2.3) of every lane: the state in rows 0: of the lane array X, its derivative
+    written to rows o: of the same array (one array, so that no views are made per call); s a LANES-tuple of arc
+    lengths [m], beta (N, LANES) [m]; ``present``/``curved`` (N,) flags shared by the lanes; R and p only if ``frame``.
+    ``inv_smooth`` is 1/w for the curvature smoothing width w [m], or 0 for the sharp model.
+
+    Fills F (2N, LANES) with the Bishop-frame precurvatures F_i = κ_i (cos ψ_i, sin ψ_i) (rows 2i, 2i+1) and
+    returns (u_x, u_y, 1/K): the bending curvature u_B = Σ k_ib F_i / K as two LANES-tuples, K = Σ k_ib over the
+    present tubes (1/K = 0 if none)."""
     K = 0.0
-    ux = 0.0
-    uy = 0.0
+    for i in range(n):
+        if present[i]:
+            K += P[i, KB]
+    invK = 1.0 / K if K > 0.0 else 0.0
     e0 = 2 * n + NOM
+    ux = ZERO
+    uy = ZERO
     for i in range(n):
-        if present[i]:
-            k = curvature(P, beta, i, s, curved[i], smooth)
-            c = y[e0 + 2 * i]
-            sn = y[e0 + 2 * i + 1]
-            F[i, 0] = c * k
-            F[i, 1] = sn * k
+        if curved[i]:
+            kap = P[i, KAPPA]
             kb = P[i, KB]
-            K += kb
-            ux += kb * F[i, 0]
-            uy += kb * F[i, 1]
+            c = ld(X, e0 + 2 * i)
+            sn = ld(X, e0 + 2 * i + 1)
+            if inv_smooth > 0.0:
+                bt = ld(beta, i)
+                ls = P[i, LS]
+                ln = P[i, LEN]
+                k = (
+                    smoothstep(kap, s[0], bt[0], ls, ln, inv_smooth),
+                    smoothstep(kap, s[1], bt[1], ls, ln, inv_smooth),
+                    smoothstep(kap, s[2], bt[2], ls, ln, inv_smooth),
+                    smoothstep(kap, s[3], bt[3], ls, ln, inv_smooth),
+                )
+                f0 = mul(c, k)
+                f1 = mul(sn, k)
+            else:
+                f0 = scale(c, kap)
+                f1 = scale(sn, kap)
+            st(F, 2 * i, f0)
+            st(F, 2 * i + 1, f1)
+            ux = add(ux, scale(f0, kb))
+            uy = add(uy, scale(f1, kb))
         else:
-            F[i, 0] = 0.0
-            F[i, 1] = 0.0
-    if above and K > 0.0:
-        iK = 1.0 / K
-        ux *= iK
-        uy *= iK
-    else:
-        ux = 0.0
-        uy = 0.0
-    u[0] = ux
-    u[1] = uy
+            st(F, 2 * i, ZERO)
+            st(F, 2 * i + 1, ZERO)
+    ux = scale(ux, invK)
+    uy = scale(uy, invK)
     for i in range(n):
         if present[i]:
-            dpsi = y[n + i] * P[i, INVKT]  # ψ_i' = m_i / k_it
-            dy[i] = dpsi
-            dy[e0 + 2 * i] = -y[e0 + 2 * i + 1] * dpsi
-            dy[e0 + 2 * i + 1] = y[e0 + 2 * i] * dpsi
+            dpsi = scale(ld(X, n + i), P[i, INVKT])  # ψ_i' = m_i / k_it
+            st(X, o + i, dpsi)
+            st(X, o + e0 + 2 * i, mul(neg(ld(X, e0 + 2 * i + 1)), dpsi))  # e_i' = 𝐉 e_i ψ_i'
+            st(X, o + e0 + 2 * i + 1, mul(ld(X, e0 + 2 * i), dpsi))
             # m_i' = k_ib F_iᵀ 𝐉 u_B, 𝐉u = (−u_y, u_x)
-            dy[n + i] = P[i, KB] * (F[i, 1] * ux - F[i, 0] * uy) if above else 0.0
+            st(X, o + n + i, scale(sub(mul(ld(F, 2 * i + 1), ux), mul(ld(F, 2 * i), uy)), P[i, KB]))
         else:
-            dy[i] = 0.0
-            dy[n + i] = 0.0
-            dy[e0 + 2 * i] = 0.0
-            dy[e0 + 2 * i + 1] = 0.0
-    r0 = 2 * n
-    for r in range(3):  # R' = R û_B,  û = [[0,0,u_y],[0,0,−u_x],[−u_y,u_x,0]]
-        a = y[r0 + 3 * r]
-        b = y[r0 + 3 * r + 1]
-        c = y[r0 + 3 * r + 2]
-        dy[r0 + 3 * r] = -uy * c
-        dy[r0 + 3 * r + 1] = ux * c
-        dy[r0 + 3 * r + 2] = uy * a - ux * b
-        dy[r0 + 9 + r] = c  # p' = R e3
-    return K
+            st(X, o + i, ZERO)
+            st(X, o + n + i, ZERO)
+            st(X, o + e0 + 2 * i, ZERO)
+            st(X, o + e0 + 2 * i + 1, ZERO)
+    if frame:
+        r0 = 2 * n
+        for r in range(3):  # R' = R û_B,  û = [[0,0,u_y],[0,0,−u_x],[−u_y,u_x,0]]
+            a = ld(X, r0 + 3 * r)
+            b = ld(X, r0 + 3 * r + 1)
+            c = ld(X, r0 + 3 * r + 2)
+            st(X, o + r0 + 3 * r, mul(neg(uy), c))
+            st(X, o + r0 + 3 * r + 1, mul(ux, c))
+            st(X, o + r0 + 3 * r + 2, sub(mul(uy, a), mul(ux, b)))
+            st(X, o + r0 + 9 + r, c)  # p' = R e3
+    return ux, uy, invK
 
 
-@njit(cache=True)
-def rhs(y, s, n, P, beta, present, curved, above, smooth, ncol, ngeom, nwr, F, u, dy):
-    """Full RHS: nominal states plus ``ncol`` variational columns (§3.2, §4.1, §5.2).  The first ``ngeom`` columns
-    carry the geometry block (ω, δp); columns n..n+nwr−1 are the tip-wrench columns."""
-    K = nominal_rhs(y, s, n, P, beta, present, curved, above, smooth, F, u, dy)
-    ux = u[0]
-    uy = u[1]
+@njit(cache=True, inline="always")
+def rhs(X, o, s, n, P, beta, present, curved, inv_smooth, frame, ncl, geom, forced, Fdir, Tdir, F):
+    """Full RHS of every lane: the nominal states plus ``ncl`` variational columns per lane (§3.2, §4.1, §5.2);
+    state in rows 0: of X, derivative to rows o: (as :func:`nominal_rhs`).
+
+    Columns carry (δψ, δm) and, if ``geom``, the geometry block (ω, δp).  ``forced``: some columns are tip-wrench
+    columns: column c of lane b for the unit force Fdir[3c:3c+3, b] and unit moment Tdir[3c:3c+3, b] (tip frame,
+    zero for other columns), whose moment along the robot is δm_vec(s) = τ + f × p(s) (n′ = 0, m′ = n × R e3)."""
+    ux, uy, invK = nominal_rhs(X, o, s, n, P, beta, present, curved, inv_smooth, frame, F)
     r0 = 2 * n
-    W = 2 * n + (6 if ngeom > 0 else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
+    W = 2 * n + (6 if geom else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
     base = 4 * n + NOM
-    invK = 1.0 / K if (above and K > 0.0) else 0.0
-    px = y[r0 + 9]
-    py = y[r0 + 10]
-    pz = y[r0 + 11]
-    for c in range(ncol):
-        o = base + c * W
-        sx = 0.0
-        sy = 0.0
-        if invK != 0.0:
-            for j in range(n):
-                if present[j]:
-                    d = P[j, KB] * y[o + j]
-                    sx -= d * F[j, 1]  # Σ k_jb 𝐉F_j δψ_j
-                    sy += d * F[j, 0]
-            w = c - n
-            if 0 <= w < nwr:
-                # tip-wrench forcing (Rᵀ δm_vec)_xy with δm_vec(s) = τ + f × p(s) (n′ = 0, m′ = n × R e3)
-                if w < 3:
-                    if w == 0:
-                        vx, vy, vz = 0.0, -pz, py
-                    elif w == 1:
-                        vx, vy, vz = pz, 0.0, -px
-                    else:
-                        vx, vy, vz = -py, px, 0.0
-                else:
-                    vx = 1.0 if w == 3 else 0.0
-                    vy = 1.0 if w == 4 else 0.0
-                    vz = 1.0 if w == 5 else 0.0
-                sx += y[r0] * vx + y[r0 + 3] * vy + y[r0 + 6] * vz  # column 0 of R · v
-                sy += y[r0 + 1] * vx + y[r0 + 4] * vy + y[r0 + 7] * vz  # column 1 of R · v
-        dux = sx * invK
-        duy = sy * invK
+    for c in range(ncl):
+        oc = base + c * W
+        dux = ZERO
+        duy = ZERO
+        for j in range(n):
+            if curved[j]:
+                d = scale(ld(X, oc + j), P[j, KB])
+                dux = sub(dux, mul(d, ld(F, 2 * j + 1)))  # Σ k_jb 𝐉F_j δψ_j
+                duy = add(duy, mul(d, ld(F, 2 * j)))
+        if forced:
+            px = ld(X, r0 + 9)
+            py = ld(X, r0 + 10)
+            pz = ld(X, r0 + 11)
+            fx = ld(Fdir, 3 * c)
+            fy = ld(Fdir, 3 * c + 1)
+            fz = ld(Fdir, 3 * c + 2)
+            vx = add(sub(mul(fy, pz), mul(fz, py)), ld(Tdir, 3 * c))
+            vy = add(sub(mul(fz, px), mul(fx, pz)), ld(Tdir, 3 * c + 1))
+            vz = add(sub(mul(fx, py), mul(fy, px)), ld(Tdir, 3 * c + 2))
+            # (Rᵀ δm_vec)_xy: columns 0 and 1 of R against v
+            dux = add(dux, add(add(mul(ld(X, r0), vx), mul(ld(X, r0 + 3), vy)), mul(ld(X, r0 + 6), vz)))
+            duy = add(duy, add(add(mul(ld(X, r0 + 1), vx), mul(ld(X, r0 + 4), vy)), mul(ld(X, r0 + 7), vz)))
+        dux = scale(dux, invK)
+        duy = scale(duy, invK)
         for i in range(n):
             if present[i]:
-                dy[o + i] = y[o + n + i] * P[i, INVKT]
-                if invK != 0.0:
-                    # δm_i' = k_ib [(F_i·u_B) δψ_i + F_iᵀ 𝐉 δu_B]
-                    dy[o + n + i] = P[i, KB] * (
-                        (F[i, 0] * ux + F[i, 1] * uy) * y[o + i] + F[i, 1] * dux - F[i, 0] * duy
-                    )
-                else:
-                    dy[o + n + i] = 0.0
+                st(X, o + oc + i, scale(ld(X, oc + n + i), P[i, INVKT]))
+                # δm_i' = k_ib [(F_i·u_B) δψ_i + F_iᵀ 𝐉 δu_B]
+                f0 = ld(F, 2 * i)
+                f1 = ld(F, 2 * i + 1)
+                fu = add(mul(f0, ux), mul(f1, uy))
+                st(X, o + oc + n + i, scale(sub(add(mul(fu, ld(X, oc + i)), mul(f1, dux)), mul(f0, duy)), P[i, KB]))
             else:
-                dy[o + i] = 0.0
-                dy[o + n + i] = 0.0
-        if c < ngeom:
-            g = o + 2 * n
-            wx = y[g]
-            wy = y[g + 1]
-            wz = y[g + 2]
-            dy[g] = -wz * uy + dux  # ω' = ω × u_B + δu_B
-            dy[g + 1] = wz * ux + duy
-            dy[g + 2] = wx * uy - wy * ux
+                st(X, o + oc + i, ZERO)
+                st(X, o + oc + n + i, ZERO)
+        if geom:
+            g = oc + 2 * n
+            wx = ld(X, g)
+            wy = ld(X, g + 1)
+            wz = ld(X, g + 2)
+            st(X, o + g, add(mul(neg(wz), uy), dux))  # ω' = ω × u_B + δu_B
+            st(X, o + g + 1, add(mul(wz, ux), duy))
+            st(X, o + g + 2, sub(mul(wx, uy), mul(wy, ux)))
             for r in range(3):  # δp' = R (ω × e3) = ω_y R[:,0] − ω_x R[:,1]
-                dy[g + 3 + r] = wy * y[r0 + 3 * r] - wx * y[r0 + 3 * r + 1]
+                st(X, o + g + 3 + r, sub(mul(wy, ld(X, r0 + 3 * r)), mul(wx, ld(X, r0 + 3 * r + 1))))
 
 
 @njit(cache=True, inline="always")
 def tube_flags(P, beta, i, lo, hi):
-    """(present, curved) of tube i on the open interval (lo, hi), decided at its midpoint."""
+    """(present, curved) of tube i (β_i = ``beta`` [m]) on the open interval (lo, hi), decided at its midpoint."""
     mid = 0.5 * (lo + hi)
-    b = beta[i]
-    present = (mid > b) and (mid < b + P[i, LEN])
-    curved = present and (mid > b + P[i, LS])
+    present = (mid > beta) and (mid < beta + P[i, LEN])
+    curved = present and (mid > beta + P[i, LS])
     return present, curved
 
 
 @njit(cache=True)
 def breakpoints(P, beta, s_tip, smooth):
-    """Sorted, merged breakpoints in [0, s_tip] (docs/model.md §2.6)."""
+    """Sorted, merged breakpoints in [0, s_tip] for β (N,) [m] (docs/model.md §2.6)."""
     n = beta.shape[0]
     raw = np.empty(5 * n + 2)
     m = 0
