@@ -2,13 +2,17 @@
 
     python bench/control_step.py [--repeat N] [--json]
 
-Four medians on one core, at the pose q = [0.1, 0.5, −0.3 rad; 21, 19.5, 20 mm] of the Table 3 robot:
+Four medians on one core, at the pose q = [0.1, 0.5, −0.3 rad; 21, 19.5, 20 mm] of the Table 3 robot, timed in
+compiled code (a compiled loop of calls, as the control step and the sweeps make them; ``*_python_us`` adds the
+cost of one call from Python, argument checks and the boxing of the result):
 
 * stability_solve_us — one stability-only solve (tip, α, S) in the compiled kernel;
 * full_solve_us — one solve with S, the hybrid Jacobian and the compliance (no backbone);
 * aware_step_us — a stability-aware WDLS step (ctr_core.controller.wdls.wdls_step: one J+S solve and the 12
   perturbed solves of ∇S, then eq 6);
-* stiffness_step_us — a stiffness-tuning step (one J+C+S solve and 12 perturbed C+S solves for ∇σ_C).
+* stiffness_step_us — a stiffness-tuning step (one J+C+S solve and 12 perturbed C+S solves for ∇σ_C);
+* smoothed_solve_us, smoothed_over_sharp, smoothed_tip_error_mm — the stability-only solve of the smoothed model
+  (1 mm curvature smoothstep), its cost over the sharp one, and its tip against a 0.02 mm-step solve.
 
 The baseline does each step with the solve_ivp model of bench/kinematics.py and numpy's linear algebra, in the same
 run; the ratio is baseline / compiled.  ``--json`` prints one JSON line instead of the table.
@@ -21,14 +25,16 @@ import json
 import math
 import os
 import sys
+import time
 
 import numpy as np
+from numba import njit
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 from kinematics import Baseline, median_time  # noqa: E402
 
-from ctr_core import presets  # noqa: E402
+from ctr_core import presets, solve  # noqa: E402
 from ctr_core.controller import (  # noqa: E402
     MODE_COMPLIANCE,
     MODE_STABILITY,
@@ -74,6 +80,44 @@ def baseline_step(base, q, target, g, lim, compliance):
     return np.linalg.solve(M, b)
 
 
+@njit
+def _repeat_kernel(P, q, what, reps):
+    acc = 0.0
+    empty = np.empty(0, np.int64)
+    for _ in range(reps):
+        acc += kernel(P, q, 2e-3, 0.0, what, empty, 1e-6).S
+    return acc
+
+
+@njit
+def _repeat_kernel_smooth(P, q, reps):
+    acc = 0.0
+    empty = np.empty(0, np.int64)
+    for _ in range(reps):
+        acc += kernel(P, q, 2e-3, 1e-3, WANT_STABILITY, empty, 1e-6).S
+    return acc
+
+
+@njit
+def _repeat_step(P, q, target, g, lim, mode, reps):
+    acc = 0.0
+    empty = np.empty(0, np.int64)
+    for _ in range(reps):
+        acc += wdls_step(P, q, target, g, lim, mode, 2e-3, empty)[1][0]
+    return acc
+
+
+def compiled_median(run, repeat: int, batch: int = 50) -> float:
+    """Median seconds per call of ``run(reps)``, a compiled loop of reps calls, over batches of ``batch`` calls."""
+    run(1)
+    ts = []
+    for _ in range(max(repeat // batch, 5)):
+        t0 = time.perf_counter()
+        run(batch)
+        ts.append((time.perf_counter() - t0) / batch)
+    return float(np.median(ts))
+
+
 def measure(repeat: int, baseline_repeat: int) -> dict:
     tubes = presets.get("table3")
     P = tubes.params
@@ -82,13 +126,19 @@ def measure(repeat: int, baseline_repeat: int) -> dict:
     empty = np.empty(0, np.int64)
     base = Baseline(tubes)
     out = {}
-    out["stability_solve_us"] = 1e6 * median_time(lambda: kernel(P, Q, 2e-3, 0.0, WANT_STABILITY, empty, 1e-6), repeat)
-    what = WANT_STABILITY | WANT_JACOBIAN | WANT_COMPLIANCE
-    out["full_solve_us"] = 1e6 * median_time(lambda: kernel(P, Q, 2e-3, 0.0, what, empty, 1e-6), repeat)
+    full = WANT_STABILITY | WANT_JACOBIAN | WANT_COMPLIANCE
+    for key, what in (("stability_solve_us", WANT_STABILITY), ("full_solve_us", full)):
+        out[key] = 1e6 * compiled_median(lambda r, w=what: _repeat_kernel(P, Q, w, r), repeat)
+        out[key.replace("_us", "_python_us")] = 1e6 * median_time(
+            lambda w=what: kernel(P, Q, 2e-3, 0.0, w, empty, 1e-6), repeat
+        )
     out["baseline_stability_solve_us"] = 1e6 * median_time(lambda: base.stability(Q), baseline_repeat, warm=1)
     out["baseline_full_solve_us"] = 1e6 * median_time(lambda: base.full(Q), baseline_repeat, warm=1)
     for key, mode in (("aware_step_us", MODE_STABILITY), ("stiffness_step_us", MODE_COMPLIANCE)):
-        out[key] = 1e6 * median_time(lambda: wdls_step(P, Q, TARGET, g, lim, mode, 2e-3, empty), repeat)
+        out[key] = 1e6 * compiled_median(lambda r, m=mode: _repeat_step(P, Q, TARGET, g, lim, m, r), repeat // 4)
+        out[key.replace("_us", "_python_us")] = 1e6 * median_time(
+            lambda m=mode: wdls_step(P, Q, TARGET, g, lim, m, 2e-3, empty), repeat // 4
+        )
         comp = mode == MODE_COMPLIANCE
         out["baseline_" + key] = 1e6 * median_time(
             lambda: baseline_step(base, Q, TARGET, g, lim, comp), baseline_repeat, warm=0
@@ -98,6 +148,12 @@ def measure(repeat: int, baseline_repeat: int) -> dict:
         out[key.replace("_us", "_rel_diff")] = float(np.linalg.norm(qd - qb) / np.linalg.norm(qd))
     for key in TARGETS_US:
         out[key.replace("_us", "_ratio")] = out["baseline_" + key] / out[key]
+    # the smoothed model (1 mm curvature smoothstep, the lab library's build) against the sharp one, same solve
+    out["smoothed_solve_us"] = 1e6 * compiled_median(lambda r: _repeat_kernel_smooth(P, Q, r), repeat)
+    out["smoothed_over_sharp"] = out["smoothed_solve_us"] / out["stability_solve_us"]
+    tip = solve(tubes, Q, smoothing=1e-3, jacobian=False, compliance=False, backbone=False).tip_position
+    ref = solve(tubes, Q, smoothing=1e-3, max_step=2e-5, jacobian=False, compliance=False, backbone=False)
+    out["smoothed_tip_error_mm"] = float(np.linalg.norm(tip - ref.tip_position) * 1e3)
     return out
 
 
@@ -118,10 +174,16 @@ def main(argv=None):
         extra = ""
         if key.endswith("step_us"):
             extra = f"   |qdot - baseline| / |qdot| = {out[key.replace('_us', '_rel_diff')]:.1e}"
+        py = out[key.replace("_us", "_python_us")]
         print(
-            f"  {key:19s} {out[key]:8.1f} us   baseline {out['baseline_' + key] / 1e3:8.2f} ms   "
-            f"ratio {out[key.replace('_us', '_ratio')]:6.0f}x   (target <= {target} us){extra}"
+            f"  {key:19s} {out[key]:8.1f} us  (from Python {py:6.1f} us)   baseline "
+            f"{out['baseline_' + key] / 1e3:8.2f} ms   ratio {out[key.replace('_us', '_ratio')]:6.0f}x   "
+            f"(target <= {target} us){extra}"
         )
+    print(
+        f"  smoothed model (w = 1 mm): {out['smoothed_solve_us']:.1f} us = {out['smoothed_over_sharp']:.2f}x the sharp "
+        f"solve (target <= 2.5x), tip {out['smoothed_tip_error_mm']:.1e} mm from converged (target <= 1e-5 mm)"
+    )
 
 
 if __name__ == "__main__":

@@ -15,27 +15,47 @@ __all__ = ["Tube", "TubeSet", "as_tube_set", "presets", "solve", "State", "warm_
 __version__ = "0.1.0"
 
 
-def warm_up() -> float:
-    """Compile (or load from numba's cache) every compiled entry point once; returns the seconds it took.
+WARM_PARTS = ("loop", "rest", "all")
+_WARMED: set = set()  # parts already warmed in this process (compiled code stays loaded)
+
+
+def warm_up(part: str = "all") -> float:
+    """Compile (or load from numba's cache) the compiled entry points once; returns the seconds it took.
 
     Call it before a real-time loop or in each sweep worker, so no control step waits for a compiler.  It warms
     through the closed loop's own code paths, so each kernel gets the argument types the loop passes (numba
-    compiles one version per signature, and a read-only array is another signature than a writable one): a short
-    unaware torus that snaps and lands, a home-plane target held until the saddle escape, an aware run in
-    compliance mode; then the entry points the loop does not take (wdls_step, the widened landing search, maps).
+    compiles one version per signature, and a read-only array is another signature than a writable one).
+
+    ``part``: "loop" — what a control period calls while nothing snaps (the model with its gradients, eq 6, the
+    step guard, the plant following the commands, in each mode, and the display solve), so a loop can start;
+    "rest" — the others: a torus that snaps and lands (the landing search), the saddle escape, the Python entry
+    points (wdls_step, solve) and the maps; "all" — both.
     """
     import time
 
     import numpy as np
 
     from .controller import MODE_COMPLIANCE, MODE_STABILITY, Gains, wdls_step
+    from .kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
     from .maps import relative_angle_map
     from .plant import land_chunk
     from .simulate import simulate
     from .trajectories import Regulation, Torus
 
+    if part not in WARM_PARTS:
+        raise ValueError(f"part must be one of {WARM_PARTS}, got {part!r}")
     t0 = time.perf_counter()
+    if part in _WARMED or {"loop", "rest"} <= _WARMED:
+        return 0.0
     ts = presets.get("table3")
+    if part in ("loop", "all") and "loop" not in _WARMED:
+        for aware, comp in ((True, "off"), (False, "off"), (True, "max")):
+            simulate(ts, Regulation((0.0, -0.01, 0.06), 0.02), stability_aware=aware, compliance=comp)
+        q0 = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
+        kernel(ts.params, q0, DEFAULT_STEP, 0.0, WANT_COMPLIANCE | WANT_BACKBONE, np.empty(0, np.int64), 1e-6)
+        _WARMED.add("loop")
+    if part == "loop":
+        return time.perf_counter() - t0
     simulate(ts, Torus(), duration=0.42, stability_aware=False)  # the first snap starts at 0.37 s, lands at 0.385
     simulate(ts, Regulation((0.0, 0.0, 0.06), 2.0), stability_aware=True)  # settles at home, escapes the saddle
     simulate(ts, Torus(), duration=0.05, stability_aware=True, compliance="max")
@@ -60,4 +80,5 @@ def warm_up() -> float:
         np.zeros(10),
     )
     relative_angle_map(ts, q[3:], resolution=2, compliance=True)
+    _WARMED.add("rest")
     return time.perf_counter() - t0

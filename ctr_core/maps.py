@@ -28,7 +28,7 @@ def _grid(P, r, th2, th3, want_c, h_max):
     q = np.zeros(2 * n)
     q[n:] = r
     what = WANT_COMPLIANCE if want_c else WANT_STABILITY
-    steps = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6).steps
+    steps = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).steps
     for a in range(th2.shape[0]):
         for b in range(th3.shape[0]):
             q[1] = th2[a]
@@ -55,7 +55,7 @@ def _workspace(P, lo, hi, count, seed, R_edges, z_edges, h_max):
             q[i] = np.random.uniform(-np.pi, np.pi)
         for i in range(n):
             q[n + i] = np.random.uniform(lo[i], hi[i])
-        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, np.empty(0, np.int64), 1e-6)
+        sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6)
         if sol.code != 0:
             continue
         p = sol.tip_position

@@ -61,7 +61,7 @@ def _newton(P, psi0, r, alpha_cmd, h_max):
     steps = np.empty(0, dtype=np.int64)
     used = 0
     for _ in range(MAX_ITER + 1):
-        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), steps, 1e-6)
         used += 1
         if sol.code != 0:
             return False, q[:n].copy(), np.nan, np.nan, sol.tip_position, used
@@ -159,7 +159,7 @@ def grid_alpha(P, psi_from, r, h_max, idx, budget, out):
         for i in range(1, n):
             q[i] += ((rem % side) - SPAN) * GRID
             rem //= side
-        sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, steps, 1e-6)
+        sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), steps, 1e-6)
         if sol.code == 0:
             out[idx, :] = sol.alpha
             steps = sol.steps

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from conftest import MM, full_overlap_pair, kink_free, random_stable_poses, tube, two_tube_c
+from numba import njit
 from reference import loaded_tip
 from scipy.optimize import brentq
 
@@ -245,6 +246,43 @@ def test_default_step_accuracy(table3):
         assert np.abs(a.tip_position - b.tip_position).max() < 1e-8
         assert abs(a.stability - b.stability) < 1e-6 * max(1.0, abs(b.stability))
         assert abs(a.sigma_c - b.sigma_c) < 1e-6 * b.sigma_c
+
+
+def test_smoothed_model_accurate_at_default_step(table3):
+    """With 1 mm smoothing the default step stays within 1e-5 mm of a 0.02 mm-step solve (issue 11's bound): the
+    ramps get steps of at most w/4 (docs/model.md §2.6).  One step per ramp, as before, was 1e-3 mm off."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    while checked < 8:
+        q = np.r_[rng.uniform(-np.pi, np.pi, 3), rng.uniform(2e-3, 38e-3, 3)]
+        try:
+            a = stab(table3, q, smoothing=1e-3)
+        except ValueError:
+            continue
+        b = stab(table3, q, smoothing=1e-3, max_step=2e-5)
+        assert np.linalg.norm(a.tip_position - b.tip_position) < 1e-8, q
+        checked += 1
+
+
+def test_lanes_do_not_change_the_numbers(table3):
+    """A robot's S and tip are the same bits whether it is solved alone (its columns spread over the lanes) or as
+    one of four robots side by side (kinematics.batch_solve), and whatever its neighbours are."""
+    from ctr_core.kinematics import WANT_STABILITY, kernel
+    from ctr_core.kinematics.kernel import batch_solve
+
+    qs = np.array(random_stable_poses(table3, 5, seed=5, s_min=0.2))
+    empty = np.empty(0, np.int64)
+
+    @njit
+    def batch(P, Q):
+        return batch_solve(P, Q, 2e-3, 0.0, np.empty(0, np.int64), True, True, False, True)
+
+    for Q in (qs, qs[::-1].copy(), qs[:1].copy()):
+        ok, tips, S, _ = batch(table3.params, Q)
+        assert ok.all()
+        for k, q in enumerate(Q):
+            sol = kernel(table3.params, q, 2e-3, 0.0, WANT_STABILITY, empty, 1e-6)
+            assert S[k] == sol.S and np.array_equal(tips[k], sol.tip_position)
 
 
 # ---------------------------------------------------------------------------------------------------- TC8

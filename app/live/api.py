@@ -166,6 +166,7 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
             "viewer_url": viewer_url,
             "running": session.running,
             "time_s": session.snapshot().time_s,
+            "kernels": session.kernels.status,
         }
 
     @api.get("/api/state")

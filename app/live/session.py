@@ -11,6 +11,10 @@ waits for that (``wait=True``) so a caller that reads the state afterwards sees 
 
 from __future__ import annotations
 
+import sys
+import threading
+import time
+
 import numpy as np
 
 from ctr_core import presets, solve, warm_up
@@ -23,6 +27,46 @@ from .loop import ControlLoop
 from .snapshot import Snapshot
 
 GAIN_NAMES = OPERATOR_GAINS  # the Table 1 gains the GUI and API expose (ctr_core/controller/gains.py)
+NOTICE_AFTER_S = 1.0  # a compile that takes longer than this (an empty numba cache) is announced
+COMPILING_NOTICE = "compiling kernels, first start only"
+
+
+class Kernels:
+    """Which compiled kernels are still being prepared: ``status`` names the part being prepared, or is "ready".
+
+    With numba's cache filled, preparing takes well under a second and nothing is said.  On a first start (empty
+    cache) the terminal says "compiling kernels, first start only" once a part takes longer than NOTICE_AFTER_S,
+    and the viewer and /api/health show ``status`` until it reads "ready"."""
+
+    def __init__(self, out=None):
+        self.status = "control loop"
+        self.seconds: dict[str, float] = {}
+        self._out = out or sys.stdout
+        self._announced = False
+
+    def prepare(self, part: str, label: str) -> float:
+        """warm_up(part) with the notice; returns the seconds it took."""
+        self.status = label
+        done = threading.Event()
+        timer = threading.Thread(target=self._notice, args=(done, label), name="ctr-compile-notice", daemon=True)
+        timer.start()
+        t0 = time.perf_counter()
+        try:
+            warm_up(part)
+        finally:
+            done.set()
+        self.seconds[part] = time.perf_counter() - t0
+        if self._announced:
+            self._say(f"kernels for the {label} ready after {self.seconds[part]:.1f} s")
+        return self.seconds[part]
+
+    def _notice(self, done: threading.Event, label: str) -> None:
+        if not done.wait(NOTICE_AFTER_S):
+            self._announced = True
+            self._say(f"{COMPILING_NOTICE}: the {label} …")
+
+    def _say(self, text: str) -> None:
+        print(f"ctr-teleop: {text}", file=self._out, flush=True)
 
 
 class Session:
@@ -39,6 +83,8 @@ class Session:
     ):
         self.sessions_dir = sessions_dir
         self.max_step = max_step
+        self.kernels = Kernels()
+        self.kernels.prepare("loop", "control loop")
         robot = C.Robot.at_home(presets.get(preset).name, gains or Gains(), stability_aware, "off", max_step)
         self._loop = ControlLoop(robot, sessions_dir, max_step)
 
@@ -173,11 +219,20 @@ class Session:
 
     # ------------------------------------------------------------------ the loop
     def start(self) -> None:
-        """Start the real-time loop (after compiling every kernel, so no step waits for numba)."""
+        """Start the real-time loop; the kernels it needs were prepared when the Session was made (so no step
+        waits for numba), and the others (the landing search after a snap, solve(), the maps) are prepared in
+        the background now."""
         if self.running:
             return
-        warm_up()
         self._loop.start()
+        if self.kernels.status != "ready":
+            threading.Thread(target=self._prepare_rest, name="ctr-compile", daemon=True).start()
+
+    def _prepare_rest(self) -> None:
+        try:
+            self.kernels.prepare("rest", "landing search, maps and scripting entry points (in the background)")
+        finally:
+            self.kernels.status = "ready"
 
     def stop(self) -> None:
         """Stop the loop and close the log (every recorded step is on disk afterwards)."""

@@ -20,7 +20,7 @@ from ctr_core.maps import wrap
 
 from .heatmaps import RESOLUTION, UPSCALE, Heatmaps
 from .scene import RobotScene
-from .session import GAIN_NAMES, Session
+from .session import COMPILING_NOTICE, GAIN_NAMES, Session
 
 RENDER_HZ = 30.0
 PLOT_SECONDS = 10.0
@@ -56,6 +56,7 @@ class Viewer:
         snap = s.snapshot()
         g.configure_theme(control_width="large")
         g.add_markdown("**ctr-teleop** — drag the gizmo's arrows to move the tip target (red ball)")
+        self.md_kernels = g.add_markdown(self._kernels_text(), visible=s.kernels.status != "ready")
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
             self.readout = g.add_markdown("…")
@@ -245,6 +246,9 @@ class Viewer:
             )
         )
         if self.frames_rendered % 3 == 0:
+            if self.md_kernels.visible:
+                self.md_kernels.content = self._kernels_text()
+                self.md_kernels.visible = self.session.kernels.status != "ready"
             h = np.array(self._hist)
             self.plot_s.data = (h[:, 0], h[:, 1], h[:, 2])
             self.plot_e.data = (h[:, 0], h[:, 3], h[:, 4])
@@ -255,6 +259,10 @@ class Viewer:
                 "written to disk as the session runs."
             )
         self.frames_rendered += 1
+
+    def _kernels_text(self) -> str:
+        status = self.session.kernels.status
+        return "" if status == "ready" else f"⏳ {COMPILING_NOTICE}: {status} …"
 
     def _sync_gui(self, snap) -> None:
         """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.

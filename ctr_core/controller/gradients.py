@@ -20,8 +20,9 @@ def fd_gradients(P, q, h_max, steps, g, want_S, want_C, S0, sigma0):
     Q = np.empty((2 * m, m))
     for k in range(m):
         h = g[G_FDA] if k < m // 2 else g[G_FDL]
-        Q[2 * k] = q
-        Q[2 * k + 1] = q
+        for j in range(m):
+            Q[2 * k, j] = q[j]
+            Q[2 * k + 1, j] = q[j]
         Q[2 * k, k] += h
         Q[2 * k + 1, k] -= h
     ok, _, Sv, sig = batch_solve(P, Q, h_max, 0.0, steps, False, True, want_C, True)
@@ -38,8 +39,9 @@ def fd_gradients(P, q, h_max, steps, g, want_S, want_C, S0, sigma0):
             j = p if ok[p] else n
             gS[k] = sgn * (Sv[j] - S0) / h
             gC[k] = sgn * (sig[j] - sigma0) / h
-    if not want_S:
-        gS[:] = 0.0
-    if not want_C:
-        gC[:] = 0.0
+    for k in range(m):
+        if not want_S:
+            gS[k] = 0.0
+        if not want_C:
+            gC[k] = 0.0
     return gS, gC

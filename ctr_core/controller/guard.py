@@ -53,7 +53,6 @@ PHI_TOL = 0.25  # reversal of the law's rate (relative) that counts as an oversh
 OVERSHOOT_TRIES = 5  # law evaluations of the no-overshoot search per step
 # bits of advance()'s flags
 RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE, CLAMPED = 1, 2, 4, 8, 16, 32
-_EMPTY = np.empty(0, np.int64)
 
 
 @njit(cache=True)
@@ -79,7 +78,7 @@ def _clamps(q, u, s, lim):
 def _safe(P, q, h_max, S_now, thr):
     """Is q stable (S > 0, no conjugate point) and above S* if the present S is?  From an unstable model
     (S_now ≤ 0, possible after switching from unaware mode) a step is safe if it raises S.  Returns (ok, S)."""
-    sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6)
     S = sol.S
     if sol.code != 0 or not np.isfinite(S):
         return False, S
@@ -150,7 +149,7 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
     ev_s = -1.0  # the step at which ev_next was evaluated
     for _ in range(OVERSHOOT_TRIES):
         qc = _candidate(q, u, s, lim)
-        ev_c = evaluate_model(P, qc, g, mode, h_max, _EMPTY)
+        ev_c = evaluate_model(P, qc, g, mode, h_max, np.empty(0, np.int64))
         if ev_c.code != 0:
             break
         ev_next = ev_c
@@ -185,14 +184,14 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
 @njit(cache=True)
 def stability_at(P, q, h_max):
     """S at q (NaN for an invalid pose); a stability-only solve."""
-    sol = kernel(P, q, h_max, 0.0, WANT_STABILITY, _EMPTY, 1e-6)
+    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6)
     return sol.S if sol.code == 0 else np.nan
 
 
 @njit(cache=True)
 def half_sq_error(P, q, target, h_max):
     """½‖p_tip(q) − target‖² [m²] (NaN for an invalid pose); a tip-only solve."""
-    sol = kernel(P, q, h_max, 0.0, 0, _EMPTY, 1e-6)
+    sol = kernel(P, q, h_max, 0.0, np.int64(0), np.empty(0, np.int64), 1e-6)
     if sol.code != 0:
         return np.nan
     e = sol.tip_position - target

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from ..joints import JointLimits
 from ..kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel
@@ -92,7 +93,7 @@ def evaluate_model(P, q, g, mode, h_max, steps_in):
     return Evaluation(sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, gS, gC, sol.steps)
 
 
-@njit(cache=True)
+@register_jitable(cache=True)
 def _phi(a, b, lo, hi):
     """φ_s of eq 24 over the joints lo..hi−1: ‖a‖ / (‖a‖ + ‖b‖)."""
     na = 0.0

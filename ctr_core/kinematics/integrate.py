@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from ..tubes import LEN, LS
 from .lanes import LANES, add, ld, mul, scale, st
@@ -72,12 +73,18 @@ def segment_code(P, beta, lo, hi):
 
 
 @njit(cache=True)
+def s_tip(P, beta):
+    """Arc length of the robot's tip, max_i β_i + L_i [m]."""
+    s = -1e300
+    for i in range(beta.shape[0]):
+        s = max(s, beta[i] + P[i, LEN])
+    return s
+
+
+@njit(cache=True)
 def structure(P, beta, smooth):
     """Breakpoints (nseg+1,) and segment flag codes (nseg,) of the robot at β (N,) [m]."""
-    s_tip = -1e300
-    for i in range(beta.shape[0]):
-        s_tip = max(s_tip, beta[i] + P[i, LEN])
-    bps = breakpoints(P, beta, max(s_tip, 0.0), smooth)
+    bps = breakpoints(P, beta, max(s_tip(P, beta), 0.0), smooth)
     codes = np.empty(max(bps.shape[0] - 1, 0), dtype=np.int64)
     for k in range(codes.shape[0]):
         codes[k] = segment_code(P, beta, bps[k], bps[k + 1])
@@ -85,17 +92,31 @@ def structure(P, beta, smooth):
 
 
 @njit(cache=True)
-def lane_groups(P, betas, smooth):
-    """Batches of at most LANES robots (betas (B, N) [m]) sharing the breakpoint structure that :func:`integrate`
-    needs: the same number of segments and the same tubes present and curved on each.  Returns (group (B,), count):
-    robot b goes to batch group[b]; batches are filled in order."""
+def pass_signature(P, beta, smooth, h_max, steps_in):
+    """What robots sharing one pass must agree on: each segment's tube flags and RK4 step count (steps_in if it
+    fits the segments, else segment_steps), as one array (2·nseg,)."""
+    bps, codes = structure(P, beta, smooth)
+    nseg = codes.shape[0]
+    steps = steps_in if steps_in.shape[0] == nseg else segment_steps(P, beta, bps, h_max, smooth)
+    sig = np.empty(2 * nseg, dtype=np.int64)
+    for k in range(nseg):
+        sig[2 * k] = codes[k]
+        sig[2 * k + 1] = max(steps[k], 1)
+    return sig
+
+
+@njit(cache=True)
+def lane_groups(P, betas, smooth, h_max, steps_in):
+    """Batches of at most LANES robots (betas (B, N) [m]) that can share a pass of :func:`integrate`: the same
+    segments (tubes present and curved on each) and the same RK4 step counts (``steps_in`` where it fits, else
+    chosen from h_max [m]).  Returns (group (B,), count): robot b goes to batch group[b]; batches fill in order."""
     B = betas.shape[0]
     group = np.full(B, -1, dtype=np.int64)
     count = 0
     for lead in range(B):
         if group[lead] >= 0:
             continue
-        _, c0 = structure(P, betas[lead], smooth)
+        c0 = pass_signature(P, betas[lead], smooth, h_max, steps_in)
         group[lead] = count
         size = 1
         for b in range(lead + 1, B):
@@ -103,15 +124,18 @@ def lane_groups(P, betas, smooth):
                 break
             if group[b] >= 0:
                 continue
-            _, cb = structure(P, betas[b], smooth)
-            if cb.shape[0] == c0.shape[0] and np.all(cb == c0):
+            cb = pass_signature(P, betas[b], smooth, h_max, steps_in)
+            same = cb.shape[0] == c0.shape[0]
+            for k in range(cb.shape[0] if same else 0):
+                same = same and cb[k] == c0[k]
+            if same:
                 group[b] = count
                 size += 1
         count += 1
     return group, count
 
 
-@njit(cache=True)
+@register_jitable(cache=True)
 def integrate(
     P, psi, beta, h_max, smooth, Z0, ncl, geom, frame, forced, Fdir, Tdir, jb, want_nodes, want_det, steps_in
 ):
@@ -146,22 +170,33 @@ def integrate(
         Y[r0, b] = 1.0
         Y[r0 + 4, b] = 1.0
         Y[r0 + 8, b] = 1.0
-    Y[base:, :] = Z0
-    b0 = beta[:, 0].copy()
-    bps0, _ = structure(P, b0, smooth)
+    for i in range(ncl * W):
+        st(Y, base + i, ld(Z0, i))
+    b0 = np.empty(n)
+    for i in range(n):
+        b0[i] = beta[i, 0]
+    bps0 = breakpoints(P, b0, max(s_tip(P, b0), 0.0), smooth)
     nbp = bps0.shape[0]
     nseg = nbp - 1
     bps = np.empty((nbp, LANES))
     for b in range(LANES):
-        if b > 0 and np.any(beta[:, b] != b0):
-            bb, _ = structure(P, beta[:, b].copy(), smooth)
-            if bb.shape[0] != nbp:
+        same = True
+        for i in range(n):
+            same = same and beta[i, b] == b0[i]
+        bl = bps0
+        if not same:
+            bb = np.empty(n)
+            for i in range(n):
+                bb[i] = beta[i, b]
+            bl = breakpoints(P, bb, max(s_tip(P, bb), 0.0), smooth)
+            if bl.shape[0] != nbp:
                 raise ValueError("integrate: the lanes of one pass must share their breakpoint structure")
-            bps[:, b] = bb
-        else:
-            bps[:, b] = bps0
+        for k in range(nbp):
+            bps[k, b] = bl[k]
     if steps_in.shape[0] == nseg:
-        steps = np.maximum(steps_in, 1)
+        steps = steps_in.copy()
+        for k in range(nseg):
+            steps[k] = max(steps[k], 1)
     else:
         steps = segment_steps(P, b0, bps0, h_max, smooth)
     total = 0
@@ -189,7 +224,8 @@ def integrate(
     inode = 0
     if want_nodes:
         node_s[0] = bps0[nseg]
-        node_y[0, :] = Y[r0 : r0 + 12, 0]
+        for i in range(12):
+            node_y[0, i] = Y[r0 + i, 0]
         inode = 1
 
     for k in range(nseg - 1, -1, -1):
@@ -250,7 +286,8 @@ def integrate(
                 min_det = min(min_det, det(Psi, n))
             if want_nodes:
                 node_s[inode] = s[0]
-                node_y[inode, :] = Y[r0 : r0 + 12, 0]
+                for i in range(12):
+                    node_y[inode, i] = Y[r0 + i, 0]
                 inode += 1
         if frame:
             orthonormalise(Y, r0, LANES, M3, R9)
@@ -265,7 +302,7 @@ def integrate(
     return Y, min_det, node_s, node_y, steps
 
 
-@njit(cache=True)
+@register_jitable(cache=True)
 def beta_jumps(Y, m, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW):
     """Jump terms of the β columns at breakpoint node bps[m] (docs/model.md §4.2 B, one-sided for increasing β).
 
@@ -281,6 +318,7 @@ def beta_jumps(Y, m, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW):
     base = 4 * n + NOM
     pres = np.zeros(n, dtype=np.bool_)
     curv = np.zeros(n, dtype=np.bool_)
+    U = np.empty((4, LANES))  # u_B above, then switched
     for j in range(n):
         bj = beta[j, 0]
         if not (abs(b - bj) < MERGE_TOL or abs(b - bj - P[j, LS]) < MERGE_TOL or abs(b - bj - P[j, LEN]) < MERGE_TOL):
@@ -291,17 +329,22 @@ def beta_jumps(Y, m, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW):
                 curv[i] = False
             else:
                 pres[i], curv[i] = tube_flags(P, beta[i, 0], i, b, bps[m + 1, 0])
-        JW[:base, :] = Y[:base, :]
-        uax, uay, _ = nominal_rhs(JW, base, s, n, P, beta, pres, curv, inv_smooth, True, F)
-        if m > 0:
-            pres[j], curv[j] = tube_flags(P, bj, j, bps[m - 1, 0], b)
-        else:  # just behind the plate
-            pres[j], curv[j] = tube_flags(P, bj, j, -2.0 * MERGE_TOL, 0.0)
-        ubx, uby, _ = nominal_rhs(JW, 2 * base, s, n, P, beta, pres, curv, inv_smooth, True, F)
+        for i in range(base):
+            st(JW, i, ld(Y, i))
+        for side in range(2):  # f(above), then f(above, tube j switched to its state below b)
+            if side == 1:
+                if m > 0:
+                    pres[j], curv[j] = tube_flags(P, bj, j, bps[m - 1, 0], b)
+                else:  # just behind the plate
+                    pres[j], curv[j] = tube_flags(P, bj, j, -2.0 * MERGE_TOL, 0.0)
+            ux, uy, _ = nominal_rhs(JW, (side + 1) * base, s, n, P, beta, pres, curv, inv_smooth, True, F)
+            st(U, 2 * side, ux)
+            st(U, 2 * side + 1, uy)
         if is_tip:
-            JW[base : 2 * base, :] = 0.0
-            uax = (0.0, 0.0, 0.0, 0.0)
-            uay = (0.0, 0.0, 0.0, 0.0)
+            for i in range(base):
+                st(JW, base + i, (0.0, 0.0, 0.0, 0.0))
+            st(U, 0, (0.0, 0.0, 0.0, 0.0))
+            st(U, 1, (0.0, 0.0, 0.0, 0.0))
         for c in range(ncl):
             o = base + c * W
             for lane in range(LANES):
@@ -309,7 +352,7 @@ def beta_jumps(Y, m, bps, n, P, beta, inv_smooth, ncl, W, jb, F, JW):
                     continue
                 for i in range(2 * n):
                     Y[o + i, lane] += JW[base + i, lane] - JW[2 * base + i, lane]
-                Y[o + 2 * n, lane] += uax[lane] - ubx[lane]
-                Y[o + 2 * n + 1, lane] += uay[lane] - uby[lane]
+                Y[o + 2 * n, lane] += U[0, lane] - U[2, lane]
+                Y[o + 2 * n + 1, lane] += U[1, lane] - U[3, lane]
                 for r in range(3):  # δp: p' = R e3 on both sides, except at the tip where it switches on
                     Y[o + 2 * n + 3 + r, lane] += JW[base + 2 * n + 9 + r, lane] - JW[2 * base + 2 * n + 9 + r, lane]

@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 from ..joints import OK, beta_from_r, check_joints
 from ..tubes import INVKT, LEN
@@ -98,7 +99,8 @@ def gather_columns(Y, n, ncol, ncl, W):
     """The flat one-robot state (4N+12 + ncol·W,) at s = 0 from a pass over :func:`spread_columns`' lanes."""
     base = 4 * n + NOM
     y0 = np.empty(base + ncol * W)
-    y0[:base] = Y[:base, 0]
+    for i in range(base):
+        y0[i] = Y[i, 0]
     for c in range(ncol):
         o = base + (c % ncl) * W
         for k in range(W):
@@ -141,7 +143,7 @@ def actuator_columns(y0, n, ncol, W, beta, P):
     return dal
 
 
-@njit(cache=True)
+@register_jitable(cache=True)
 def tip_compliance(X, dal, A, R_tip, n, nw):
     """C = X_w − X_ψ A⁻¹ B (§5.2) for the first ``nw`` wrench columns (3: forces only, 6: forces and moments),
     X (6, ≥N+nw) the columns' base twists, dal (N, ≥N+nw) their actuator sensitivities.  The wrench is rotated
@@ -226,9 +228,10 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     ncl, Z0, Fdir, Tdir, jb = spread_columns(n, npsi, nwr, nbeta, geom)
     psiL = np.empty((n, LANES))
     betaL = np.empty((n, LANES))
-    for b in range(LANES):
-        psiL[:, b] = psi
-        betaL[:, b] = beta
+    for i in range(n):
+        for b in range(LANES):
+            psiL[i, b] = psi[i]
+            betaL[i, b] = beta[i]
     Y, min_det, ns, ny, steps = integrate(
         P, psiL, betaL, h_max, smooth, Z0, ncl, geom, True, nwr > 0, Fdir, Tdir, jb, want_nodes, want_S, steps_in
     )
@@ -243,7 +246,9 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     dal = actuator_columns(y0, n, ncol, W, beta, P)
     S = np.nan
     if want_S:
-        A[:, :] = dal[:, :n]
+        for i in range(n):
+            for c in range(n):
+                A[i, c] = dal[i, c]
         S = det(A, n)
         # conjugate-point check behind the plate, where row i of Ψ(s) = Ψ_i(0) + max(s, β_i) M_i(0)/k_it
         bmin = beta.min()
@@ -268,12 +273,14 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
         for c in range(ncol):
             column_twist(y0, base + c * W, n, R_tip, p_tip, X, c)
         if want_J:
-            J[:, :n] = X[:, :n]
+            for a in range(6):
+                for c in range(n):
+                    J[a, c] = X[a, c]
             if analytic_r:
-                Jb = X[:, ncol - nbeta :]
                 for k in range(n):  # J_r = J_β T: column k = Σ_{i≤k} J_β[:, i]
                     for i in range(k + 1):
-                        J[:, n + k] += Jb[:, i]
+                        for a in range(6):
+                            J[a, n + k] += X[a, ncol - nbeta + i]
             else:
                 r_columns_fd(P, q, h_max, smooth, steps, fd_step, J)
         if want_C:
@@ -316,7 +323,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     )
 
 
-@njit(cache=True)
+@register_jitable(cache=True)
 def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
     """Solve B robots at joints Q (B, 2N) [rad, m], LANES at a time, for what the finite differences need: the
     tip position, S, and σ_C (perturbed solves of J's r columns with smoothing, of ∇S and of ∇σ_C).
@@ -344,8 +351,10 @@ def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
             nv += 1
     betas = np.empty((nv, n))
     for k in range(nv):
-        betas[k] = beta_from_r(L, Q[idx[k], n:].copy())
-    group, count = lane_groups(P, betas, smooth)
+        bk = beta_from_r(L, Q[idx[k], n:].copy())
+        for i in range(n):
+            betas[k, i] = bk[i]
+    group, count = lane_groups(P, betas, smooth, h_max, steps_in)
     frame = want_tip or want_C
     npsi = n if (want_S or want_C) else 0
     nwr = 3 if want_C else 0
@@ -374,8 +383,9 @@ def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
                 m += 1
         for lane in range(LANES):
             k = members[lane if lane < m else 0]  # spare lanes repeat the batch's first robot
-            psiL[:, lane] = Q[idx[k], :n]
-            betaL[:, lane] = betas[k]
+            for i in range(n):
+                psiL[i, lane] = Q[idx[k], i]
+                betaL[i, lane] = betas[k, i]
         Y, _, _, _, _ = integrate(
             P, psiL, betaL, h_max, smooth, Z0, ncl, want_C, frame, want_C, Fdir, Tdir, jb, False, False, steps_in
         )
@@ -385,7 +395,8 @@ def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
             y0 = lane_state(Y, lane)
             if frame:
                 R_tip, p_tip = tip_pose(y0, n)
-                tips[b] = p_tip
+                for a in range(3):
+                    tips[b, a] = p_tip[a]
             if npsi > 0:
                 dal = actuator_columns(y0, n, ncl, W, betaL[:, lane].copy(), P)
                 A = dal[:, :n].copy()
@@ -404,8 +415,9 @@ def r_columns_fd(P, q, h_max, smooth, steps, fd_step, J):
     n = P.shape[0]
     Q = np.empty((2 * n, 2 * n))
     for k in range(n):
-        Q[2 * k] = q
-        Q[2 * k + 1] = q
+        for j in range(2 * n):
+            Q[2 * k, j] = q[j]
+            Q[2 * k + 1, j] = q[j]
         Q[2 * k, n + k] += fd_step
         Q[2 * k + 1, n + k] = max(q[n + k] - fd_step, 0.0)
     _, tips, _, _ = batch_solve(P, Q, h_max, smooth, steps, True, False, False, False)

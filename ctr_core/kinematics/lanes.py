@@ -69,27 +69,27 @@ def st(typingctx, A, i, v):
     return sig, codegen
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2], a[3] - b[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def mul(a, b):
     return (a[0] * b[0], a[1] * b[1], a[2] * b[2], a[3] * b[3])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def scale(a, k):
     """a · k for a scalar k."""
     return (a[0] * k, a[1] * k, a[2] * k, a[3] * k)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def neg(a):
     return (-a[0], -a[1], -a[2], -a[3])

@@ -200,11 +200,16 @@ def breakpoints(P, beta, s_tip, smooth):
             if 0.0 < v < s_tip:
                 raw[m] = v
                 m += 1
-    srt = np.sort(raw[:m])
-    out = np.empty(m)
+    for a in range(1, m):  # insertion sort (a few dozen values)
+        v = raw[a]
+        b = a - 1
+        while b >= 0 and raw[b] > v:
+            raw[b + 1] = raw[b]
+            b -= 1
+        raw[b + 1] = v
     k = 0
-    for v in srt:
-        if k == 0 or v - out[k - 1] > MERGE_TOL:
-            out[k] = v
+    for a in range(m):
+        if k == 0 or raw[a] - raw[k - 1] > MERGE_TOL:
+            raw[k] = raw[a]
             k += 1
-    return out[:k]
+    return raw[:k]
