@@ -30,6 +30,15 @@ def full_overlap_pair(length):
     )
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled():
+    """Compile (or load) every kernel once before the first test, so a live loop under test never waits for numba
+    in the middle of a timed check (a served app does the same in two parts, tests/test_session.py)."""
+    from ctr_core import warm_up
+
+    warm_up()
+
+
 @pytest.fixture
 def sess(tmp_path):
     """A table3 Session whose loop is not running: tests step it with run_steps()."""
