@@ -167,7 +167,7 @@ def main(argv=None):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     out = measure(args.repeat, args.baseline_repeat)
     if args.json:
-        print(json.dumps({k: round(v, 4) if "diff" not in k else v for k, v in out.items()}))
+        print(json.dumps({k: round(v, 4) if k.endswith(("_us", "_ratio", "_sharp")) else v for k, v in out.items()}))
         return
     print("control-step benchmark — table3 robot, q = [0.1, 0.5, -0.3 rad; 21, 19.5, 20 mm], one core, medians")
     for key, target in TARGETS_US.items():
