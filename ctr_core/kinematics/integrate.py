@@ -39,7 +39,7 @@ from .lanes import LANES, add, ld, mul, scale, st
 from .linalg import det, orthonormalise
 from .rhs import MERGE_TOL, NOM, breakpoints, nominal_rhs, rhs, tube_flags
 
-SMOOTH_STEPS = 4  # RK4 steps across each curvature-smoothing interval (docs/model.md §2.6)
+SMOOTH_STEPS = 4  # RK4 steps per smoothing width on a curvature-smoothing ramp (docs/model.md §2.6)
 
 
 @njit(cache=True)
@@ -111,12 +111,13 @@ def lane_groups(P, betas, smooth, h_max, steps_in):
     segments (tubes present and curved on each) and the same RK4 step counts (``steps_in`` where it fits, else
     chosen from h_max [m]).  Returns (group (B,), count): robot b goes to batch group[b]; batches fill in order."""
     B = betas.shape[0]
+    sigs = [pass_signature(P, betas[b], smooth, h_max, steps_in) for b in range(B)]
     group = np.full(B, -1, dtype=np.int64)
     count = 0
     for lead in range(B):
         if group[lead] >= 0:
             continue
-        c0 = pass_signature(P, betas[lead], smooth, h_max, steps_in)
+        c0 = sigs[lead]
         group[lead] = count
         size = 1
         for b in range(lead + 1, B):
@@ -124,7 +125,7 @@ def lane_groups(P, betas, smooth, h_max, steps_in):
                 break
             if group[b] >= 0:
                 continue
-            cb = pass_signature(P, betas[b], smooth, h_max, steps_in)
+            cb = sigs[b]
             same = cb.shape[0] == c0.shape[0]
             for k in range(cb.shape[0] if same else 0):
                 same = same and cb[k] == c0[k]

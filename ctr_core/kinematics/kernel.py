@@ -65,38 +65,45 @@ def column_twist(y0, o, n, Rtip, ptip, out, col):
 
 
 @njit(cache=True)
-def spread_columns(n, npsi, nwr, nbeta, geom):
-    """One robot's variational columns spread over the lanes (integrate.py): column c — the ψ_L columns, then the
-    wrench columns (f_x f_y f_z τ_x τ_y τ_z, tip frame), then the β columns — is slot c % ncl of lane c // ncl.
-    Returns (ncl, Z0, Fdir, Tdir, jb) as :func:`integrate.integrate` takes them."""
+def column_layout(n, npsi, nwr, nbeta, geom, spread):
+    """The variational columns at the tip, as :func:`integrate.integrate` takes them: column c is a ψ_L column
+    (c < npsi), a wrench column (f_x f_y f_z τ_x τ_y τ_z, tip frame; the next nwr) or a β column (the last nbeta).
+
+    ``spread``: one robot's columns spread over the lanes, column c being slot c % ncl of lane c // ncl (a solve
+    at one q); else every lane carries all the columns (one robot per lane, batch_solve).
+    Returns (ncl, Z0, Fdir, Tdir, jb)."""
     ncol = npsi + nwr + nbeta
-    ncl = (ncol + LANES - 1) // LANES
+    ncl = (ncol + LANES - 1) // LANES if spread else ncol
     W = 2 * n + (6 if geom else 0)
     Z0 = np.zeros((ncl * W, LANES))
     Fdir = np.zeros((3 * ncl, LANES))
     Tdir = np.zeros((3 * ncl, LANES))
     jb = np.full((ncl, LANES), -1, dtype=np.int64)
     for c in range(ncol):
-        lane = c // ncl
-        o = (c % ncl) * W
-        if c < npsi:
-            Z0[o + c, lane] = 1.0  # Ψ(s_L) = I
-        elif c < npsi + nwr:
-            w = c - npsi
-            if w < 3:
-                Fdir[3 * (c % ncl) + w, lane] = 1.0
+        slot = c % ncl if spread else c
+        o = slot * W
+        for lane in range(LANES):
+            if spread and lane != c // ncl:
+                continue
+            if c < npsi:
+                Z0[o + c, lane] = 1.0  # Ψ(s_L) = I
+            elif c < npsi + nwr:
+                w = c - npsi
+                if w < 3:
+                    Fdir[3 * slot + w, lane] = 1.0
+                else:
+                    Tdir[3 * slot + w - 3, lane] = 1.0
+                if w == 5:  # δm_1 = 1 in the τ_z column (§5.2)
+                    Z0[o + n, lane] = 1.0
             else:
-                Tdir[3 * (c % ncl) + w - 3, lane] = 1.0
-            if w == 5:  # δm_1 = 1 in the τ_z column (§5.2)
-                Z0[o + n, lane] = 1.0
-        else:
-            jb[c % ncl, lane] = c - npsi - nwr
+                jb[slot, lane] = c - npsi - nwr
     return ncl, Z0, Fdir, Tdir, jb
 
 
 @njit(cache=True)
 def gather_columns(Y, n, ncol, ncl, W):
-    """The flat one-robot state (4N+12 + ncol·W,) at s = 0 from a pass over :func:`spread_columns`' lanes."""
+    """The flat one-robot state (4N+12 + ncol·W,) at s = 0 from a pass over :func:`column_layout`'s spread
+    lanes."""
     base = 4 * n + NOM
     y0 = np.empty(base + ncol * W)
     for i in range(base):
@@ -225,7 +232,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     ncol = (n if want_S else 0) + nwr + nbeta
     geom = want_J or want_C
     npsi = n if want_S else 0
-    ncl, Z0, Fdir, Tdir, jb = spread_columns(n, npsi, nwr, nbeta, geom)
+    ncl, Z0, Fdir, Tdir, jb = column_layout(n, npsi, nwr, nbeta, geom, True)
     psiL = np.empty((n, LANES))
     betaL = np.empty((n, LANES))
     for i in range(n):
@@ -357,18 +364,9 @@ def batch_solve(P, Q, h_max, smooth, steps_in, want_tip, want_S, want_C, check):
     group, count = lane_groups(P, betas, smooth, h_max, steps_in)
     frame = want_tip or want_C
     npsi = n if (want_S or want_C) else 0
-    nwr = 3 if want_C else 0
-    ncl = npsi + nwr
+    ncl, Z0, Fdir, Tdir, jb = column_layout(n, npsi, 3 if want_C else 0, 0, want_C, False)  # forces only for σ_C
     W = 2 * n + (6 if want_C else 0)
     base = 4 * n + NOM
-    Z0 = np.zeros((ncl * W, LANES))
-    Fdir = np.zeros((3 * ncl, LANES))
-    Tdir = np.zeros((3 * ncl, LANES))
-    jb = np.full((ncl, LANES), -1, dtype=np.int64)
-    for c in range(npsi):
-        Z0[c * W + c, :] = 1.0  # Ψ(s_L) = I
-    for w in range(nwr):
-        Fdir[3 * (npsi + w) + w, :] = 1.0
     psiL = np.empty((n, LANES))
     betaL = np.empty((n, LANES))
     members = np.empty(LANES, dtype=np.int64)
