@@ -137,10 +137,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from ctr_core import presets
 
-    from .live.server import serve
+    from .live.server import StartError, serve
 
     presets.get(args.preset)
-    return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir)
+    try:
+        return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token)
+    except StartError as exc:  # a busy port, an unusable sessions folder: one line, exit code 2
+        raise ValueError(str(exc)) from None
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -325,6 +328,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
     v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
     v.add_argument("--sessions-dir", default="sessions", help="where session logs go (default ./sessions)")
+    v.add_argument(
+        "--token",
+        default=None,
+        help="the token the API and the viewer ask for (default: none on loopback, a new random one otherwise)",
+    )
     v.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("reproduce", help="rerun the paper's simulations (Figs 4-9, §4.2) into figures and a report")

@@ -318,7 +318,7 @@ def simulate(
 def _fill_sigma_c(P, qs, sig, h_max):
     for k in range(qs.shape[0]):
         if np.isnan(sig[k]):
-            sig[k] = kernel(P, qs[k], h_max, 0.0, WANT_COMPLIANCE, np.empty(0, np.int64), 1e-6).sigma_c
+            sig[k] = kernel(P, qs[k], h_max, 0.0, np.int64(WANT_COMPLIANCE), np.empty(0, np.int64), 1e-6).sigma_c
 
 
 def approach_index(err: np.ndarray, tol: float = 2e-3) -> int:

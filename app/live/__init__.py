@@ -9,4 +9,6 @@ scene.py     the 3D scene: tube meshes, target gizmo, ghost, snaps, reach cue
 viewer.py    the viser GUI (tabs, controls, readouts, plots, maps) around the scene
 meshes.py    tube mesh geometry;  heatmaps.py  the background S / σ_C maps
 api.py       FastAPI routes;  server.py  App (Session + Viewer + API) and `serve`
+access.py    who may drive the robot: served hosts and origins, the token beyond loopback
+client_guard.py  what viewer clients may send (validated before viser dispatches it)
 """

@@ -9,15 +9,16 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from ctr_core import __version__
+from ctr_core import __version__, presets
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 
+from .access import COOKIE, MAX_BODY, Access
 from .session import GAIN_NAMES, Session
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
@@ -26,7 +27,7 @@ STATIC = Path(__file__).resolve().parents[2] / "static"
 class Target(BaseModel):
     """Tip target in the base frame [mm]."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     x: float = Field(allow_inf_nan=False)
     y: float = Field(allow_inf_nan=False)
     z: float = Field(allow_inf_nan=False)
@@ -35,7 +36,7 @@ class Target(BaseModel):
 class Mode(BaseModel):
     """Any subset of the controller modes."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     stability_aware: bool | None = None
     compliance: Literal["off", "max", "min"] | None = None
     threshold: float | None = Field(
@@ -63,7 +64,7 @@ def _gain_field(name: str):
 # Any subset of the Table 1 gains (SI), each within its valid range: built from the gain table.
 GainsIn = create_model(
     "GainsIn",
-    __config__=ConfigDict(extra="forbid"),
+    __config__=ConfigDict(extra="forbid", strict=True),
     __doc__="Any subset of the Table 1 gains (SI), each within its valid range.",
     **{name: _gain_field(name) for name in GAIN_NAMES},
 )
@@ -72,7 +73,7 @@ GainsIn = create_model(
 class TrajectoryIn(BaseModel):
     """Start playback: kind 'torus' (mm, s) or 'regulation' (point in mm, s); or kind 'none' to stop."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     kind: Literal["torus", "regulation", "none"]
     major_radius_mm: float = Field(default=15.0, allow_inf_nan=False)
     minor_radius_mm: float = Field(default=3.0, allow_inf_nan=False)
@@ -82,9 +83,90 @@ class TrajectoryIn(BaseModel):
     point_mm: tuple[float, float, float] | None = None
 
 
+PresetName = Literal[tuple(presets.names())]  # type: ignore[valid-type]
+
+
 class PresetIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    preset: str
+    """One of the shipped tube sets."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    preset: PresetName
+
+
+class FieldError(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class Refusal(BaseModel):
+    """Why a request was refused and nothing changed: a message, or (malformed body) one entry per bad field."""
+
+    detail: str | list[FieldError]
+
+
+ERRORS = {
+    400: {"model": Refusal, "description": "Host header not served (DNS rebinding protection)"},
+    401: {"model": Refusal, "description": "token missing (servers bound beyond loopback)"},
+    403: {"model": Refusal, "description": "cross-site request (Origin / Sec-Fetch-Site not this server's)"},
+    413: {"model": Refusal, "description": f"body larger than {MAX_BODY} bytes"},
+    422: {"model": Refusal, "description": "invalid value or malformed body; nothing was changed"},
+    503: {"model": Refusal, "description": "the control loop did not take the command in time"},
+}
+
+
+class AccessGuard:
+    """ASGI middleware: :class:`app.live.access.Access` checks on every request, and a body limit answered with
+    413 before the body is read (or as soon as a body without Content-Length passes the limit)."""
+
+    def __init__(self, app, access: Access, limit: int = MAX_BODY):
+        self.app = app
+        self.access = access
+        self.limit = limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
+        bad = self.access.refusal(scope["method"], headers, scope.get("query_string", b"").decode("latin-1"))
+        if bad is None:
+            length = headers.get("content-length")
+            try:
+                too_big = length is not None and int(length) > self.limit
+            except ValueError:
+                bad = (400, "Content-Length is not a number")
+                too_big = False
+            if too_big:
+                bad = (413, f"request body of {length} bytes refused: the limit is {self.limit} bytes")
+        if bad is None and "content-length" not in headers and scope["method"] in ("POST", "PUT", "PATCH"):
+            body, more, size = [], True, 0
+            while more:
+                msg = await receive()
+                if msg["type"] == "http.disconnect":
+                    return
+                chunk = msg.get("body", b"")
+                size += len(chunk)
+                if size > self.limit:
+                    bad = (413, f"request body over the limit of {self.limit} bytes refused")
+                    break
+                body.append(chunk)
+                more = msg.get("more_body", False)
+            if bad is None:
+                data = b"".join(body)
+                sent = False
+
+                async def replay():
+                    nonlocal sent
+                    if not sent:
+                        sent = True
+                        return {"type": "http.request", "body": data, "more_body": False}
+                    return await receive()
+
+                return await self.app(scope, replay, send)
+        if bad is not None:
+            status, why = bad
+            return await JSONResponse({"detail": why}, status_code=status)(scope, receive, send)
+        return await self.app(scope, receive, send)
 
 
 def _f(x: float):
@@ -133,13 +215,20 @@ def state_json(session: Session) -> dict:
     }
 
 
-def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
+def make_api(session: Session, viewer_url: str | None = None, access: Access | None = None) -> FastAPI:
+    """The API of one Session.  ``access`` (default: loopback on any port, no token) says which hosts, origins
+    and token the requests must carry (app/live/access.py)."""
+    access = access if access is not None else Access("127.0.0.1", [])
     api = FastAPI(
         title="ctr-teleop",
         version=__version__,
         description="Scripting interface of the ctr-teleop simulator: one concentric tube robot under "
-        "stability- and compliance-aware WDLS control (Anderson et al., IJRR 2024).",
+        "stability- and compliance-aware WDLS control (Anderson et al., IJRR 2024).  Requests that change state "
+        "are refused from other web sites (Origin checks); servers bound beyond loopback ask for the token they "
+        "print at start (Authorization: Bearer).",
+        responses=ERRORS,
     )
+    api.add_middleware(AccessGuard, access=access)
 
     @api.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
@@ -160,8 +249,12 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
 
     @api.get("/api/health")
     def health():
+        """``status`` "ok", or "degraded" with the ``reasons`` (log not writable, control steps failing, control
+        thread stopped); ``kernels`` "ready" once every numba kernel is compiled."""
+        reasons = session.problems()
         return {
-            "status": "ok",
+            "status": "degraded" if reasons else "ok",
+            "reasons": reasons,
             "version": __version__,
             "viewer_url": viewer_url,
             "running": session.running,
@@ -216,7 +309,8 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
         return state_json(session)
 
     @api.post("/api/pause")
-    def post_pause(paused: bool = True):
+    def post_pause(paused: Literal["true", "false"] = Query("true")):
+        paused = paused == "true"
         session.pause(paused)
         return state_json(session)
 
@@ -236,21 +330,43 @@ def make_api(session: Session, viewer_url: str | None = None) -> FastAPI:
         session.home()
         return state_json(session)
 
-    @api.get("/api/log.csv")
+    @api.get(
+        "/api/log.csv",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "the log file"}},
+    )
     def log_csv():
-        return Response(
-            session.log.csv_bytes(),
+        """The session log file as written so far, streamed from disk (metadata lines, header, one row per step)."""
+        log = session.log
+        return StreamingResponse(
+            log.iter_csv(),
             media_type="text/csv",
-            headers={"Content-Disposition": f'attachment; filename="{session.log.path.stem}.csv"'},
+            headers={"Content-Disposition": f'attachment; filename="{log.path.stem}.csv"'},
         )
 
-    @api.get("/api/log.json")
+    @api.get(
+        "/api/log.json",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}, "description": "the log"}},
+    )
     def log_json():
-        return Response(session.log.json_bytes(), media_type="application/json")
+        """``{"metadata", "columns", "rows"}`` of every recorded step, streamed in chunks (missing values null)."""
+        return StreamingResponse(session.log.iter_json(), media_type="application/json")
+
+    def _with_cookie(response: Response, request: Request) -> Response:
+        token = request.query_params.get("token")
+        if access.token is not None and token is not None and access.has_token({}, f"token={token}"):
+            response.set_cookie(COOKIE, token, httponly=True, samesite="strict")
+        return response
 
     @api.get("/", include_in_schema=False)
-    def index():
-        return FileResponse(STATIC / "index.html", media_type="text/html")
+    def index(request: Request):
+        return _with_cookie(FileResponse(STATIC / "index.html", media_type="text/html"), request)
+
+    @api.get("/view", include_in_schema=False)
+    def view(request: Request):
+        """Sets the token cookie (when asked for) and sends the browser on to the 3D view."""
+        return _with_cookie(RedirectResponse(viewer_url or "/", status_code=303), request)
 
     api.mount("/static", StaticFiles(directory=STATIC), name="static")
     return api

@@ -52,8 +52,11 @@ class ControlLoop:
         self.missed_deadlines = 0
         self.resyncs = 0
         self.priority = "not started"
-        self.last_error: str | None = None
+        self.last_error: str | None = None  # the failure going on now (None once a step succeeds again)
+        self.errors = collections.deque(maxlen=20)  # (time_s, message) of every failure, kept after they clear
         self.failures = 0
+        self.crashed: str | None = None  # why the control thread stopped, if it did on its own
+        self._log_retry = 0.0
         self.log: SessionLog | None = None
         self.snapshot: Snapshot | None = None
         self._builder = SnapshotBuilder(max_step)
@@ -63,7 +66,26 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ what commands may call (control thread)
     def report(self, message: str) -> None:
+        self._fail(message, count=False)
+
+    def _fail(self, message: str, count: bool = True) -> None:
+        if count:
+            self.failures += 1
         self.last_error = message
+        self.errors.append((self.robot.time, message))
+
+    def problems(self) -> list[str]:
+        """What is wrong now (empty when all is well): the log, the control steps, the control thread."""
+        out = []
+        if self.crashed:
+            out.append(self.crashed)
+        elif self._thread is not None and not self._thread.is_alive():
+            out.append("the control thread is not running")
+        if self.log is not None and self.log.error:
+            out.append(self.log.error + "; the robot holds until it can be written")
+        if self.last_error:
+            out.append(self.last_error)
+        return out
 
     def describe_robot(self) -> None:
         self._builder.describe(self.robot)
@@ -124,6 +146,14 @@ class ControlLoop:
             return "normal"
 
     def _run(self) -> None:
+        try:
+            self._periods()
+        except BaseException as exc:  # a bug: say so everywhere (health, state, GUI) instead of dying silently
+            self.crashed = f"the control thread stopped: {exc!r}"
+            self.publish()
+            raise
+
+    def _periods(self) -> None:
         self.priority = self._raise_priority()
         dt = self.robot.gains.dt
         next_t = time.perf_counter()
@@ -149,7 +179,7 @@ class ControlLoop:
             try:
                 command.apply(self)
             except Exception as exc:  # validated before enqueueing, so this is a bug: report, never die
-                self.last_error = f"command {type(command).__name__} failed: {exc!r}"
+                self._fail(f"command {type(command).__name__} failed: {exc!r}")
             done.append(ev)
         if done:
             self._builder.retarget(self.robot)
@@ -162,18 +192,22 @@ class ControlLoop:
         t0 = time.perf_counter()
         self._drain()
         R = self.robot
-        if R.paused:
+        if self.log.error and t0 >= self._log_retry:  # the disk refused the last rows: try again twice a second
+            self._log_retry = t0 + 0.5
+            self.log.flush()
+        if R.paused or self.log.error:  # a log that cannot be written holds the robot: no step goes unrecorded
             self._update_rate(time.perf_counter(), stepped=False)
             self.publish()
             return
         try:
             values = self._control_step(R)
         except Exception as exc:  # keep the last good state and go on
-            self.failures += 1
-            self.last_error = f"t = {R.time:.3f} s: {exc}"
+            self._fail(f"t = {R.time:.3f} s: {exc}")
             self._update_rate(time.perf_counter(), stepped=False)
             self.publish()
             return
+        if not values.pop("_nonfinite"):
+            self.last_error = None  # the step went through: the failure is over (it stays in self.errors)
         dt_step = time.perf_counter() - t0
         values["step_time"] = dt_step
         self.log.append(logschema.flatten(values, R.tubes.n))
@@ -230,8 +264,7 @@ class ControlLoop:
             qn = R.q.copy()
             flags |= HELD
         if flags & NONFINITE_RATE:
-            self.failures += 1
-            self.last_error = f"t = {t:.3f} s: the control law gave a non-finite rate; the robot held still"
+            self._fail(f"t = {t:.3f} s: the control law gave a non-finite rate; the robot held still")
         R.guard = int(flags)
         display = R.step % DISPLAY_EVERY == 0 or ev is not None
         phys = self._builder.physical(R, display)
@@ -277,6 +310,7 @@ class ControlLoop:
             reachable=R.monitor.reachable,
             out_of_reach=R.monitor.out_of_reach,
             step_time=0.0,
+            _nonfinite=bool(flags & NONFINITE_RATE),
         )
         self._builder.last = dict(
             tip_model=info.tip.copy(),
@@ -323,5 +357,6 @@ class ControlLoop:
             "step_time_ms": st[-1] * 1e3 if st else float("nan"),
             "last_error": self.last_error,
             "failures": self.failures,
+            "problems": self.problems(),
         }
         self.snapshot = self._builder.build(R, stats, self.log)

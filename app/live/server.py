@@ -10,13 +10,24 @@ import time
 
 import uvicorn
 
+from .access import Access, is_loopback
 from .api import make_api
+from .log import LogUnwritable, check_sessions_dir
 from .session import Session
 from .viewer import Viewer
 
 
+class StartError(RuntimeError):
+    """The server cannot start (a port in use, a sessions folder that cannot take logs); nothing was created."""
+
+
 class App:
-    """Session + Viewer + API, started and stopped together.  Ports 0 pick free ports (read them back)."""
+    """Session + Viewer + API, started and stopped together.  Ports 0 pick free ports (read them back).
+
+    Both ports and the sessions folder are checked before anything is made (StartError names what is wrong), so
+    a second server on the same ports leaves no file behind and a user never steers a robot on another port.
+    ``token``: asked for by the API and the viewer (app/live/access.py); None on loopback means none, and any
+    other host gets a new random token (``app.access.token``)."""
 
     def __init__(
         self,
@@ -26,19 +37,50 @@ class App:
         api_port: int = 8000,
         sessions_dir="sessions",
         light: bool = True,
+        token: str | None = None,
     ):
         self.host = host
+        port = port or free_port(host)
+        api_port = api_port or free_port(host)
+        if port == api_port:
+            raise StartError(f"the 3D view and the API need two different ports (both are {port})")
+        for p, what, flag in ((port, "3D view", "--port"), (api_port, "API", "--api-port")):
+            if not port_free(host, p):
+                raise StartError(
+                    f"port {p} on {host} ({what}) is in use, by another ctr-teleop?  Choose another with {flag}"
+                )
+        try:
+            check_sessions_dir(sessions_dir)
+        except LogUnwritable as exc:
+            raise StartError(str(exc)) from None
+        self.access = Access.for_host(host, [port, api_port], token)
         self.session = Session(preset, sessions_dir)
-        self.viewer = Viewer(self.session, host, port, light=light)
-        self.port = self.viewer.port
-        self.api_port = api_port or free_port(host)
-        self.viewer_url = f"http://{_display_host(host)}:{self.port}/"
-        self.api_url = f"http://{_display_host(host)}:{self.api_port}/"
+        self.viewer = Viewer(self.session, host, port, light=light, access=self.access)
+        if self.viewer.port != port:  # taken between the check and the bind: viser moved on to another port
+            self.viewer.stop()
+            self.session.stop()
+            raise StartError(f"port {port} on {host} (3D view) was taken while starting; choose another with --port")
+        self.port = port
+        self.api_port = api_port
+        self.viewer_url = self.access.url(port)
+        self.api_url = self.access.url(api_port)
         config = uvicorn.Config(
-            make_api(self.session, self.viewer_url), host=host, port=self.api_port, log_level="warning", lifespan="off"
+            make_api(self.session, self.viewer_url, self.access),
+            host=host,
+            port=self.api_port,
+            log_level="warning",
+            lifespan="off",
         )
         self._api = uvicorn.Server(config)
         self._api_thread = threading.Thread(target=self._api.run, name="ctr-api", daemon=True)
+
+    @property
+    def open_url(self) -> str:
+        """The link to give a user: the viewer itself, or (with a token) the API's /view, which sets the token
+        cookie for both ports and redirects to the viewer."""
+        if self.access.token is None:
+            return self.viewer_url
+        return f"{self.api_url}view?token={self.access.token}"
 
     def start(self) -> App:
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
@@ -49,7 +91,7 @@ class App:
         while not self._api.started:
             if not self._api_thread.is_alive() or time.monotonic() - t0 > 15:
                 self.stop()
-                raise RuntimeError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
+                raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
             time.sleep(0.01)
         return self
 
@@ -63,26 +105,42 @@ class App:
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that is free on ``host`` now (the OS picks it)."""
-    with socket.socket() as s:
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
 
 
-def _display_host(host: str) -> str:
-    return "127.0.0.1" if host in ("0.0.0.0", "") else host
+def port_free(host: str, port: int) -> bool:
+    """Whether a server could listen on host:port now (as uvicorn and viser do, with SO_REUSEADDR)."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+            s.listen(1)
+        except OSError:
+            return False
+    return True
 
 
-def serve(preset: str, host: str, port: int, api_port: int, sessions_dir: str) -> int:
+def serve(preset: str, host: str, port: int, api_port: int, sessions_dir: str, token: str | None = None) -> int:
     quit_ = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
-    app = App(preset, host, port, api_port, sessions_dir).start()
+    app = App(preset, host, port, api_port, sessions_dir, token=token).start()
+    if not is_loopback(host):
+        print(
+            f"ctr-teleop: WARNING: listening on {host}, beyond this machine: anyone who can reach it and has the "
+            "token below can drive the robot and read its logs",
+            flush=True,
+        )
     print(
         f"ctr-teleop: {preset} robot at home, stability-aware, control at {1 / app.session.snapshot().gains.dt:.0f} Hz",
         flush=True,
     )
-    print(f"  3D view : {app.viewer_url}", flush=True)
+    print(f"  3D view : {app.open_url}", flush=True)
     print(f"  API     : {app.api_url}  (docs {app.api_url}docs)", flush=True)
+    if app.access.token is not None:
+        print(f"  token   : {app.access.token}  (API: Authorization: Bearer <token>)", flush=True)
     print(f"  log     : {app.session.log.path}", flush=True)
     try:
         quit_.wait()

@@ -104,6 +104,11 @@ class Session:
     def last_error(self) -> str | None:
         return self._loop.last_error
 
+    def problems(self) -> list[str]:
+        """What is wrong now (empty when all is well): the log cannot be written, control steps fail, or the
+        control thread has stopped (after :meth:`start`)."""
+        return self._loop.problems()
+
     @property
     def failures(self) -> int:
         return self._loop.failures

@@ -58,6 +58,7 @@ class Snapshot:
     step_time_ms: float
     last_error: str | None
     failures: int
+    problems: tuple  # what is wrong now (ControlLoop.problems): empty when all is well
     log_path: str
     log_rows: int
     reachable: bool = True
@@ -161,6 +162,7 @@ class SnapshotBuilder:
             step_time_ms=stats["step_time_ms"],
             last_error=stats["last_error"],
             failures=stats["failures"],
+            problems=tuple(stats["problems"]),
             log_path=str(log.path),
             log_rows=log.rows,
             reachable=R.monitor.reachable,

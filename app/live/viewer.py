@@ -18,6 +18,8 @@ from ctr_core import presets
 from ctr_core.controller import GAIN_LABELS
 from ctr_core.maps import wrap
 
+from .access import Access
+from .client_guard import ClientGuard
 from .heatmaps import RESOLUTION, UPSCALE, Heatmaps
 from .scene import RobotScene
 from .session import COMPILING_NOTICE, GAIN_NAMES, Session
@@ -32,10 +34,19 @@ TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
 class Viewer:
     """The GUI (and, in .scene, the 3D scene) for one Session on a viser server bound to ``host:port`` (port 0 → a free port)."""
 
-    def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080, *, light: bool = True):
+    def __init__(
+        self,
+        session: Session,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        *,
+        light: bool = True,
+        access: Access | None = None,
+    ):
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
         self.port = self.server.get_port()
+        self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps()
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._syncing = False
@@ -46,6 +57,7 @@ class Viewer:
         self.frames_rendered = 0
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
+        self.guard = ClientGuard(self.server, self.access, {self.gizmo.name}).install()
         self._build_gui()
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
 

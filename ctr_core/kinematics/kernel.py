@@ -181,8 +181,9 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     ``what`` is a bit set of WANT_* flags; entries that were not requested are zeros (or empty for the backbone).
     A nonzero ``code`` means q was invalid (see joints.check_joints).  ``steps_in`` (nseg,) reuses RK4 step
     counts (empty: choose them from ``h_max`` [m]); ``smooth`` [m] is the curvature smoothing width (0 = sharp).
-    ``fd_step`` [m] is the central-difference step for the r columns of J when smoothing is on (the jump terms of
-    docs/model.md §4.2 assume sharp curvature steps).
+    With smoothing on (``smooth`` > 0) the r columns of J are left zero here: they are central differences
+    (step ``fd_step`` [m]; the jump terms of docs/model.md §4.2 assume sharp curvature steps) that
+    :func:`kernel_packed` (behind ``solve()``) adds with :func:`r_columns_fd`.  Compiled callers use the sharp model.
     """
     n = P.shape[0]
     code, bad = check_joints(P[:, LEN].copy(), q)
@@ -288,8 +289,8 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
                     for i in range(k + 1):
                         for a in range(6):
                             J[a, n + k] += X[a, ncol - nbeta + i]
-            else:
-                r_columns_fd(P, q, h_max, smooth, steps, fd_step, J)
+            # else: with smoothing the r columns are central differences, filled by kernel_packed (r_columns_fd);
+            # kept out of this kernel so that every compiled caller does not carry batch_solve's code
         if want_C:
             C, Ct, AiB = tip_compliance(X, dal, A, R_tip, n, 6)
             # tip-frame compliance with tube 1's material rotation: rotate rows into the tip frame, add δψ_1L
@@ -434,6 +435,8 @@ def kernel_packed(P, q, h_max, smooth, what, steps_in, fd_step):
     returns (code, bad_index, buf); the layout is given by ``_layout``."""
     sol = kernel(P, q, h_max, smooth, what, steps_in, fd_step)
     n = P.shape[0]
+    if sol.code == OK and smooth > 0.0 and (what & WANT_JACOBIAN) != 0:
+        r_columns_fd(P, q, h_max, smooth, sol.steps, fd_step, sol.J)
     k = sol.node_s.shape[0]
     nseg = sol.steps.shape[0]
     size = _HEADER + 3 + 9 + 2 * n + 2 * n * n + 12 * n + 72 + 13 * k + nseg

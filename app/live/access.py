@@ -1,0 +1,143 @@
+"""Who may drive the robot: the origins, hosts and (beyond loopback) the token that the API and the viewer accept.
+
+A browser on the same machine runs pages from every web site the user visits, and binding to 127.0.0.1 does not
+stop those pages from sending requests to us.  So every request is checked here, for both ports:
+
+- **Host** (DNS rebinding): the ``Host`` header must name one of the served addresses, unless a token is in use.
+- **Origin** (cross-site requests, including ``no-cors`` fetches and form posts that need no preflight): a request
+  that changes state (any method but GET/HEAD/OPTIONS) and the viewer's websocket handshake are refused when they
+  carry an ``Origin`` that is not one of ours (``null`` included) or ``Sec-Fetch-Site: cross-site``.  Clients that
+  are not browsers (curl, scripts) send no Origin and pass.
+- **Token** (``--host`` beyond loopback): a random token printed at start; the API takes it as
+  ``Authorization: Bearer <token>``, ``?token=<token>`` or the ``ctr_token`` cookie that ``GET /?token=`` sets.  The
+  viewer's websocket takes the cookie (cookies are shared by all ports of a host), so the printed viewer link goes
+  through the API once: ``http://host:api/view?token=…`` sets the cookie and redirects to the viewer.
+
+:class:`Access` holds the rules; ``app.live.api`` applies them as ASGI middleware, ``app.live.client_guard`` at the
+websocket handshake.
+"""
+
+from __future__ import annotations
+
+import hmac
+import ipaddress
+import secrets
+import socket
+from http.cookies import SimpleCookie
+from urllib.parse import parse_qs
+
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+COOKIE = "ctr_token"
+MAX_BODY = 1 << 20  # bytes: every request body the API takes is a few hundred bytes
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def local_addresses(host: str) -> list[str]:
+    """The names under which this server can be reached when bound to ``host`` (first one: the one to print)."""
+    if host in ("0.0.0.0", "::", ""):
+        names = []
+        try:  # the address of the interface with the default route (no packet is sent)
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.connect(("192.0.2.1", 9))
+                names.append(s.getsockname()[0])
+        except OSError:
+            pass
+        hn = socket.gethostname()
+        names += [hn, socket.getfqdn()]
+        try:
+            names += socket.gethostbyname_ex(hn)[2]
+        except OSError:
+            pass
+        names += ["127.0.0.1", "localhost", "::1"]
+    elif is_loopback(host):
+        names = [host, "127.0.0.1", "localhost", "::1"]
+    else:
+        names = [host]
+    out: list[str] = []
+    for nm in names:
+        if nm and nm not in out:
+            out.append(nm)
+    return out
+
+
+def _netloc(name: str, port: int) -> str:
+    return f"[{name}]:{port}" if ":" in name else f"{name}:{port}"
+
+
+class Access:
+    """The served addresses of both ports, and the token (None: no token asked)."""
+
+    def __init__(self, host: str, ports: list[int], token: str | None = None):
+        self.host = host
+        self.ports = list(ports)
+        self.names = local_addresses(host)
+        self.token = token
+        self.hosts = {_netloc(nm, p).lower() for nm in self.names for p in self.ports}
+        self.origins = {f"http://{h}" for h in self.hosts}
+
+    @classmethod
+    def for_host(cls, host: str, ports: list[int], token: str | None = None) -> Access:
+        """Loopback: no token unless one is given; any other host: the given token or a new random one."""
+        if token is None and not is_loopback(host):
+            token = secrets.token_urlsafe(18)
+        return cls(host, ports, token)
+
+    def url(self, port: int, path: str = "/") -> str:
+        return f"http://{_netloc(self.names[0], port)}{path}"
+
+    # ------------------------------------------------------------------ checks
+    def refusal(self, method: str, headers: dict[str, str], query: str = "") -> tuple[int, str] | None:
+        """(status, reason) when a request must be refused, else None.  ``headers``: lower-case names."""
+        if self.token is None and headers.get("host", "").lower() not in self.hosts:
+            return 400, f"Host {headers.get('host', '')!r} is not one this server serves (DNS rebinding?)"
+        if method.upper() not in SAFE_METHODS:
+            why = self.cross_site(headers)
+            if why:
+                return 403, why
+        if self.token is not None and not self.has_token(headers, query):
+            return 401, "this server asks for its token (printed at start): Authorization: Bearer <token>"
+        return None
+
+    def cross_site(self, headers: dict[str, str]) -> str | None:
+        origin = headers.get("origin")
+        if origin is not None and origin.lower() not in self.origins:
+            return f"cross-site request refused (Origin {origin!r})"
+        if headers.get("sec-fetch-site") == "cross-site":
+            return "cross-site request refused (Sec-Fetch-Site: cross-site)"
+        return None
+
+    def has_token(self, headers: dict[str, str], query: str = "") -> bool:
+        if self.token is None:
+            return True
+        given = []
+        auth = headers.get("authorization", "")
+        if auth.lower().startswith("bearer "):
+            given.append(auth[7:].strip())
+        given += parse_qs(query).get("token", [])
+        cookie = SimpleCookie()
+        try:
+            cookie.load(headers.get("cookie", ""))
+        except Exception:  # a malformed cookie header is no token
+            pass
+        if COOKIE in cookie:
+            given.append(cookie[COOKIE].value)
+        return any(hmac.compare_digest(g.encode(), self.token.encode()) for g in given)
+
+    def websocket_refusal(self, headers: dict[str, str]) -> str | None:
+        """Why the viewer's websocket handshake must be refused (None: accept)."""
+        if self.token is None and headers.get("host", "").lower() not in self.hosts:
+            return f"Host {headers.get('host', '')!r} not served"
+        origin = headers.get("origin")
+        if origin is None or origin.lower() not in self.origins:  # browsers always send one on a websocket
+            return f"Origin {origin!r} not allowed"
+        if not self.has_token(headers):
+            return "no token"
+        return None

@@ -1,0 +1,156 @@
+"""Every message a viewer client sends passes here before viser dispatches it: the one place where the viewer
+treats its clients as untrusted.
+
+viser applies whatever a websocket client sends: a GUI update may set any property of a control (``update_cb``,
+``sync_cb``: the server-side callbacks, for every client), a gizmo update may carry NaN or arrive without a drag,
+and the handshake takes any Origin.  The guard:
+
+- refuses the websocket handshake of a page from another origin (and, with a token, one without the token
+  cookie) — :meth:`app.live.access.Access.websocket_refusal`; the connection is closed (code 1008) before any
+  state is sent, and nothing it sends is dispatched;
+- passes only the messages a normal page sends: a GUI update of a control's ``value`` alone, of the control's
+  type, finite and within its range (refused values are never clamped into range); gizmo drag start / update / end
+  of our gizmo, with finite coordinates within ``POSITION_LIMIT`` [m] and updates only inside a drag that client
+  started; the camera pose (finite); render responses;
+- drops everything else and counts it (``refused``, by message type and reason).
+
+It wraps two viser internals (``WebsockServer._handle_incoming_message`` and the connect callbacks) in
+:meth:`ClientGuard.install`; tests/test_hardening.py attacks each of them over a raw websocket.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import viser
+from viser import _messages as M
+
+from .access import Access
+
+POSITION_LIMIT = 10.0  # m: no gizmo or camera coordinate a page sends is anywhere near this
+
+
+def _finite(values, n: int | None = None, limit: float | None = None) -> bool:
+    try:
+        vals = list(values)
+    except TypeError:
+        return False
+    if n is not None and len(vals) != n:
+        return False
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            return False
+        if limit is not None and abs(v) > limit:
+            return False
+    return True
+
+
+def _number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+
+
+class ClientGuard:
+    """Validates what viewer clients send (see the module docstring)."""
+
+    def __init__(self, server: viser.ViserServer, access: Access, gizmos: set[str]):
+        self.server = server
+        self.access = access
+        self.gizmos = set(gizmos)
+        self.refused: collections.Counter = collections.Counter()  # (message type, reason) → count
+        self.rejected_clients: set[int] = set()
+        self._dragging: set[tuple[int, str]] = set()
+        self._ws = server._websock_server
+        self._dispatch_inner = None
+
+    def install(self) -> ClientGuard:
+        ws = self._ws
+        self._dispatch_inner = ws._handle_incoming_message
+        ws._handle_incoming_message = self._dispatch
+        ws._client_connect_cb.insert(0, self._on_connect)
+        ws._client_disconnect_cb.append(self._on_disconnect)
+        return self
+
+    # ------------------------------------------------------------------ handshake
+    async def _on_connect(self, conn) -> None:
+        cid = conn.client_id
+        live = self._ws._live_connections.get(cid)
+        if live is None:
+            return
+        headers = {k.lower(): v for k, v in live.request.headers.raw_items()}
+        why = self.access.websocket_refusal(headers)
+        if why is not None:
+            self.rejected_clients.add(cid)
+            self.refused[("handshake", why)] += 1
+            await live.close(1008, f"ctr-teleop: connection refused: {why}"[:120])
+
+    async def _on_disconnect(self, conn) -> None:
+        cid = conn.client_id
+        self._dragging = {d for d in self._dragging if d[0] != cid}
+
+    # ------------------------------------------------------------------ messages
+    async def _dispatch(self, client_id, message) -> None:
+        why = self.check(client_id, message)
+        if why is not None:
+            self.refused[(type(message).__name__, why)] += 1
+            return
+        await self._dispatch_inner(client_id, message)
+
+    def check(self, client_id, message) -> str | None:
+        """Why ``message`` from ``client_id`` must be dropped (None: pass it on)."""
+        if client_id in self.rejected_clients:
+            return "client refused at the handshake"
+        if isinstance(message, M.GuiUpdateMessage):
+            return self._gui_update(message)
+        if isinstance(message, M.TransformControlsDragStartMessage):
+            if message.name not in self.gizmos:
+                return "unknown gizmo"
+            self._dragging.add((client_id, message.name))
+            return None
+        if isinstance(message, M.TransformControlsDragEndMessage):
+            if (client_id, message.name) not in self._dragging:
+                return "drag end without a drag"
+            self._dragging.discard((client_id, message.name))
+            return None
+        if isinstance(message, M.TransformControlsUpdateMessage):
+            if (client_id, message.name) not in self._dragging:
+                return "gizmo update outside a drag"
+            if not _finite(message.position, 3, POSITION_LIMIT) or not _finite(message.wxyz, 4, 2.0):
+                return "gizmo pose not finite or out of range"
+            return None
+        if isinstance(message, M.ViewerCameraMessage):
+            ok = (
+                _finite(message.wxyz, 4, 2.0)
+                and _finite(message.position, 3, 1e3)
+                and _finite(message.look_at, 3, 1e3)
+                and _finite(message.up_direction, 3, 2.0)
+                and _finite((message.fov, message.near, message.far))
+            )
+            return None if ok else "camera pose not finite"
+        if isinstance(message, M.GetRenderResponseMessage):
+            return None
+        return "not a message this page sends"
+
+    def _gui_update(self, message) -> str | None:
+        handle = self.server.gui._gui_input_handle_from_uuid.get(message.uuid)
+        if handle is None:
+            return "unknown control"
+        if not isinstance(message.updates, dict) or set(message.updates) != {"value"}:
+            return "only a control's value may be updated"
+        v = message.updates["value"]
+        if isinstance(handle, viser.GuiButtonHandle | viser.GuiCheckboxHandle):
+            return None if isinstance(v, bool) else "not a boolean"
+        if isinstance(handle, viser.GuiDropdownHandle):
+            return None if isinstance(v, str) and v in handle.options else "not one of the options"
+        if isinstance(handle, viser.GuiNumberHandle):
+            if not _number(v):
+                return "not a finite number"
+            lo, hi = handle.min, handle.max
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                return f"outside [{lo}, {hi}]"
+            return None
+        if isinstance(handle, viser.GuiVector3Handle):
+            return None if _finite(v, 3, 1e6) else "not 3 finite numbers"
+        if isinstance(handle, viser.GuiTextHandle):
+            return None if isinstance(v, str) and len(v) <= 10_000 else "not a short text"
+        return "not an input this page has"
