@@ -101,3 +101,46 @@ def test_refused_request_leaves_the_state_unchanged(live):
     np.testing.assert_array_equal(after.target, before.target)
     np.testing.assert_allclose(np.asarray(app.viewer.gizmo.position), before.target, atol=1e-9)
     assert after.time_s > before.time_s and after.failures == before.failures  # still running, no failure
+
+
+def test_a_page_on_another_origin_cannot_drive_the_robot(live, tmp_path):
+    """A real page from another origin (another port of 127.0.0.1) tries what a malicious site would: no-cors
+    POSTs that need no preflight, and the viewer's websocket.  Nothing changes; the viewer refuses the socket."""
+    import http.server
+    import threading
+
+    from app.live.server import free_port
+
+    app, viewer_page, _client = live
+    api = f"http://127.0.0.1:{app.api_port}"
+    (tmp_path / "evil.html").write_text(
+        "<script>\n"
+        f"fetch('{api}/api/pause?paused=true', {{method: 'POST', mode: 'no-cors'}});\n"
+        f"fetch('{api}/api/reset', {{method: 'POST', mode: 'no-cors'}});\n"
+        f"fetch('{api}/api/target', {{method: 'POST', mode: 'no-cors', headers: {{'content-type': 'text/plain'}},"
+        " body: JSON.stringify({x: 9, y: 9, z: 40})});\n"
+        "window.wsState = 'pending';\n"
+        f"const ws = new WebSocket('ws://127.0.0.1:{app.port}', ['viser-v' + '{__import__('viser').__version__}']);\n"
+        "ws.onclose = (e) => { window.wsState = 'closed ' + e.code; };\n"
+        "</script>"
+    )
+    port = free_port()
+    handler = lambda *a: http.server.SimpleHTTPRequestHandler(*a, directory=str(tmp_path))  # noqa: E731
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    refused0 = sum(n for (kind, _), n in app.viewer.guard.refused.items() if kind == "handshake")
+    with httpx.Client(base_url=api, timeout=10.0) as c:
+        before = c.get("/api/state").json()
+        try:
+            page = viewer_page.context.new_page()  # the same browser, a tab on another origin
+            page.goto(f"http://127.0.0.1:{port}/evil.html")
+            assert wait_until(lambda: page.evaluate("window.wsState") != "pending", 20)
+            assert page.evaluate("window.wsState").startswith("closed")
+            time.sleep(0.5)
+            page.close()
+        finally:
+            httpd.shutdown()
+        after = c.get("/api/state").json()
+    assert not after["paused"] and after["target_mm"] == before["target_mm"]
+    assert after["time_s"] > before["time_s"]  # not reset: time went on
+    assert sum(n for (kind, _), n in app.viewer.guard.refused.items() if kind == "handshake") == refused0 + 1

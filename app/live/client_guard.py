@@ -74,6 +74,16 @@ class ClientGuard:
     # ------------------------------------------------------------------ handshake
     async def _on_connect(self, conn) -> None:
         cid = conn.client_id
+        inner = conn._handle_incoming_message  # the connection's own handlers (its camera): same rules
+
+        async def own(client_id, message) -> None:
+            why = "client refused at the handshake" if client_id in self.rejected_clients else None
+            if why is None and isinstance(message, M.ViewerCameraMessage):
+                why = self._camera(message)
+            if why is None:
+                await inner(client_id, message)
+
+        conn._handle_incoming_message = own
         live = self._ws._live_connections.get(cid)
         if live is None:
             return
@@ -119,17 +129,21 @@ class ClientGuard:
                 return "gizmo pose not finite or out of range"
             return None
         if isinstance(message, M.ViewerCameraMessage):
-            ok = (
-                _finite(message.wxyz, 4, 2.0)
-                and _finite(message.position, 3, 1e3)
-                and _finite(message.look_at, 3, 1e3)
-                and _finite(message.up_direction, 3, 2.0)
-                and _finite((message.fov, message.near, message.far))
-            )
-            return None if ok else "camera pose not finite"
+            return self._camera(message)
         if isinstance(message, M.GetRenderResponseMessage):
             return None
         return "not a message this page sends"
+
+    @staticmethod
+    def _camera(message) -> str | None:
+        ok = (
+            _finite(message.wxyz, 4, 2.0)
+            and _finite(message.position, 3, 1e3)
+            and _finite(message.look_at, 3, 1e3)
+            and _finite(message.up_direction, 3, 2.0)
+            and _finite((message.fov, message.near, message.far, message.image_height, message.image_width))
+        )
+        return None if ok else "camera pose not finite"
 
     def _gui_update(self, message) -> str | None:
         handle = self.server.gui._gui_input_handle_from_uuid.get(message.uuid)

@@ -94,12 +94,11 @@ class SessionLog:
             while done < len(data):
                 done += os.write(self._fd, data[done:])
         except OSError:
-            if done:
-                try:
-                    os.ftruncate(self._fd, self._size)
-                    os.lseek(self._fd, self._size, os.SEEK_SET)
-                except OSError:
-                    pass
+            try:  # cut back to the last whole line
+                os.ftruncate(self._fd, self._size)
+                os.lseek(self._fd, self._size, os.SEEK_SET)
+            except OSError:
+                pass
             raise
         self._size += done
 

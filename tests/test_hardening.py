@@ -1,0 +1,390 @@
+"""The server against hostile and unlucky clients: other web sites, raw websocket messages, huge bodies, a full
+disk, busy ports, unusable sessions folders.  Each attack is made for real (HTTP, raw websockets) and must be
+refused or survived with nothing changed."""
+
+import errno
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import msgspec
+import numpy as np
+import pytest
+import viser
+from websockets.sync.client import connect
+
+from app.live.server import App, free_port
+from ctr_core.logschema import read_csv
+from tests.conftest import run_steps
+
+EVIL = "http://evil.example"
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    a = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions")).start()
+    yield a
+    a.stop()
+
+
+@pytest.fixture
+def api(app):
+    with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
+        c.post("/api/pause?paused=false")
+        c.post("/api/reset")
+        yield c
+
+
+def wait_until(fn, timeout=10.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if fn():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+# ---------------------------------------------------------------------- cross-site requests (HTTP)
+@pytest.mark.parametrize("route", ["/api/pause?paused=true", "/api/reset", "/api/home", "/api/resync"])
+@pytest.mark.parametrize(
+    "headers",
+    [{"Origin": EVIL}, {"Origin": "null"}, {"Sec-Fetch-Site": "cross-site"}],
+    ids=["evil-origin", "null-origin", "sec-fetch-cross-site"],
+)
+def test_cross_site_posts_are_refused_and_change_nothing(api, route, headers):
+    before = api.get("/api/state").json()
+    r = api.post(route, headers=headers)
+    assert r.status_code == 403 and "cross-site" in r.json()["detail"]
+    after = api.get("/api/state").json()
+    assert not after["paused"] and after["trajectory"] == before["trajectory"]
+
+
+def test_own_origins_and_plain_clients_pass(api, app):
+    for origin in (app.api_url.rstrip("/"), app.viewer_url.rstrip("/"), None):
+        h = {"Origin": origin} if origin else {}
+        assert api.post("/api/pause?paused=true", headers=h).status_code == 200
+        assert api.post("/api/pause?paused=false", headers=h).status_code == 200
+
+
+def test_dns_rebinding_host_is_refused(api):
+    for method, route in (("GET", "/api/state"), ("GET", "/api/log.csv"), ("POST", "/api/reset")):
+        r = api.request(method, route, headers={"Host": "evil.example:8000"})
+        assert r.status_code == 400 and "Host" in r.json()["detail"]
+
+
+def test_huge_bodies_get_413_at_once(api):
+    big = b'{"x": 1, "y": 2, "z": ' + b"1" * (2 << 20) + b"}"
+    r = api.post("/api/target", content=big, headers={"content-type": "application/json"})
+    assert r.status_code == 413
+
+    def chunks():  # no Content-Length: counted as it arrives
+        for _ in range(40):
+            yield b" " * 65536
+
+    r = api.post("/api/target", content=chunks(), headers={"content-type": "application/json"})
+    assert r.status_code == 413
+    assert api.get("/api/health").json()["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    "route,body",
+    [
+        ("/api/target", {"x": "5", "y": 0, "z": 50}),
+        ("/api/target", {"x": True, "y": 0, "z": 50}),
+        ("/api/target", {"x": 0, "y": 0, "z": False}),
+        ("/api/target", {"x": 0, "y": 0, "z": -5}),  # behind the plate
+        ("/api/mode", {"threshold": "0.5"}),
+        ("/api/mode", {"stability_aware": 1}),
+        ("/api/mode", {"stability_aware": "true"}),
+        ("/api/mode", {"threshold": 1e308}),
+        ("/api/gains", {"aS": "10"}),
+        ("/api/preset", {"preset": "table5"}),
+    ],
+)
+def test_no_coercion_no_out_of_range(api, route, body):
+    before = api.get("/api/state").json()
+    method = api.post if route == "/api/target" else api.put
+    r = method(route, json=body)
+    assert r.status_code == 422, r.text
+    after = api.get("/api/state").json()
+    assert after["target_mm"] == before["target_mm"] and after["threshold"] == before["threshold"]
+    assert after["stability_aware"] == before["stability_aware"] and after["preset"] == before["preset"]
+
+
+def test_exports_stream_from_disk(api):
+    time.sleep(0.5)
+    with api.stream("GET", "/api/log.json") as r:
+        assert r.status_code == 200 and "content-length" not in r.headers  # streamed, not built in memory
+        data = b"".join(r.iter_bytes())
+    j = msgspec.json.decode(data)
+    assert j["rows"] and len(j["rows"][0]) == len(j["columns"])
+    with api.stream("GET", "/api/log.csv") as r:
+        body = b"".join(r.iter_bytes())
+    meta, cols, rows = read_csv(body)
+    assert rows.shape[0] >= len(j["rows"]) and body.endswith(b"\n")  # whole lines only
+
+
+# ---------------------------------------------------------------------- token (servers beyond loopback)
+def test_token_guards_api_and_viewer(tmp_path):
+    a = App(port=0, api_port=0, sessions_dir=tmp_path, token="s3cret-token").start()
+    try:
+        with httpx.Client(base_url=a.api_url, timeout=10.0) as c:
+            assert c.get("/api/state").status_code == 401
+            assert c.post("/api/reset").status_code == 401
+            assert c.get("/api/state", headers={"Authorization": "Bearer wrong"}).status_code == 401
+            assert c.get("/api/state", headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
+            r = c.get("/view?token=s3cret-token", follow_redirects=False)
+            assert r.status_code == 303 and r.headers["location"] == a.viewer_url
+            assert "ctr_token=s3cret-token" in r.headers["set-cookie"] and "HttpOnly" in r.headers["set-cookie"]
+        assert a.open_url.endswith("/view?token=s3cret-token")
+        origin = a.viewer_url.rstrip("/")
+        assert _handshake(a, origin) == "refused"  # right origin, no cookie
+        assert _handshake(a, origin, cookie="ctr_token=s3cret-token") == "open"
+    finally:
+        a.stop()
+
+
+# ---------------------------------------------------------------------- raw websocket clients
+def _ws(app, origin=None, cookie=None):
+    headers = {"Origin": origin or app.viewer_url.rstrip("/")}
+    if cookie:
+        headers["Cookie"] = cookie
+    return connect(
+        f"ws://127.0.0.1:{app.port}",
+        subprotocols=[f"viser-v{viser.__version__}"],
+        additional_headers=headers,
+        max_size=None,
+        open_timeout=10,
+    )
+
+
+def _handshake(app, origin, cookie=None) -> str:
+    with _ws(app, origin, cookie) as ws:
+        t0 = time.monotonic()
+        try:
+            while time.monotonic() - t0 < 2.0:
+                ws.recv(timeout=0.5)
+        except TimeoutError:
+            pass
+        except Exception:
+            return "refused" if ws.close_code == 1008 else f"closed {ws.close_code}"
+        return "open"
+
+
+def _send(ws, type_, **fields):
+    ws.send(msgspec.msgpack.encode({"type": type_, **fields}))
+
+
+CAMERA = dict(
+    wxyz=[1.0, 0.0, 0.0, 0.0],
+    position=[0.1, 0.1, 0.1],
+    fov=1.0,
+    near=0.01,
+    far=10.0,
+    image_height=600,
+    image_width=800,
+    look_at=[0.0, 0.0, 0.05],
+    up_direction=[0.0, 0.0, 1.0],
+)
+
+
+def _hello(app, ws, camera=None):
+    """What a page sends first (its camera): viser counts a client as connected from then on."""
+    n = len(app.viewer.server.get_clients())
+    _send(ws, "ViewerCameraMessage", **(camera or CAMERA))
+    assert wait_until(lambda: len(app.viewer.server.get_clients()) > n)
+
+
+def test_foreign_origin_websocket_is_closed_before_any_state(app):
+    with _ws(app, EVIL) as ws:
+        got = []
+        try:
+            while True:
+                got.append(ws.recv(timeout=3))
+        except Exception:
+            pass
+        assert ws.close_code == 1008 and len(got) == 0
+    assert any(k[0] == "handshake" for k in app.viewer.guard.refused)
+
+
+def test_a_client_cannot_replace_callbacks_or_send_nan(app, api):
+    v = app.viewer
+    pause = v.btn_pause._impl.uuid
+    thr = v.num_thr._impl.uuid
+    with _ws(app) as ws:
+        _hello(app, ws)
+        _send(ws, "GuiUpdateMessage", uuid=pause, updates={"update_cb": []})
+        _send(ws, "GuiUpdateMessage", uuid=thr, updates={"sync_cb": "x"})
+        _send(ws, "GuiUpdateMessage", uuid=thr, updates={"value": float("nan")})
+        _send(ws, "GuiUpdateMessage", uuid=thr, updates={"value": "0.5"})
+        _send(ws, "GuiUpdateMessage", uuid=thr, updates={"value": 50.0})  # beyond max: refused, never clamped
+        _send(ws, "TransformControlsDragStartMessage", name="/target")
+        _send(ws, "TransformControlsUpdateMessage", name="/target", wxyz=[1, 0, 0, 0], position=[float("nan"), 0, 0.05])
+        _send(ws, "TransformControlsDragEndMessage", name="/target")
+        _send(ws, "ShareUrlRequest")
+        assert wait_until(lambda: sum(v.guard.refused.values()) >= 7)
+        # the controls still work for everyone: a normal click pauses, a normal value changes S*
+        _send(ws, "GuiUpdateMessage", uuid=pause, updates={"value": True})
+        assert wait_until(lambda: api.get("/api/state").json()["paused"])
+        _send(ws, "GuiUpdateMessage", uuid=thr, updates={"value": 0.25})
+        assert wait_until(lambda: api.get("/api/state").json()["threshold"] == 0.25)
+    assert v.btn_pause._impl.update_cb and callable(v.num_thr._impl.sync_cb)
+    assert np.all(np.isfinite(v.gizmo.position))
+    reasons = {why for _, why in v.guard.refused}
+    assert {
+        "only a control's value may be updated",
+        "not a finite number",
+        "gizmo pose not finite or out of range",
+    } <= reasons
+    api.post("/api/pause?paused=false")
+    api.put("/api/mode", json={"threshold": 0.0})
+
+
+def test_a_nan_camera_is_dropped(app):
+    with _ws(app) as ws:
+        _hello(app, ws)
+        cid = max(app.viewer.server.get_clients())
+        _send(ws, "ViewerCameraMessage", **{**CAMERA, "position": [float("nan"), 0.0, 0.1]})
+        time.sleep(0.3)
+        assert np.all(np.isfinite(app.viewer.server.get_clients()[cid].camera.position))
+
+
+def test_a_malformed_message_closes_only_its_own_connection(app, api):
+    with _ws(app) as bad, _ws(app) as good:
+        _hello(app, good)
+        bad.send(b"\xc1 not msgpack")
+        _send(bad, "NoSuchMessage")
+        with pytest.raises(Exception):
+            for _ in range(10_000):
+                bad.recv(timeout=5)
+        _send(good, "GuiUpdateMessage", uuid=app.viewer.btn_pause._impl.uuid, updates={"value": True})
+        assert wait_until(lambda: api.get("/api/state").json()["paused"])
+    api.post("/api/pause?paused=false")
+
+
+def test_gizmo_update_without_a_drag_is_dropped_and_the_gizmo_follows_the_api(app, api):
+    v = app.viewer
+    with _ws(app) as ws:
+        _hello(app, ws)
+        _send(ws, "TransformControlsUpdateMessage", name="/target", wxyz=[1, 0, 0, 0], position=[0.01, 0.0, 0.05])
+        assert wait_until(lambda: ("TransformControlsUpdateMessage", "gizmo update outside a drag") in v.guard.refused)
+        assert not v.scene.dragging
+        api.post("/api/target", json={"x": 3.0, "y": -2.0, "z": 45.0})
+        assert wait_until(lambda: np.allclose(v.gizmo.position, [0.003, -0.002, 0.045], atol=1e-9))
+        # a real drag still moves the target
+        _send(ws, "TransformControlsDragStartMessage", name="/target")
+        _send(ws, "TransformControlsUpdateMessage", name="/target", wxyz=[1, 0, 0, 0], position=[0.004, 0.0, 0.05])
+        _send(ws, "TransformControlsDragEndMessage", name="/target")
+        assert wait_until(lambda: np.allclose(api.get("/api/state").json()["target_mm"], [4.0, 0.0, 50.0]))
+
+
+# ---------------------------------------------------------------------- a full disk
+def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch):
+    import app.live.log as logmod
+
+    run_steps(sess, 60)
+    sess.log.flush()
+    real_write = os.write
+
+    short = {"last": False}
+
+    def full(fd, data):  # the disk takes part of what it is given, then refuses (ENOSPC)
+        if fd != sess.log._fd:
+            return real_write(fd, data)
+        if short["last"] or len(data) < 8:
+            short["last"] = False
+            raise OSError(errno.ENOSPC, "No space left on device")
+        short["last"] = True
+        return real_write(fd, data[: len(data) // 2])
+
+    monkeypatch.setattr(logmod.os, "write", full)
+    logmod_flush = logmod.FLUSH_S
+    monkeypatch.setattr(logmod, "FLUSH_S", 0.0)
+    run_steps(sess, 5)  # the first of these fails to write: the robot then holds
+    s = sess.snapshot()
+    assert sess.log.error and "No space left" in sess.log.error
+    assert any("cannot be written" in p for p in s.problems)
+    t_hold = s.time_s
+    run_steps(sess, 20)
+    assert sess.snapshot().time_s == t_hold  # held: no step that could not be recorded
+    body = sess.log.path.read_bytes()
+    assert body.endswith(b"\n")  # the torn half-line was cut back
+    monkeypatch.setattr(logmod.os, "write", real_write)
+    monkeypatch.setattr(logmod, "FLUSH_S", logmod_flush)
+    sess._loop._log_retry = 0.0
+    run_steps(sess, 10)
+    sess.log.flush()
+    assert sess.log.error is None and not sess.snapshot().problems
+    assert sess.snapshot().time_s > t_hold
+    _, _, rows = read_csv(sess.log.path.read_bytes())
+    assert rows.shape[0] == sess.log.rows  # every recorded step is on disk, none twice
+    t = rows[:, 0]
+    assert np.all(np.diff(t) > 0)
+
+
+def test_health_reports_degraded_with_the_reason(app, api, monkeypatch):
+    log = app.session.log
+    monkeypatch.setattr(log, "error", "the session log cannot be written (No space left on device): x")
+    h = api.get("/api/health").json()
+    assert h["status"] == "degraded" and any("No space left" in r for r in h["reasons"])
+    monkeypatch.setattr(log, "error", None)
+    assert wait_until(lambda: api.get("/api/health").json()["status"] == "ok")
+
+
+def test_last_error_clears_when_the_failure_ends(sess, monkeypatch):
+    import app.live.loop as loopmod
+
+    real = loopmod.control_period
+    calls = {"n": 0}
+
+    def failing_once(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("injected failure")
+        return real(*a, **k)
+
+    monkeypatch.setattr(loopmod, "control_period", failing_once)
+    run_steps(sess, 3)
+    assert "injected failure" in sess.snapshot().last_error and sess.failures == 1
+    run_steps(sess, 2)
+    assert sess.snapshot().last_error is None and sess.failures == 1
+    assert any("injected failure" in m for _, m in sess._loop.errors)  # kept in the history
+
+
+# ---------------------------------------------------------------------- start-up faults (a real process)
+def _serve(*args, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", "serve", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+@pytest.mark.parametrize("which", ["--port", "--api-port"])
+def test_a_busy_port_is_one_clear_error_and_no_file(tmp_path, which):
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    port = busy.getsockname()[1]
+    try:
+        other = "--api-port" if which == "--port" else "--port"
+        r = _serve(which, str(port), other, str(free_port()), "--sessions-dir", str(tmp_path / "s"))
+    finally:
+        busy.close()
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"port {port}" in r.stderr and "in use" in r.stderr and "Traceback" not in r.stderr + r.stdout
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").iterdir())
+
+
+@pytest.mark.parametrize("kind", ["file", "under-a-file"])
+def test_an_unusable_sessions_folder_is_one_clear_error(tmp_path, kind):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    target = f if kind == "file" else f / "sub"
+    r = _serve("--port", str(free_port()), "--api-port", str(free_port()), "--sessions-dir", str(target))
+    assert r.returncode == 2 and "session logs" in r.stderr and "Traceback" not in r.stderr + r.stdout
