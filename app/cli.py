@@ -63,6 +63,23 @@ def _parse_point(text: str) -> tuple[float, float, float]:
     return tuple(v * 1e-3 for v in vals)
 
 
+def strict_json(v):
+    """``v`` with every NaN or infinity replaced by None (JSON has no NaN) and numpy numbers as Python ones."""
+    if isinstance(v, dict):
+        return {str(k): strict_json(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [strict_json(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return strict_json(v.tolist())
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    return v
+
+
 def write_log_csv(res, path, trajectory: str) -> None:
     """One row per control step in the session log's schema (ctr_core/logschema.py), with the run's
     configuration as metadata."""
@@ -81,7 +98,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ctr_core.trajectories import Regulation, Torus
 
     tubes = presets.get(args.preset)
-    gains = Gains(threshold=args.threshold)
+    gains = Gains(threshold=args.threshold)  # range-checked there (the API's [-1, 10])
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} is a file; give a folder (it is created if needed)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {args.out!r}: cannot create the folder ({exc.strerror or exc})") from None
     if args.trajectory == "torus":
         traj = Torus(
             args.major_radius * 1e-3,
@@ -94,8 +118,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if args.point is None:
             raise ValueError("--trajectory regulate needs --point x,y,z (mm)")
         traj = Regulation(args.point, args.duration if args.duration is not None else 10.0)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     res = simulate(
         tubes,
         traj,
@@ -107,13 +129,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         paper_limits=args.paper_limits,
     )
     write_log_csv(res, out / "log.csv", args.trajectory)
-    (out / "summary.json").write_text(
-        json.dumps(
-            {**res.summary, "config": res.config, "snap_events": [e.to_dict() for e in res.snaps]},
-            indent=2,
-            default=float,
-        )
-    )
+    summary = {**res.summary, "config": res.config, "snap_events": [e.to_dict() for e in res.snaps]}
+    (out / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False))
     from .paper import plotting
 
     plotting.run_overview(

@@ -18,7 +18,9 @@ from numba import njit
 __all__ = ["JointLimits", "beta_from_r", "r_from_beta", "beta_jacobian", "check_joints", "pose_error"]
 
 # Error codes shared with the compiled kernels (0 = fine); ``pose_error`` turns them into messages.
-OK, BAD_SHAPE, NONFINITE, NEGATIVE_R, TOO_SHORT = 0, 1, 2, 3, 4
+OK, BAD_SHAPE, NONFINITE, NEGATIVE_R, TOO_SHORT, PSI_RANGE, R_RANGE = 0, 1, 2, 3, 4, 5, 6
+PSI_MAX = 1e4  # rad: |ψ_iL| beyond this loses the angle's precision in cos/sin (1e300 rad gives a wrong S)
+R_MAX = 100.0  # m: no exposed length is anywhere near this
 
 
 @njit(cache=True)
@@ -59,8 +61,13 @@ def check_joints(lengths, q):
         if not np.isfinite(q[i]):
             return NONFINITE, i
     for i in range(n):
+        if abs(q[i]) > PSI_MAX:
+            return PSI_RANGE, i
+    for i in range(n):
         if q[n + i] < 0.0:
             return NEGATIVE_R, i
+        if q[n + i] > R_MAX:
+            return R_RANGE, i
     beta = beta_from_r(lengths, q[n:])
     for i in range(n):
         if beta[i] > 1e-12:
@@ -79,6 +86,10 @@ def pose_error(code: int, index: int, n: int, q) -> str:
     if code == NEGATIVE_R:
         where = f"inside tube {index + 2}" if index < n - 1 else "behind the front plate"
         return f"r_{index + 1} = {q[n + index]!r} m is negative: tube {index + 1} would end {where}"
+    if code == PSI_RANGE:
+        return f"psi_{index + 1}L = {q[index]!r} rad is beyond ±{PSI_MAX:g} rad (wrap it: the angle would lose its precision)"
+    if code == R_RANGE:
+        return f"r_{index + 1} = {q[n + index]!r} m is beyond {R_MAX:g} m"
     if code == TOO_SHORT:
         r = q[n:]
         return (

@@ -60,7 +60,7 @@ def names() -> tuple[str, ...]:
 
 def get(name: str) -> TubeSet:
     """The tube set called ``name`` (see :func:`names`)."""
-    if name not in _PRESETS:
+    if not isinstance(name, str) or name not in _PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(_PRESETS)}")
     if name not in _CACHE:
         _CACHE[name] = _PRESETS[name]()

@@ -165,6 +165,9 @@ class SimResult:
     config: dict = field(default_factory=dict)
 
 
+MAX_DURATION_S = 3600.0  # one simulate() run; longer studies are sweeps of shorter runs
+
+
 def simulate(
     tubes,
     trajectory: Callable[[float], np.ndarray],
@@ -195,8 +198,11 @@ def simulate(
     gains = gains or Gains()
     limits = limits or JointLimits.uniform(n, 1e-3, 40e-3)
     duration = float(duration if duration is not None else getattr(trajectory, "duration"))
-    if not math.isfinite(duration) or duration <= 0:
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if not math.isfinite(duration) or not 0 < duration <= MAX_DURATION_S:
+        raise ValueError(
+            f"duration must be a number of seconds in (0, {MAX_DURATION_S:g}], got {duration!r} (the log of a run is "
+            "kept in memory: an hour is about 0.6 GB)"
+        )
     comp_of_t = compliance if callable(compliance) else (lambda t, c=compliance: c)
     if not callable(compliance) and compliance not in COMPLIANCE_MODES:
         raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")

@@ -9,6 +9,7 @@ kinematics kernel consumes.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
@@ -19,6 +20,19 @@ __all__ = ["Tube", "TubeSet", "as_tube_set"]
 # Columns of TubeSet.params, shape (N, 6): bending stiffness E·I [N·m²], torsional stiffness G·J [N·m²],
 # precurvature κ [1/m], straight length Ls [m], total length L [m], 1/(G·J) [1/(N·m²)].
 KB, KT, KAPPA, LS, LEN, INVKT = range(6)
+
+
+# Valid ranges (SI) of the tube fields: generous for any real CTR tube, narrow enough that the model stays finite
+# (a curvature of 1e6 /m or a diameter of 1e200 m would give NaN, overflow or division by zero).
+TUBE_RANGES = {
+    "outer_diameter": (1e-5, 0.05, "m"),
+    "inner_diameter": (0.0, 0.05, "m"),
+    "length": (1e-4, 10.0, "m"),
+    "straight_length": (0.0, 10.0, "m"),
+    "curvature": (0.0, 1e4, "1/m"),
+    "youngs_modulus": (1e6, 1e13, "Pa"),
+    "poisson_ratio": (0.0, 0.499, ""),
+}
 
 
 @dataclass(frozen=True)
@@ -54,21 +68,21 @@ class Tube:
             "poisson_ratio",
         ):
             value = getattr(self, name)
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"Tube.{name} must be a number, got {value!r}") from None
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):  # no "5", no True
+                raise ValueError(f"Tube.{name} must be a number, got {value!r}")
+            value = float(value)
             if not math.isfinite(value):
                 raise ValueError(f"Tube.{name} must be finite, got {value!r}")
-            if value < 0:
-                raise ValueError(f"Tube.{name} must not be negative, got {value!r}")
+            lo, hi, unit = TUBE_RANGES[name]
+            if not lo <= value <= hi:
+                raise ValueError(f"Tube.{name} = {value!r} {unit} is outside its valid range [{lo:g}, {hi:g}] {unit}")
             object.__setattr__(self, name, value)
         if self.outer_diameter <= 0:
             raise ValueError(f"Tube.outer_diameter must be positive, got {self.outer_diameter!r}")
-        if self.inner_diameter >= self.outer_diameter:
+        if self.inner_diameter > self.outer_diameter - 1e-6:
             raise ValueError(
                 f"Tube.inner_diameter ({self.inner_diameter!r} m) must be smaller than "
-                f"outer_diameter ({self.outer_diameter!r} m)"
+                f"outer_diameter ({self.outer_diameter!r} m) by at least 1 µm (the wall)"
             )
         if self.length <= 0:
             raise ValueError(f"Tube.length must be positive, got {self.length!r}")

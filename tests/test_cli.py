@@ -97,3 +97,51 @@ def test_cli_rejects_malformed_point(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--trajectory", "regulate", "--point", "1,nan,3", "--out", "x"])
     assert "point" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["--duration", "1e9"], "duration"),  # once an attempt to allocate 1.46 TiB
+        (["--duration", "nan"], "duration"),
+        (["--threshold", "1e308"], "threshold"),
+        (["--major-radius", "inf"], "major_radius"),
+    ],
+)
+def test_simulate_bad_numbers_are_one_line_errors(tmp_path, capsys, args, match):
+    assert main(["simulate", "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ctr-teleop: error:") and match in err[0]
+
+
+def test_simulate_out_pointing_at_a_file_is_a_one_line_error(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out in (f, f / "sub"):
+        assert main(["simulate", "--duration", "0.05", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--out" in err[0]
+    assert f.read_text() == "x"
+
+
+def test_summary_json_is_strict_json(tmp_path):
+    """A run with missing values (σ_C is NaN where a snap is in transit...) writes null, never NaN."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--controller", "unaware", "--duration", "0.05", "--out", str(out)]) == 0
+    text = (out / "summary.json").read_text()
+
+    def no_constants(name):
+        raise AssertionError(f"summary.json contains {name}, which is not JSON")
+
+    json.loads(text, parse_constant=no_constants)
+
+
+def test_strict_json_replaces_every_non_finite_number():
+    import numpy as np
+
+    from app.cli import strict_json
+
+    v = {"a": float("nan"), "b": [np.inf, np.float64(2.5), np.int64(3)], "c": {"d": -np.inf, "e": np.bool_(True)}}
+    assert (
+        json.dumps(strict_json(v), allow_nan=False) == '{"a": null, "b": [null, 2.5, 3], "c": {"d": null, "e": true}}'
+    )

@@ -110,6 +110,8 @@ def test_home_beta_of_table3():
         ([0, 0, 0, -0.001, 0.02, 0.02], "r_1 .* negative"),
         ([0, 0, 0, 0.02, 0.02, 0.06], "tube 3 .* too short"),
         ([0, 0, 0, 0.12, 0.02, 0.02], "tube 1 .* too short"),
+        ([1e300, 0, 0, 0.02, 0.02, 0.02], "psi_1L .* beyond"),  # cos/sin of 1e300 rad: a wrong S, silently
+        ([0, 0, -2e4, 0.02, 0.02, 0.02], "psi_3L .* beyond"),
     ],
 )
 def test_bad_joints_are_refused_with_a_clear_message(table3, q, match):
@@ -128,5 +130,43 @@ def test_bad_solver_options(table3):
     q = [0, 0, 0, 0.02, 0.02, 0.02]
     with pytest.raises(ValueError, match="max_step"):
         solve(table3, q, max_step=0.0)
+    with pytest.raises(ValueError, match="max_step"):
+        solve(table3, q, max_step=1e-9)  # once 37 s of RK4 steps; now refused at once
+    for bad in ("0.002", True, None):
+        with pytest.raises(ValueError, match="max_step"):
+            solve(table3, q, max_step=bad)
     with pytest.raises(ValueError, match="smoothing"):
         solve(table3, q, smoothing=-1e-3)
+
+
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("curvature", 1e6, "curvature .* outside"),  # once a NaN tip with no error
+        ("outer_diameter", 1e200, "outer_diameter .* outside"),  # once OverflowError
+        ("outer_diameter", 1e-200, "outer_diameter .* outside"),  # once ZeroDivisionError
+        ("inner_diameter", 1.0995e-3, "inner_diameter .* wall"),
+        ("curvature", "5", "curvature must be a number"),  # no strings
+        ("length", True, "length must be a number"),  # no bools
+        ("youngs_modulus", float("inf"), "youngs_modulus must be finite"),
+        ("poisson_ratio", 0.5, "poisson_ratio"),
+    ],
+)
+def test_physically_meaningless_tubes_are_value_errors(field, value, match):
+    kw = dict(outer_diameter=1.1e-3, inner_diameter=1.0e-3, length=0.15, straight_length=0.1, curvature=30.0)
+    kw[field] = value
+    with pytest.raises(ValueError, match=match):
+        Tube(**kw)
+
+
+@pytest.mark.parametrize("name", [["table3"], 3, None, "table5"])
+def test_unknown_presets_are_value_errors(name):
+    with pytest.raises(ValueError, match="preset"):
+        presets.get(name)
+
+
+def test_the_widest_valid_tube_still_gives_finite_numbers():
+    """The edges of TUBE_RANGES stay finite through the model (the ranges are there to keep it so)."""
+    t = Tube(outer_diameter=1e-3, inner_diameter=0.9e-3, length=0.2, straight_length=0.0, curvature=1e4)
+    st = solve([t], [0.0, 0.01], max_step=1e-5)
+    assert np.all(np.isfinite(st.tip_position)) and math.isfinite(st.stability)

@@ -3,7 +3,7 @@ result in a :class:`State` with named, read-only, lazily sliced fields."""
 
 from __future__ import annotations
 
-import math
+import numbers
 
 import numpy as np
 
@@ -150,6 +150,10 @@ class State:
         )
 
 
+MAX_STEP_RANGE = (1e-5, 1.0)  # m: a finer step than 10 µm only costs time (1e-9 m took 37 s), never accuracy
+SMOOTHING_RANGE = (0.0, 0.05)  # m
+
+
 def solve(
     tubes,
     q,
@@ -181,10 +185,11 @@ def solve(
     n = ts.n
     if qa.shape != (2 * n,):
         raise ValueError(pose_error(BAD_SHAPE, -1, n, qa))
-    if not (max_step > 0.0 and math.isfinite(max_step)):
-        raise ValueError(f"max_step must be a positive number of metres, got {max_step!r}")
-    if not (smoothing >= 0.0 and math.isfinite(smoothing)):
-        raise ValueError(f"smoothing must be a non-negative width in metres, got {smoothing!r}")
+    for name, v, (lo, hi) in (("max_step", max_step, MAX_STEP_RANGE), ("smoothing", smoothing, SMOOTHING_RANGE)):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (lo <= v <= hi):
+            raise ValueError(f"{name} must be a number of metres in [{lo:g}, {hi:g}], got {v!r}")
+    if not (isinstance(fd_step, numbers.Real) and 1e-9 <= fd_step <= 1e-3):
+        raise ValueError(f"fd_step must be a number of metres in [1e-09, 0.001], got {fd_step!r}")
     what = (
         (WANT_JACOBIAN if jacobian else 0)
         | (WANT_COMPLIANCE if compliance else 0)
@@ -195,6 +200,11 @@ def solve(
     code, bad, buf = kernel_packed(ts.params, qa, max_step, smoothing, what, st_in, fd_step)
     if code != OK:
         raise ValueError(pose_error(code, bad, n, qa))
+    if not np.all(np.isfinite(buf[_HEADER : _HEADER + 12])):  # the tip pose: never hand back a silent NaN
+        raise ValueError(
+            f"the model gave a non-finite tip at q = {qa.tolist()} for this tube set (max_step = {max_step:g} m is "
+            "too coarse for its curvatures?)"
+        )
     st = State()
     st.tubes = ts
     st.q = qa
