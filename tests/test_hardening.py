@@ -95,7 +95,6 @@ def test_huge_bodies_get_413_at_once(api):
         ("/api/target", {"x": "5", "y": 0, "z": 50}),
         ("/api/target", {"x": True, "y": 0, "z": 50}),
         ("/api/target", {"x": 0, "y": 0, "z": False}),
-        ("/api/target", {"x": 0, "y": 0, "z": -5}),  # behind the plate
         ("/api/mode", {"threshold": "0.5"}),
         ("/api/mode", {"stability_aware": 1}),
         ("/api/mode", {"stability_aware": "true"}),

@@ -117,11 +117,6 @@ class SetTarget(Command):
                 f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
                 f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)"
             )
-        if p[2] < 0.0:
-            raise ValueError(
-                f"target z = {p[2] * 1e3:.1f} mm is behind the front plate (z < 0): the robot works in front of "
-                "its plate"
-            )
         return cls(p)
 
     def apply(self, world) -> None:
