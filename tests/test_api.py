@@ -96,7 +96,7 @@ def test_target_moves_the_robot(client):
         ("put", "/api/mode", {"unknown": True}),
         ("put", "/api/gains", {"a0": -5}),
         ("put", "/api/gains", {"zeta": 1}),
-        ("post", "/api/trajectory", {"kind": "regulation"}),
+        ("post", "/api/trajectory", {"kind": "regulation", "point_mm": [0, 0]}),
         ("post", "/api/trajectory", {"kind": "torus", "duration_s": -1}),
         ("post", "/api/trajectory", {"kind": "spiral"}),
     ],

@@ -91,7 +91,7 @@ def test_refused_request_leaves_the_state_unchanged(live):
     app, page, _ = live
     before = app.session.snapshot()
     r = httpx.post(app.api_url + "api/target", json={"x": 5000.0, "y": 0.0, "z": 0.0})
-    assert r.status_code == 422 and "box" in r.json()["detail"]
+    assert r.status_code == 422 and "1000" in str(r.json()["detail"])  # outside the ±1000 mm box
     r = httpx.post(
         app.api_url + "api/target", content=b'{"x": NaN, "y": 0, "z": 1}', headers={"content-type": "application/json"}
     )

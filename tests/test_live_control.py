@@ -297,7 +297,7 @@ def test_http_reach_box_and_resync(live):
     st = wait_for(c, lambda s: s["reachable"] is False)
     assert st["out_of_reach_mm"] > 1.0
     r = c.post("/api/target", json={"x": 0, "y": 0, "z": 1e6})  # absurd: refused, with the box in the message
-    assert r.status_code == 422 and "box" in r.json()["detail"]
+    assert r.status_code == 422 and "1000" in str(r.json()["detail"])  # the box of accepted targets, ±1000 mm
     r = c.put("/api/gains", json={"a0": 1e50})
     assert r.status_code == 422
     c.post("/api/target", json={"x": 0, "y": 0, "z": 60})  # in the home plane: reached

@@ -25,7 +25,7 @@ def test_session_starts_at_home_and_tracks_a_target(sess):
 def test_bad_commands_are_refused_and_change_nothing(sess):
     run(sess, 5)
     before = sess.snapshot()
-    for bad in ([np.nan, 0, 0.05], [0, np.inf, 0.05], [0.5, 0, 0], [0, 0], "abc"):
+    for bad in ([np.nan, 0, 0.05], [0, np.inf, 0.05], [1.5, 0, 0], [0, 0], "abc"):
         with pytest.raises(ValueError):
             sess.set_target(bad)
     with pytest.raises(ValueError, match="compliance"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from fastapi import FastAPI, Query, Request
@@ -19,18 +19,26 @@ from ctr_core import __version__, presets
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 
 from .access import COOKIE, MAX_BODY, Access
+from .commands import TARGET_LIMIT
 from .session import GAIN_NAMES, Session
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
 
 
+_BOX_MM = TARGET_LIMIT * 1e3
+
+
+def _coordinate():
+    return Field(allow_inf_nan=False, ge=-_BOX_MM, le=_BOX_MM, description=f"mm, within ±{_BOX_MM:g}")
+
+
 class Target(BaseModel):
-    """Tip target in the base frame [mm]."""
+    """Tip target in the base frame [mm]; any point in the box is accepted, reachable or not (``reachable``)."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
-    x: float = Field(allow_inf_nan=False)
-    y: float = Field(allow_inf_nan=False)
-    z: float = Field(allow_inf_nan=False)
+    x: float = _coordinate()
+    y: float = _coordinate()
+    z: float = _coordinate()
 
 
 class Mode(BaseModel):
@@ -70,17 +78,24 @@ GainsIn = create_model(
 )
 
 
+def _mm(default: float, lo: float, hi: float, what: str):
+    return Field(default=default, allow_inf_nan=False, ge=lo, le=hi, description=f"{what}, in [{lo:g}, {hi:g}]")
+
+
 class TrajectoryIn(BaseModel):
-    """Start playback: kind 'torus' (mm, s) or 'regulation' (point in mm, s); or kind 'none' to stop."""
+    """Start playback: kind 'torus' (mm, s) or 'regulation' (point in mm, s); or kind 'none' to stop.  The
+    ranges keep every schema-valid trajectory inside the box of accepted targets."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
     kind: Literal["torus", "regulation", "none"]
-    major_radius_mm: float = Field(default=15.0, allow_inf_nan=False)
-    minor_radius_mm: float = Field(default=3.0, allow_inf_nan=False)
-    turns: float = Field(default=5.0, allow_inf_nan=False)
-    z_offset_mm: float = Field(default=55.0, allow_inf_nan=False)
-    duration_s: float = Field(default=10.0, allow_inf_nan=False)
-    point_mm: tuple[float, float, float] | None = None
+    major_radius_mm: float = _mm(15.0, 0.0, 0.5 * _BOX_MM, "torus R (mm)")
+    minor_radius_mm: float = _mm(3.0, 0.0, 0.4 * _BOX_MM, "torus r (mm)")
+    turns: float = _mm(5.0, 0.0, 1000.0, "helix turns N_T")
+    z_offset_mm: float = _mm(55.0, -0.5 * _BOX_MM, 0.5 * _BOX_MM, "torus z_off (mm)")
+    duration_s: float = Field(default=10.0, allow_inf_nan=False, gt=0.0, le=3600.0, description="s, in (0, 3600]")
+    point_mm: list[Annotated[float, _coordinate()]] | None = Field(
+        default=None, min_length=3, max_length=3, description="regulation point [x, y, z] (mm); default the target"
+    )
 
 
 PresetName = Literal[tuple(presets.names())]  # type: ignore[valid-type]
@@ -298,9 +313,9 @@ def make_api(session: Session, viewer_url: str | None = None, access: Access | N
                 duration=tr.duration_s,
             )
         else:
-            if tr.point_mm is None:
-                raise ValueError("regulation needs point_mm: [x, y, z]")
-            session.play("regulation", point=np.asarray(tr.point_mm, float) * 1e-3, duration=tr.duration_s)
+            # without point_mm: regulate at the present target
+            point = session.snapshot().target if tr.point_mm is None else np.asarray(tr.point_mm, float) * 1e-3
+            session.play("regulation", point=point, duration=tr.duration_s)
         return state_json(session)
 
     @api.put("/api/preset")

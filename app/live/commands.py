@@ -20,7 +20,7 @@ from ctr_core.plant import LAND_BUDGET, Plant
 from ctr_core.simulate import COMPLIANCE_MODES, ModelCache, home, reach_limit
 from ctr_core.trajectories import Regulation, Torus
 
-TARGET_BOX = 2.0  # targets are accepted within ± this many times the longest backbone (Σ r_max) on each axis
+TARGET_LIMIT = 1.0  # m: targets are accepted within ± this on each axis (far beyond any CTR's reach; the API's schema)
 
 
 @dataclass
@@ -68,8 +68,8 @@ class Robot:
         )
 
     def target_box(self) -> float:
-        """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
-        return TARGET_BOX * reach_limit(self.limits)
+        """Half-width [m] of the box of accepted targets (TARGET_LIMIT, the same for every robot)."""
+        return TARGET_LIMIT
 
     def target_now(self) -> np.ndarray:
         if self.trajectory is None:
@@ -115,7 +115,7 @@ class SetTarget(Command):
         if np.max(np.abs(p)) > box:
             raise ValueError(
                 f"target {np.round(p * 1e3, 1).tolist()} mm lies outside the accepted box of "
-                f"±{box * 1e3:.0f} mm per axis (twice the longest backbone of this robot)"
+                f"±{box * 1e3:.0f} mm per axis"
             )
         return cls(p)
 

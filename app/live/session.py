@@ -157,7 +157,7 @@ class Session:
         }
 
     def target_box(self) -> float:
-        """Half-width [m] of the box of accepted targets: TARGET_BOX × the longest backbone Σ r_max."""
+        """Half-width [m] of the box of accepted targets (commands.TARGET_LIMIT)."""
         return self._loop.robot.target_box()
 
     # ------------------------------------------------------------------ commands (validate, then enqueue)
