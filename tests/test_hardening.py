@@ -324,13 +324,32 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
     assert np.all(np.diff(t) > 0)
 
 
+def _disk_full(monkeypatch, log):
+    """From now on the disk refuses every write to ``log``'s file (ENOSPC); returns a function that frees it."""
+    import app.live.log as logmod
+
+    real_write = os.write
+
+    def full(fd, data):
+        if fd == log._fd:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, data)
+
+    monkeypatch.setattr(logmod.os, "write", full)
+    return lambda: monkeypatch.setattr(logmod.os, "write", real_write)
+
+
 def test_health_reports_degraded_with_the_reason(app, api, monkeypatch):
-    log = app.session.log
-    monkeypatch.setattr(log, "error", "the session log cannot be written (No space left on device): x")
+    free = _disk_full(monkeypatch, app.session.log)
+    assert wait_until(lambda: api.get("/api/health").json()["status"] == "degraded")
     h = api.get("/api/health").json()
-    assert h["status"] == "degraded" and any("No space left" in r for r in h["reasons"])
-    monkeypatch.setattr(log, "error", None)
+    assert any("No space left" in r for r in h["reasons"]) and h["running"]
+    t = api.get("/api/state").json()["time_s"]
+    time.sleep(0.3)
+    assert api.get("/api/state").json()["time_s"] == t  # held
+    free()
     assert wait_until(lambda: api.get("/api/health").json()["status"] == "ok")
+    assert wait_until(lambda: api.get("/api/state").json()["time_s"] > t)  # going again
 
 
 def test_last_error_clears_when_the_failure_ends(sess, monkeypatch):
@@ -387,3 +406,39 @@ def test_an_unusable_sessions_folder_is_one_clear_error(tmp_path, kind):
     target = f if kind == "file" else f / "sub"
     r = _serve("--port", str(free_port()), "--api-port", str(free_port()), "--sessions-dir", str(target))
     assert r.returncode == 2 and "session logs" in r.stderr and "Traceback" not in r.stderr + r.stdout
+
+
+def test_the_page_shows_what_is_degraded(app, api, monkeypatch):
+    free = _disk_full(monkeypatch, app.session.log)
+    md = app.viewer.md_problems
+    assert wait_until(lambda: md.visible and "No space left" in md.content)
+    free()
+    assert wait_until(lambda: not md.visible)
+
+
+def test_a_server_beyond_loopback_warns_prints_its_address_and_a_token(tmp_path):
+    p = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--host", "0.0.0.0", "--port", str(free_port())]
+        + ["--api-port", str(free_port()), "--sessions-dir", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    lines = []
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120:
+            line = p.stdout.readline()
+            lines.append(line)
+            if line.strip().startswith("token"):
+                break
+    finally:
+        p.terminate()
+        p.wait(30)
+    out = "".join(lines)
+    assert "WARNING" in out and "beyond this machine" in out, out
+    view = next(ln for ln in lines if "3D view" in ln)
+    assert "/view?token=" in view and "0.0.0.0" not in view
+    token = next(ln for ln in lines if ln.strip().startswith("token")).split()[2]
+    assert len(token) >= 20 and token in view

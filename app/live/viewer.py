@@ -69,6 +69,7 @@ class Viewer:
         g.configure_theme(control_width="large")
         g.add_markdown("**ctr-teleop** — drag the gizmo's arrows to move the tip target (red ball)")
         self.md_kernels = g.add_markdown(self._kernels_text(), visible=s.kernels.status != "ready")
+        self.md_problems = g.add_markdown("", visible=False)  # what /api/health calls "degraded", and why
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
             self.readout = g.add_markdown("…")
@@ -266,6 +267,10 @@ class Viewer:
             self.plot_e.data = (h[:, 0], h[:, 3], h[:, 4])
             self.plot_c.data = (h[:, 0], h[:, 5])
             self.readout.content = self._readout(snap)
+            problems = "  \n".join(f"⚠ **{p}**" for p in snap.problems)
+            if problems != self.md_problems.content or self.md_problems.visible != bool(problems):
+                self.md_problems.content = problems
+                self.md_problems.visible = bool(problems)
             self.md_log.content = (
                 f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
                 "written to disk as the session runs."
