@@ -97,8 +97,8 @@ def browsers(url: str, count: int, stop: threading.Event, status: dict) -> None:
     from browser import ARGS, CHROMIUM  # tests/browser.py
     from playwright.sync_api import sync_playwright
 
-    with sync_playwright() as p, tempfile.TemporaryDirectory() as udd:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS + [f"--user-data-dir={udd}"])
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)  # a fresh temporary profile
         pages = [b.new_page(viewport={"width": 1280, "height": 800}) for _ in range(count)]
         for pg in pages:
             pg.goto(url)

@@ -25,7 +25,7 @@ from ctr_core import logschema
 
 FLUSH_S = 0.25
 MAX_PENDING = 4000  # rows kept in memory while the disk refuses them (20 s of steps)
-CHUNK_ROWS = 500  # rows per piece of a JSON export
+CHUNK_ROWS = 50  # rows per piece of a JSON export (json.dumps holds the interpreter: keep each piece short)
 
 
 class LogUnwritable(OSError):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import signal
 import socket
 import sys
@@ -84,6 +85,8 @@ class App:
 
     def start(self) -> App:
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
+        gc.collect()
+        gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
         self.session.start()
         self.viewer.start()
         self._api_thread.start()
