@@ -159,7 +159,7 @@ def main(argv=None) -> int:
     next_act = next_export = next_sample = time.monotonic()
     preset_k = 0
     next_preset = start + 120.0
-    while time.monotonic() - start < args.minutes * 60:
+    while minute < args.minutes:
         now = time.monotonic()
         if now >= next_act:
             op.act()
@@ -214,6 +214,18 @@ def main(argv=None) -> int:
     stop.set()
     if bt is not None:
         bt.join(60)
+    # the exports alone, on the whole log, with the operator and the browsers gone: the loop's longest gap
+    op.call("POST", "/api/pause?paused=false")
+    time.sleep(6.0)  # the gap window (the last 1000 steps) now holds no soak activity
+    quiet_before = op.c.get("/api/state").json()["loop"]["max_gap_ms"]
+    rows_now = op.c.get("/api/state").json()["log"]["rows"]
+    t_exp = time.monotonic()
+    sizes = {}
+    for path in ("/api/log.csv", "/api/log.json"):
+        with op.c.stream("GET", path) as r:
+            sizes[path] = sum(len(b) for b in r.iter_bytes())
+    t_exp = time.monotonic() - t_exp
+    quiet_export = op.c.get("/api/state").json()["loop"]["max_gap_ms"]
     h = op.c.get("/api/health").json()
     proc.terminate()
     proc.wait(30)
@@ -230,6 +242,11 @@ def main(argv=None) -> int:
         "http_5xx_or_dropped": sum(r["http_5xx"] for r in rows),
         "refused_422": sum(r["refused_422"] for r in rows),
         "browser_reconnects": status.get("reconnects", 0),
+        "quiet_gap_ms": quiet_before,
+        "export_rows": rows_now,
+        "export_mb": {k: round(v / 1e6, 1) for k, v in sizes.items()},
+        "export_s": round(t_exp, 2),
+        "quiet_export_gap_ms": quiet_export,
         "final_health": h["status"],
         "server_exit_code": proc.returncode,
     }

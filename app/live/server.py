@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import socket
 import sys
@@ -41,6 +42,7 @@ class App:
         token: str | None = None,
     ):
         self.host = host
+        self.nice = _raise_process_priority()
         port = port or free_port(host)
         api_port = api_port or free_port(host)
         if port == api_port:
@@ -104,6 +106,17 @@ class App:
             self._api_thread.join(5.0)
         self.viewer.stop()
         self.session.stop()
+
+
+def _raise_process_priority(nice: int = -5) -> int | None:
+    """Ask for a lower nice value for this thread and so for every thread it starts from now on (Linux threads
+    inherit it): the threads that hold the interpreter lock the control thread waits for then keep running while
+    a browser on the same machine takes both cores.  Needs CAP_SYS_NICE (e.g. root); returns the value or None."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return nice
+    except (AttributeError, PermissionError, OSError):
+        return None
 
 
 def free_port(host: str = "127.0.0.1") -> int:
