@@ -225,6 +225,7 @@ def test_a_client_cannot_replace_callbacks_or_send_nan(app, api):
         _send(ws, "TransformControlsDragEndMessage", name="/target")
         _send(ws, "ShareUrlRequest")
         assert wait_until(lambda: sum(v.guard.refused.values()) >= 7)
+        assert v.guard.restored >= 3  # the NaN, "0.5" and 50 for S*: the client is shown S* in force again
         # the controls still work for everyone: a normal click pauses, a normal value changes S*
         _send(ws, "GuiUpdateMessage", uuid=pause, updates={"value": True})
         assert wait_until(lambda: api.get("/api/state").json()["paused"])
@@ -344,6 +345,7 @@ def test_health_reports_degraded_with_the_reason(app, api, monkeypatch):
     assert wait_until(lambda: api.get("/api/health").json()["status"] == "degraded")
     h = api.get("/api/health").json()
     assert any("No space left" in r for r in h["reasons"]) and h["running"]
+    time.sleep(0.1)  # the period whose row failed to write may still be publishing
     t = api.get("/api/state").json()["time_s"]
     time.sleep(0.3)
     assert api.get("/api/state").json()["time_s"] == t  # held

@@ -9,7 +9,8 @@ and the handshake takes any Origin.  The guard:
   cookie) — :meth:`app.live.access.Access.websocket_refusal`; the connection is closed (code 1008) before any
   state is sent, and nothing it sends is dispatched;
 - passes only the messages a normal page sends: a GUI update of a control's ``value`` alone, of the control's
-  type, finite and within its range (refused values are never clamped into range); gizmo drag start / update / end
+  type, finite and within its range (a refused value is never clamped into range: the client is sent the value in
+  force again); gizmo drag start / update / end
   of our gizmo, with finite coordinates within ``POSITION_LIMIT`` [m] and updates only inside a drag that client
   started; the camera pose (finite); render responses;
 - drops everything else and counts it (``refused``, by message type and reason).
@@ -59,6 +60,7 @@ class ClientGuard:
         self.gizmos = set(gizmos)
         self.refused: collections.Counter = collections.Counter()  # (message type, reason) → count
         self.rejected_clients: set[int] = set()
+        self.restored = 0  # refused values answered with the value in force
         self._dragging: set[tuple[int, str]] = set()
         self._ws = server._websock_server
         self._dispatch_inner = None
@@ -103,8 +105,22 @@ class ClientGuard:
         why = self.check(client_id, message)
         if why is not None:
             self.refused[(type(message).__name__, why)] += 1
+            if isinstance(message, M.GuiUpdateMessage):
+                self._restore(client_id, message.uuid)
             return
         await self._dispatch_inner(client_id, message)
+
+    def _restore(self, client_id, uuid: str) -> None:
+        """Show the refused client the value in force again (its field would keep what was typed)."""
+        handle = self.server.gui._gui_input_handle_from_uuid.get(uuid)
+        client = self.server._connected_clients.get(client_id)
+        if handle is None or client is None or isinstance(handle, viser.GuiButtonHandle):
+            return
+        value = handle.value
+        client._websock_connection.queue_message(
+            M.GuiUpdateMessage(uuid, {"value": list(value) if isinstance(value, tuple) else value})
+        )
+        self.restored += 1
 
     def check(self, client_id, message) -> str | None:
         """Why ``message`` from ``client_id`` must be dropped (None: pass it on)."""
