@@ -214,6 +214,11 @@ def integrate(
     curved = np.zeros(n, dtype=np.bool_)
     JW = np.zeros((3 * base, LANES))  # beta_jumps' work array
     Psi = np.empty((n, n))
+    psi_row = np.empty(n, dtype=np.int64)  # where det Ψ's column c lives: row offset and lane (no division per step)
+    psi_lane = np.empty(n, dtype=np.int64)
+    for c in range(n):
+        psi_row[c] = base + (c % max(ncl, 1)) * W
+        psi_lane[c] = c // max(ncl, 1)
     M3 = np.empty((3, 3))
     R9 = np.empty(9)
     inv_smooth = 1.0 / smooth if smooth > 0.0 else 0.0
@@ -281,9 +286,10 @@ def integrate(
                 st(Y, i, add(ld(Y, i), mul(sixth, inc)))
             s = add(s, hh)
             if want_det:  # conjugate-point check: det Ψ(s) at every node (§3.2 robustness note)
-                for a in range(n):
-                    for c in range(n):
-                        Psi[a, c] = Y[base + (c % ncl) * W + a, c // ncl]
+                for c in range(n):
+                    rc, lc = psi_row[c], psi_lane[c]
+                    for a in range(n):
+                        Psi[a, c] = Y[rc + a, lc]
                 min_det = min(min_det, det(Psi, n))
             if want_nodes:
                 node_s[inode] = s[0]
