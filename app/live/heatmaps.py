@@ -30,6 +30,7 @@ class Heatmaps:
         self._have_preset = None
         self.base_s = self.base_c = None
         self.map = None
+        self.version = 0  # counts the maps made (a new one: redraw)
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ctr-heatmaps", daemon=True)
@@ -67,6 +68,7 @@ class Heatmaps:
             base_s, base_c = _render(m)
             with self._lock:
                 self.map, self.base_s, self.base_c = m, base_s, base_c
+                self.version += 1
                 self._have_r, self._have_preset = r, tubes.name
 
     def images(self, q_physical, trail) -> tuple[np.ndarray, np.ndarray] | None:

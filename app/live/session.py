@@ -143,7 +143,7 @@ class Session:
         """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
         L = self._loop
         st = np.array(list(L.step_times)) * 1e3  # list(): one C-level copy under the GIL
-        pct = {f"p{p}": float(np.percentile(st, p)) for p in (50, 90, 99)} if st.size else {}
+        pct = dict(zip(("p50", "p90", "p99"), np.percentile(st, (50, 90, 99)).tolist())) if st.size else {}
         stamps = np.array(list(L.step_stamps))
         gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
         return {

@@ -54,6 +54,7 @@ class Viewer:
         self._stop = threading.Event()
         self._hist = collections.deque(maxlen=int(PLOT_SECONDS * RENDER_HZ))
         self._trail = collections.deque(maxlen=int(2 * HEATMAP_HZ * 4))
+        self._maps_drawn = None  # what the map images show now (map, trail): redrawn only when it changes
         self.frames_rendered = 0
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
@@ -344,9 +345,13 @@ class Viewer:
         tubes = presets.get(snap.preset)
         self.heatmaps.request(tubes, snap.q_physical[3:])
         self._trail.append(wrap(snap.q_physical[1:3] - snap.q_physical[0]))
+        key = (self.heatmaps.version, len(self._trail), tuple(np.round(np.degrees(self._trail[-1]), 1)))
+        if key == self._maps_drawn:  # nothing new to draw: no image to encode and send
+            return
         imgs = self.heatmaps.images(snap.q_physical, list(self._trail))
         if imgs is None:
             return
+        self._maps_drawn = key
         self.img_s.image, self.img_c.image = imgs
         m = self.heatmaps.map
         self.md_maps.content = (
