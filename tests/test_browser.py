@@ -144,3 +144,27 @@ def test_a_page_on_another_origin_cannot_drive_the_robot(live, tmp_path):
     assert not after["paused"] and after["target_mm"] == before["target_mm"]
     assert after["time_s"] > before["time_s"]  # not reset: time went on
     assert sum(n for (kind, _), n in app.viewer.guard.refused.items() if kind == "handshake") == refused0 + 1
+
+
+@pytest.mark.parametrize("which", ["landing", "docs", "viewer"])
+def test_no_request_leaves_the_machine(live, which):
+    """Every page loads all it needs from this server: on a lab network without internet /docs still works."""
+    app, viewer_page, _client = live
+    url = {
+        "landing": f"http://127.0.0.1:{app.api_port}/",
+        "docs": f"http://127.0.0.1:{app.api_port}/docs",
+        "viewer": f"http://127.0.0.1:{app.port}/",
+    }[which]
+    requests = []
+    page = viewer_page.context.new_page()
+    page.on("request", lambda r: requests.append(r.url))
+    try:
+        page.goto(url)
+        if which == "docs":  # Swagger UI rendered the API from the local bundle
+            page.get_by_text("/api/target").first.wait_for(timeout=20000)
+        else:
+            page.wait_for_load_state("networkidle", timeout=20000)
+    finally:
+        page.close()
+    foreign = [u for u in requests if not u.startswith(("http://127.0.0.1:", "ws://127.0.0.1:", "data:", "blob:"))]
+    assert requests and not foreign, foreign

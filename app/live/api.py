@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 import numpy as np
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, create_model
@@ -242,8 +243,20 @@ def make_api(session: Session, viewer_url: str | None = None, access: Access | N
         "are refused from other web sites (Origin checks); servers bound beyond loopback ask for the token they "
         "print at start (Authorization: Bearer).",
         responses=ERRORS,
+        docs_url=None,  # served below from static/vendor: the docs work without internet
+        redoc_url=None,
     )
     api.add_middleware(AccessGuard, access=access)
+
+    @api.get("/docs", include_in_schema=False)
+    def docs():
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="ctr-teleop API",
+            swagger_js_url="/static/vendor/swagger-ui/swagger-ui-bundle.js",
+            swagger_css_url="/static/vendor/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/static/vendor/swagger-ui/favicon-32x32.png",
+        )
 
     @api.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError):
