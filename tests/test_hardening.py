@@ -358,17 +358,24 @@ def test_last_error_clears_when_the_failure_ends(sess, monkeypatch):
     import app.live.loop as loopmod
 
     real = loopmod.control_period
-    calls = {"n": 0}
+    inject = {"fail": False}
 
-    def failing_once(*a, **k):
-        calls["n"] += 1
-        if calls["n"] == 3:
+    def failing_when_asked(*a, **k):
+        # only this session's steps: the module's running app calls the same function from its own thread
+        if inject["fail"] and a[1] is sess._loop.robot.plant:
+            inject["fail"] = False
             raise RuntimeError("injected failure")
         return real(*a, **k)
 
-    monkeypatch.setattr(loopmod, "control_period", failing_once)
-    run_steps(sess, 3)
-    assert "injected failure" in sess.snapshot().last_error and sess.failures == 1
+    monkeypatch.setattr(loopmod, "control_period", failing_when_asked)
+    run_steps(sess, 2)
+    s = sess.snapshot()
+    assert s.last_error is None and not s.problems, s.problems
+    inject["fail"] = True
+    run_steps(sess, 1)
+    s = sess.snapshot()
+    assert "injected failure" in (s.last_error or "") and sess.failures == 1, (s.last_error, s.problems)
+    assert any("injected failure" in p for p in s.problems)
     run_steps(sess, 2)
     assert sess.snapshot().last_error is None and sess.failures == 1
     assert any("injected failure" in m for _, m in sess._loop.errors)  # kept in the history
