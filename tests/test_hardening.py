@@ -138,6 +138,12 @@ def test_token_guards_api_and_viewer(tmp_path):
             r = c.get("/view?token=s3cret-token", follow_redirects=False)
             assert r.status_code == 303 and r.headers["location"] == a.viewer_url
             assert "ctr_token=s3cret-token" in r.headers["set-cookie"] and "HttpOnly" in r.headers["set-cookie"]
+            # a name for this machine that was not enumerated at start (a lab's DNS name): same-origin is fine
+            own = {"Authorization": "Bearer s3cret-token", "Host": f"mylab-pc.local:{a.api_port}"}
+            r = c.post("/api/pause?paused=false", headers={**own, "Origin": f"http://mylab-pc.local:{a.api_port}"})
+            assert r.status_code == 200
+            r = c.post("/api/pause?paused=false", headers={**own, "Origin": EVIL})
+            assert r.status_code == 403
         assert a.open_url.endswith("/view?token=s3cret-token")
         origin = a.viewer_url.rstrip("/")
         assert _handshake(a, origin) == "refused"  # right origin, no cookie

@@ -106,9 +106,15 @@ class Access:
             return 401, "this server asks for its token (printed at start): Authorization: Bearer <token>"
         return None
 
+    def _origin_ok(self, origin: str, headers: dict[str, str]) -> bool:
+        """One of the served origins; with a token also the origin the request itself names in Host (a page served
+        by this server under a name not enumerated at start; a rebinding page cannot have the token)."""
+        o = origin.lower()
+        return o in self.origins or (self.token is not None and o == f"http://{headers.get('host', '').lower()}")
+
     def cross_site(self, headers: dict[str, str]) -> str | None:
         origin = headers.get("origin")
-        if origin is not None and origin.lower() not in self.origins:
+        if origin is not None and not self._origin_ok(origin, headers):
             return f"cross-site request refused (Origin {origin!r})"
         if headers.get("sec-fetch-site") == "cross-site":
             return "cross-site request refused (Sec-Fetch-Site: cross-site)"
@@ -136,7 +142,7 @@ class Access:
         if self.token is None and headers.get("host", "").lower() not in self.hosts:
             return f"Host {headers.get('host', '')!r} not served"
         origin = headers.get("origin")
-        if origin is None or origin.lower() not in self.origins:  # browsers always send one on a websocket
+        if origin is None or not self._origin_ok(origin, headers):  # browsers always send one on a websocket
             return f"Origin {origin!r} not allowed"
         if not self.has_token(headers):
             return "no token"
