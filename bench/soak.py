@@ -225,7 +225,8 @@ def main(argv=None) -> int:
         with op.c.stream("GET", path) as r:
             sizes[path] = sum(len(b) for b in r.iter_bytes())
     t_exp = time.monotonic() - t_exp
-    quiet_export = op.c.get("/api/state").json()["loop"]["max_gap_ms"]
+    end_state = op.c.get("/api/state").json()
+    quiet_export = end_state["loop"]["max_gap_ms"]
     h = op.c.get("/api/health").json()
     proc.terminate()
     proc.wait(30)
@@ -248,6 +249,7 @@ def main(argv=None) -> int:
         "export_s": round(t_exp, 2),
         "quiet_export_gap_ms": quiet_export,
         "final_health": h["status"],
+        "recent_errors": end_state["recent_errors"],
         "server_exit_code": proc.returncode,
     }
     print("summary: " + json.dumps(summary))

@@ -227,6 +227,7 @@ def state_json(session: Session) -> dict:
         "loop": session.loop_stats(),
         "last_error": s.last_error,
         "failures": s.failures,
+        "recent_errors": [{"time_s": t, "message": m} for t, m in list(session.errors)[-5:]],
         "log": {"path": s.log_path, "rows": s.log_rows},
     }
 

@@ -110,6 +110,11 @@ class Session:
         return self._loop.problems()
 
     @property
+    def errors(self):
+        """(time_s, message) of the last 20 failures, kept after they clear."""
+        return self._loop.errors
+
+    @property
     def failures(self) -> int:
         return self._loop.failures
 
