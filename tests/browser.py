@@ -27,7 +27,8 @@ def chromium_available() -> bool:
     return os.path.exists(CHROMIUM) and shutil.which(CHROMIUM) is not None
 
 
-def wait_until(fn, timeout=30.0, every=0.05):
+def wait_until(fn, timeout=10.0, every=0.02):
+    """Poll fn until it returns something truthy (returned), or None after ``timeout`` seconds."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         v = fn()

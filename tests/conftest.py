@@ -39,6 +39,16 @@ def _kernels_compiled():
     warm_up()
 
 
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    """A served App (control thread + viser + API on free ports), one per test module."""
+    from app.live.server import App
+
+    a = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions")).start()
+    yield a
+    a.stop()
+
+
 @pytest.fixture
 def sess(tmp_path):
     """A table3 Session whose loop is not running: tests step it with run_steps()."""

@@ -1,19 +1,10 @@
 """The FastAPI service over real HTTP, against a running App (control thread + viser + API in this process)."""
 
-import time
-
 import httpx
 import pytest
+from browser import wait_until
 
-from app.live.server import App
 from ctr_core.logschema import read_csv
-
-
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    a = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions")).start()
-    yield a
-    a.stop()
 
 
 @pytest.fixture
@@ -22,15 +13,6 @@ def client(app):
         c.post("/api/reset")
         c.put("/api/mode", json={"stability_aware": True, "compliance": "off", "threshold": 0.0})
         yield c
-
-
-def wait_until(fn, timeout=10.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if fn():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def test_health_docs_landing_page(client, app):

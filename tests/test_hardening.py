@@ -14,20 +14,14 @@ import msgspec
 import numpy as np
 import pytest
 import viser
+from browser import wait_until
+from conftest import run_steps
 from websockets.sync.client import connect
 
 from app.live.server import App, free_port
 from ctr_core.logschema import read_csv
-from tests.conftest import run_steps
 
 EVIL = "http://evil.example"
-
-
-@pytest.fixture(scope="module")
-def app(tmp_path_factory):
-    a = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions")).start()
-    yield a
-    a.stop()
 
 
 @pytest.fixture
@@ -36,15 +30,6 @@ def api(app):
         c.post("/api/pause?paused=false")
         c.post("/api/reset")
         yield c
-
-
-def wait_until(fn, timeout=10.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if fn():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 # ---------------------------------------------------------------------- cross-site requests (HTTP)

@@ -145,16 +145,13 @@ class AccessGuard:
             return await self.app(scope, receive, send)
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
         bad = self.access.refusal(scope["method"], headers, scope.get("query_string", b"").decode("latin-1"))
-        if bad is None:
-            length = headers.get("content-length")
-            try:
-                too_big = length is not None and int(length) > self.limit
-            except ValueError:
+        length = headers.get("content-length")
+        if bad is None and length is not None:
+            if not length.isdigit():
                 bad = (400, "Content-Length is not a number")
-                too_big = False
-            if too_big:
+            elif int(length) > self.limit:
                 bad = (413, f"request body of {length} bytes refused: the limit is {self.limit} bytes")
-        if bad is None and "content-length" not in headers and scope["method"] in ("POST", "PUT", "PATCH"):
+        if bad is None and length is None and scope["method"] in ("POST", "PUT", "PATCH"):
             body, more, size = [], True, 0
             while more:
                 msg = await receive()
@@ -232,10 +229,9 @@ def state_json(session: Session) -> dict:
     }
 
 
-def make_api(session: Session, viewer_url: str | None = None, access: Access | None = None) -> FastAPI:
-    """The API of one Session.  ``access`` (default: loopback on any port, no token) says which hosts, origins
-    and token the requests must carry (app/live/access.py)."""
-    access = access if access is not None else Access("127.0.0.1", [])
+def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAPI:
+    """The API of one Session; ``access`` says which hosts, origins and token the requests must carry
+    (app/live/access.py, made by server.App for its two ports)."""
     api = FastAPI(
         title="ctr-teleop",
         version=__version__,

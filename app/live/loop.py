@@ -199,6 +199,7 @@ class ControlLoop:
             self._update_rate(time.perf_counter(), stepped=False)
             self.publish()
             return
+        failures = self.failures
         try:
             values = self._control_step(R)
         except Exception as exc:  # keep the last good state and go on
@@ -206,7 +207,7 @@ class ControlLoop:
             self._update_rate(time.perf_counter(), stepped=False)
             self.publish()
             return
-        if not values.pop("_nonfinite"):
+        if self.failures == failures:
             self.last_error = None  # the step went through: the failure is over (it stays in self.errors)
         dt_step = time.perf_counter() - t0
         values["step_time"] = dt_step
@@ -310,7 +311,6 @@ class ControlLoop:
             reachable=R.monitor.reachable,
             out_of_reach=R.monitor.out_of_reach,
             step_time=0.0,
-            _nonfinite=bool(flags & NONFINITE_RATE),
         )
         self._builder.last = dict(
             tip_model=info.tip.copy(),
