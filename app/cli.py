@@ -85,7 +85,12 @@ def write_log_csv(res, path, trajectory: str) -> None:
     configuration as metadata."""
     from ctr_core import __version__, logschema
 
-    logschema.write_csv(path, res.log, {"version": __version__, **res.config}, text={"trajectory": trajectory})
+    logschema.write_csv(
+        path,
+        res.log,
+        {"version": __version__, **res.config},
+        text={"trajectory": trajectory, "preset": res.config["tubes"]},
+    )
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

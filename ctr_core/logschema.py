@@ -79,6 +79,7 @@ COLUMNS = (
     Column("alpha_c", "1", "1", "α_C applied (0 with compliance off; > 0 maximise, < 0 minimise)"),
     Column("threshold", "1", "1", "S*"),
     Column("trajectory", "1", "text", "trajectory being played back (empty: free teleoperation)", text=True),
+    Column("preset", "1", "text", "tube set (a preset change is an event, the log goes on)", text=True),
     Column("clamped", "1", "bool", "r clamped at a joint limit this step"),
     Column("snap", "1", "bool", "the physical robot snapped at this step"),
     Column("snapping", "1", "bool", "a snap in transit (landing search running)"),

@@ -436,11 +436,32 @@ class SnapEvent:
         return wrap(self.q_before), wrap(self.q_after)
 
     def to_dict(self) -> dict:
+        """SI, with the unit in each name (rad, m, s)."""
+        n = len(self.q_before) // 2
         return {
             "time_s": self.time,
             "landed_time_s": self.landed_time,
-            "q_before": self.q_before.tolist(),
-            "q_after": self.q_after.tolist(),
+            "psi_before_rad": self.q_before[:n].tolist(),
+            "r_before_m": self.q_before[n:].tolist(),
+            "psi_after_rad": self.q_after[:n].tolist(),
+            "r_after_m": self.q_after[n:].tolist(),
+            "tip_before_m": self.tip_before.tolist(),
+            "tip_after_m": self.tip_after.tolist(),
+            "tip_jump_m": self.tip_jump,
+            "stability_after": self.stability_after,
+            "rule": self.rule,
+        }
+
+    def to_display(self) -> dict:
+        """The same in the units of the API and the page (deg, mm, s)."""
+        n = len(self.q_before) // 2
+        return {
+            "time_s": self.time,
+            "landed_time_s": self.landed_time,
+            "psi_before_deg": np.degrees(self.q_before[:n]).tolist(),
+            "r_before_mm": (self.q_before[n:] * 1e3).tolist(),
+            "psi_after_deg": np.degrees(self.q_after[:n]).tolist(),
+            "r_after_mm": (self.q_after[n:] * 1e3).tolist(),
             "tip_before_mm": (self.tip_before * 1e3).tolist(),
             "tip_after_mm": (self.tip_after * 1e3).tolist(),
             "tip_jump_mm": self.tip_jump * 1e3,

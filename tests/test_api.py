@@ -123,7 +123,7 @@ def test_mode_gains_trajectory_and_log(client):
     meta, cols, rows = read_csv(r.content)
     assert rows.shape[0] > 100 and meta["preset"] == "table3"
     j = client.get("/api/log.json").json()
-    assert len(j["rows"]) >= rows.shape[0] and j["columns"] == cols
+    assert j["rows"] >= rows.shape[0] and j["columns"] == cols and len(j["data"]["time"]) == j["rows"]
 
 
 def test_several_clients_see_one_robot(app, client):

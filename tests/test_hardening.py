@@ -104,11 +104,11 @@ def test_exports_stream_from_disk(api):
         assert r.status_code == 200 and "content-length" not in r.headers  # streamed, not built in memory
         data = b"".join(r.iter_bytes())
     j = msgspec.json.decode(data)
-    assert j["rows"] and len(j["rows"][0]) == len(j["columns"])
+    assert j["rows"] and all(len(j["data"][c]) == j["rows"] for c in j["columns"])
     with api.stream("GET", "/api/log.csv") as r:
         body = b"".join(r.iter_bytes())
     meta, cols, rows = read_csv(body)
-    assert rows.shape[0] >= len(j["rows"]) and body.endswith(b"\n")  # whole lines only
+    assert rows.shape[0] >= j["rows"] and body.endswith(b"\n")  # whole lines only
 
 
 # ---------------------------------------------------------------------- token (servers beyond loopback)
@@ -301,7 +301,7 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
     t_hold = s.time_s
     run_steps(sess, 20)
     assert sess.snapshot().time_s == t_hold  # held: no step that could not be recorded
-    body = sess.log.path.read_bytes()
+    body = sess.log.part_path(sess.log._part, "csv").read_bytes()
     assert body.endswith(b"\n")  # the torn half-line was cut back
     monkeypatch.setattr(logmod.os, "write", real_write)
     monkeypatch.setattr(logmod, "FLUSH_S", logmod_flush)
@@ -310,7 +310,7 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
     sess.log.flush()
     assert sess.log.error is None and not sess.snapshot().problems
     assert sess.snapshot().time_s > t_hold
-    _, _, rows = read_csv(sess.log.path.read_bytes())
+    _, _, rows = read_csv(sess.log.csv_bytes())
     assert rows.shape[0] == sess.log.rows  # every recorded step is on disk, none twice
     t = rows[:, 0]
     assert np.all(np.diff(t) > 0)

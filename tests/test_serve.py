@@ -11,7 +11,6 @@ import httpx
 import pytest
 
 from app.live.server import free_port
-from ctr_core.logschema import read_csv
 
 
 def start(tmp_path):
@@ -50,10 +49,13 @@ def start(tmp_path):
     raise AssertionError("server did not come up")
 
 
-def session_file(tmp_path):
-    files = list(tmp_path.glob("session-*.csv"))
-    assert len(files) == 1
-    return files[0]
+def session_rows(tmp_path) -> int:
+    """Steps on disk in the one session folder (Parquet parts, or the CSV journal a kill -9 left)."""
+    from app.live.log import arrow_schema, read_session
+
+    folders = list(tmp_path.glob("session-*"))
+    assert len(folders) == 1 and folders[0].is_dir()
+    return read_session(folders[0], arrow_schema(3)).num_rows
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -69,8 +71,7 @@ def test_serve_stops_cleanly_and_loses_nothing(tmp_path, sig):
     assert f"http://127.0.0.1:{view}/" in out and url in out
     m = re.search(r"stopped; (\d+) steps", out)
     assert m, out
-    _, _, rows = read_csv(session_file(tmp_path).read_bytes())
-    assert rows.shape[0] == int(m.group(1)) >= steps  # every step made is on disk
+    assert session_rows(tmp_path) == int(m.group(1)) >= steps  # every step made is on disk
 
 
 def test_kill_9_loses_at_most_the_last_second(tmp_path):
@@ -79,5 +80,4 @@ def test_kill_9_loses_at_most_the_last_second(tmp_path):
     steps = httpx.get(url + "/api/state").json()["step"]
     p.kill()  # SIGKILL: no handler, no flush
     p.wait(10)
-    _, _, rows = read_csv(session_file(tmp_path).read_bytes())
-    assert rows.shape[0] >= steps - 200  # 200 steps = 1 s at dt = 5 ms
+    assert session_rows(tmp_path) >= steps - 200  # 200 steps = 1 s at dt = 5 ms

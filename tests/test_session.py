@@ -74,9 +74,14 @@ def test_log_is_written_through_with_metadata(sess):
     import json
 
     j = json.loads(sess.log.json_bytes())
-    assert len(j["rows"]) == 40 and j["columns"] == cols and j["metadata"]["preset"] == "table3"
+    assert j["rows"] == 40 and j["columns"] == cols and j["metadata"]["preset"] == "table3"
+    assert j["data"]["time"] == rows[:, 0].tolist() and set(j["data"]["preset"]) == {"table3"}
     sess.stop()
-    assert read_csv(sess.log.path.read_bytes())[2].shape[0] == 40  # on disk after stop: nothing lost
+    from app.live.log import read_session
+
+    assert sorted(p.name for p in sess.log.path.iterdir()) == ["events.jsonl", "meta.json", "part-000000.parquet"]
+    on_disk = read_session(sess.log.path, sess.log.schema)  # after stop: nothing lost, all compacted
+    assert on_disk.num_rows == 40 and on_disk.column("time").to_pylist() == rows[:, 0].tolist()
 
 
 def test_modes_pause_reset_preset_and_playback(sess):
@@ -103,7 +108,9 @@ def test_modes_pause_reset_preset_and_playback(sess):
     old = sess.log.path
     sess.set_preset("table4")
     s = sess.snapshot()
-    assert s.preset == "table4" and sess.log.path != old and s.n == 3
+    assert s.preset == "table4" and sess.log.path == old and s.n == 3  # one session, one log
+    ev = sess.log.events()[-1]
+    assert ev["kind"] == "preset" and ev["preset"] == "table4" and len(ev["tubes"]) == 3
     run(sess, 5)
     sess.home()
     from ctr_core import presets, solve

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 from ctr_core import __version__, presets
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 
+from . import export
 from .access import COOKIE, MAX_BODY, Access
 from .commands import TARGET_LIMIT
 from .session import GAIN_NAMES, Session
@@ -220,7 +221,7 @@ def state_json(session: Session) -> dict:
         "auto_resync": s.auto_resync,
         "guard_flags": s.guard,
         "snaps": len(s.snaps),
-        "snap_events": [e.to_dict() for e in s.snaps],
+        "snap_events": [e.to_display() for e in s.snaps],
         "loop": session.loop_stats(),
         "last_error": s.last_error,
         "failures": s.failures,
@@ -261,6 +262,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         errors = [
             {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()
         ]
+        session.refused(f"{request.method} {request.url.path}", "invalid request", errors=errors)
         return JSONResponse(status_code=422, content={"detail": errors})
 
     @api.exception_handler(TimeoutError)
@@ -355,19 +357,21 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         session.home()
         return state_json(session)
 
-    @api.get(
-        "/api/log.csv",
-        response_class=StreamingResponse,
-        responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "the log file"}},
-    )
+    def _download(body, media: str, ext: str):
+        name = f"ctr-teleop-{session.log.path.name}.{ext}"
+        headers = {"Content-Disposition": f'attachment; filename="{name}"'}
+        if isinstance(body, bytes):
+            return Response(body, media_type=media, headers=headers)
+        return StreamingResponse(body, media_type=media, headers=headers)
+
+    def _file(media: str, what: str) -> dict:
+        return {200: {"content": {media: {"schema": {"type": "string", "format": "binary"}}}, "description": what}}
+
+    @api.get("/api/log.csv", response_class=StreamingResponse, responses=_file("text/csv", "the log as CSV"))
     def log_csv():
-        """The session log file as written so far, streamed from disk (metadata lines, header, one row per step)."""
-        log = session.log
-        return StreamingResponse(
-            log.iter_csv(),
-            media_type="text/csv",
-            headers={"Content-Disposition": f'attachment; filename="{log.path.stem}.csv"'},
-        )
+        """Every recorded step of the session as CSV: ``# key: <json>`` metadata lines (``units``: every column's
+        unit), the header, one row per step (app/live/export.py)."""
+        return _download(export.iter_csv(session.log), "text/csv", "csv")
 
     @api.get(
         "/api/log.json",
@@ -375,8 +379,30 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}, "description": "the log"}},
     )
     def log_json():
-        """``{"metadata", "columns", "rows"}`` of every recorded step, streamed in chunks (missing values null)."""
-        return StreamingResponse(session.log.iter_json(), media_type="application/json")
+        """``{"metadata", "columns", "rows", "data": {column: [values]}}`` of every recorded step (columnar; NaN
+        as null)."""
+        return _download(export.iter_json(session.log), "application/json", "json")
+
+    @api.get(
+        "/api/log.parquet",
+        response_class=Response,
+        responses=_file("application/vnd.apache.parquet", "the log as one Parquet file"),
+    )
+    def log_parquet():
+        """Every recorded step as one Parquet file (the session's metadata under the schema key ``ctr_teleop``)."""
+        return _download(export.parquet_bytes(session.log), "application/vnd.apache.parquet", "parquet")
+
+    @api.get("/api/log.mcap", response_class=Response, responses=_file("application/octet-stream", "MCAP file"))
+    def log_mcap():
+        """The session as MCAP (Foxglove, ROS 2 tools): /joint_states, /tip, /stability and /events channels
+        (app/live/mcapfile.py)."""
+        return _download(export.mcap_bytes(session.log), "application/octet-stream", "mcap")
+
+    @api.get("/api/events.json")
+    def events_json() -> dict:
+        """Every event of the session: commands applied or refused, snaps, re-syncs, preset changes (SI units,
+        ``time_s`` simulation time)."""
+        return {"session": session.log.path.name, "events": session.log.events()}
 
     def _with_cookie(response: Response, request: Request) -> Response:
         token = request.query_params.get("token")

@@ -9,7 +9,7 @@ owns; ``as_dict()`` describes it for logs and tests.  SI units.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -89,7 +89,11 @@ def finite_vector(v, n: int, what: str) -> np.ndarray:
 
 
 class Command:
-    """Base of the commands: ``apply(world)`` runs in the control thread."""
+    """Base of the commands: ``apply(world)`` runs in the control thread.  Once applied, each is an event of the
+    session's events log (``event_kind``), except targets (``logged = False``: they are in every log row)."""
+
+    logged = True
+    event_kind = "command"
 
     def apply(self, world) -> None:  # pragma: no cover - every command overrides it
         raise NotImplementedError
@@ -107,6 +111,7 @@ class SetTarget(Command):
     """Operator target [m], base frame (ends trajectory playback and a Reset's hold)."""
 
     target: np.ndarray
+    logged = False
 
     @classmethod
     def make(cls, p, robot: Robot) -> SetTarget:
@@ -129,6 +134,8 @@ class SetTarget(Command):
 @dataclass(frozen=True)
 class Resync(Command):
     """The model takes the physical robot's measured state (tip sensing)."""
+
+    event_kind = "resync"
 
     @classmethod
     def make(cls, robot: Robot) -> Resync:
@@ -206,9 +213,11 @@ class SetGains(Command):
 
 @dataclass(frozen=True)
 class SetPreset(Command):
-    """Switch the tube set: the robot restarts at home and a new session log begins."""
+    """Switch the tube set: the robot restarts at home; the session log goes on (the preset is an event and a
+    column)."""
 
     preset: str
+    event_kind = "preset"
 
     @classmethod
     def make(cls, name: str) -> SetPreset:
@@ -218,7 +227,14 @@ class SetPreset(Command):
         R = world.robot
         new = Robot.at_home(self.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
         new.time, new.step, new.auto_resync = R.time, R.step, R.auto_resync
-        world.replace_robot(new, new_log=True)
+        world.replace_robot(new)
+
+    def as_dict(self) -> dict:
+        return {
+            "command": "SetPreset",
+            "preset": self.preset,
+            "tubes": [asdict(t) for t in presets.get(self.preset).tubes],
+        }
 
 
 @dataclass(frozen=True)
@@ -257,7 +273,7 @@ class Play(Command):
         R.monitor = Monitor(reach_limit(R.limits))  # a fresh start, as simulate() makes
 
     def as_dict(self) -> dict:
-        return {"command": "Play", "kind": self.kind, "trajectory": repr(self.trajectory)}
+        return {"command": "Play", "trajectory": self.kind, "parameters": repr(self.trajectory)}
 
 
 @dataclass(frozen=True)
@@ -286,4 +302,4 @@ class Reset(Command):
         new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
         new.time, new.step = R.time, R.step
         new.auto_resync, new.held = R.auto_resync, True
-        world.replace_robot(new, new_log=False)
+        world.replace_robot(new)

@@ -1,31 +1,49 @@
-"""SessionLog: one row per control step, written through to ``<sessions>/<id>.csv`` as the session runs.
+"""SessionLog: one row per control step and an events log, written as the session runs.
 
-The file follows ctr_core/logschema.py (the same schema as ``simulate``'s log.csv): ``# key: value`` metadata lines
-(tube set, gains, limits, version, start time, units), then a header row, then one row per step.  Rows go to the
-operating system at least every ``FLUSH_S`` seconds, so a ``kill -9`` loses at most that much; :meth:`close`
-flushes the rest.  Exports stream the file back from disk, so they hold every step that has been recorded (memory
-does not grow with session length, and no export holds the interpreter for long).
+A session is one folder, ``<sessions>/session-<UTC time>/``, whatever the operator does (a preset change is an
+event and the ``preset`` column, not a new log):
 
-A write that fails (a full disk, a removed folder) never leaves a torn line: the file is cut back to its last
-whole row, the unwritten rows stay in memory (up to ``MAX_PENDING``) and :attr:`error` says why; every later flush
-tries again, and the error clears once the rows are on disk.  The control loop holds the robot meanwhile.
+- ``meta.json``: tube set at the start, gains, limits, version, start time, each column's unit
+  (ctr_core/logschema.py), the storage types.
+- ``part-NNNNNN.parquet``: the steps, ``PART_ROWS`` per part (one minute), compressed columns (zstd,
+  byte-stream-split floats).  Every value is stored as float32 (7 significant digits: 4 nm at 50 mm, 1 µrad at
+  ψ = 10 rad) except ``time`` (float64), the flags (bool), ``guard`` (uint8) and the text columns (dictionary).
+- ``part-NNNNNN.csv``: the part being filled, written through as CSV (full float64 text) and flushed every
+  ``FLUSH_S``, so a ``kill -9`` loses at most that much.  A background thread turns a full part into Parquet and
+  then removes its CSV; a part whose Parquet is missing is read from its CSV.
+- ``events.jsonl``: one JSON object per line for every command applied or refused, snap, re-sync and preset
+  change (``time_s`` is simulation time, ``wall_utc`` the clock).  Targets are not events: they are in every row.
+
+A journal write that fails (a full disk, a removed folder) never leaves a torn line: the file is cut back to its
+last whole row, the unwritten rows stay in memory (up to ``MAX_PENDING``) and :attr:`error` says why; every later
+flush tries again, and the error clears once the rows are on disk.  The control loop holds the robot meanwhile.
+
+Exports (app/live/export.py) read the parts back: CSV, Parquet, JSON and MCAP of every step recorded.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
+import queue
 import threading
 import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pcsv
+import pyarrow.parquet as pq
+
 from ctr_core import logschema
 
 FLUSH_S = 0.25
+PART_ROWS = 12_000  # one minute of 5 ms steps per Parquet part
 MAX_PENDING = 4000  # rows kept in memory while the disk refuses them (20 s of steps)
-CHUNK_ROWS = 50  # rows per piece of a JSON export (json.dumps holds the interpreter: keep each piece short)
+MAX_EVENTS_KEPT = 5000
+REFUSALS_PER_S = 20  # refused commands recorded per second at most (a hostile client cannot fill the disk)  # events kept in memory for the page and /api/events.json (all of them are on disk)
+ZSTD_LEVEL = 9
 
 
 class LogUnwritable(OSError):
@@ -45,50 +63,160 @@ def check_sessions_dir(directory) -> None:
         raise LogUnwritable(f"cannot write session logs to {str(d)!r}: permission denied (read-only?)")
 
 
+def arrow_schema(n: int) -> pa.Schema:
+    """The stored type of every column (see the module docstring), with its unit in the field metadata."""
+    fields = []
+    for c in logschema.COLUMNS:
+        if c.text:
+            t = pa.dictionary(pa.int32(), pa.string())
+        elif c.unit == "bool":
+            t = pa.bool_()
+        elif c.unit == "bits":
+            t = pa.uint8()
+        elif c.key == "time":
+            t = pa.float64()
+        else:
+            t = pa.float32()
+        for name, unit in zip(c.names(n), c.units(n)):
+            fields.append(pa.field(name, t, metadata={"unit": unit, "meaning": c.meaning}))
+    return pa.schema(fields)
+
+
+def _csv_types(schema: pa.Schema) -> dict:
+    """How a journal's CSV text is read (full precision first; cast to the stored types afterwards)."""
+    out = {}
+    for f in schema:
+        if pa.types.is_dictionary(f.type):
+            out[f.name] = pa.string()
+        elif pa.types.is_boolean(f.type) or pa.types.is_integer(f.type):
+            out[f.name] = pa.uint8()
+        else:
+            out[f.name] = pa.float64()
+    return out
+
+
+def read_journal(data: bytes, schema: pa.Schema) -> pa.Table:
+    """A part's CSV journal (header + whole rows; a last line cut short is dropped) as a table of ``schema``."""
+    end = data.rfind(b"\n")
+    data = data[: end + 1] if end >= 0 else b""
+    header_end = data.find(b"\n")
+    if header_end < 0 or header_end == len(data) - 1:
+        return schema.empty_table()
+    table = pcsv.read_csv(
+        pa.py_buffer(data),
+        read_options=pcsv.ReadOptions(use_threads=False),
+        convert_options=pcsv.ConvertOptions(column_types=_csv_types(schema), strings_can_be_null=False),
+    )
+    return cast(table, schema)
+
+
+def cast(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    cols = []
+    for f in schema:
+        col = table.column(f.name)
+        if pa.types.is_boolean(f.type) and not pa.types.is_boolean(col.type):
+            col = col.cast(pa.uint8()).cast(pa.bool_())
+        col = col.cast(f.type)
+        cols.append(col)
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
+def write_parquet(table: pa.Table, where) -> None:
+    """One Parquet file (path or writable file object) with the session log's encodings."""
+    floats = [f.name for f in table.schema if pa.types.is_floating(f.type)]
+    pq.write_table(
+        table,
+        where,
+        compression="zstd",
+        compression_level=ZSTD_LEVEL,
+        use_dictionary=[f.name for f in table.schema if pa.types.is_dictionary(f.type)],
+        use_byte_stream_split=floats,
+        row_group_size=PART_ROWS * 60,
+    )
+
+
 class SessionLog:
-    """Append-only CSV log of one session (thread-safe: the control thread writes, anyone may export)."""
+    """The log of one session (thread-safe: the control thread writes rows, anyone may record events or export)."""
 
     def __init__(self, directory, metadata: dict, n: int):
         self.directory = Path(directory)
         check_sessions_dir(directory)
         stamp = datetime.now(UTC)
-        self.metadata = {"started_utc": stamp.isoformat(timespec="seconds"), **metadata, "units": logschema.units(n)}
         base = stamp.strftime("session-%Y%m%dT%H%M%S")
-        path = self.directory / f"{base}.csv"
+        path = self.directory / base
         k = 1
-        while path.exists():
-            path = self.directory / f"{base}-{k}.csv"
-            k += 1
+        while True:
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                path = self.directory / f"{base}-{k}"
+                k += 1
+            except OSError as exc:
+                raise LogUnwritable(
+                    f"cannot write session logs to {str(self.directory)!r}: {exc.strerror or exc}"
+                ) from None
         self.path = path
+        self.n = n
+        self.schema = arrow_schema(n)
+        self.metadata = {
+            "started_utc": stamp.isoformat(timespec="seconds"),
+            **metadata,
+            "units": logschema.units(n),
+            "storage": "float32 except time (float64), flags (bool), guard (uint8), text (dictionary)",
+        }
         self.columns = logschema.csv_names(n)
+        self._header = (",".join(self.columns) + "\n").encode()
         self.rows = 0  # rows recorded (on disk or pending)
         self.error: str | None = None
+        self.compact_error: str | None = None
         self.dropped = 0  # rows lost because the disk refused them for longer than MAX_PENDING rows
         self._lock = threading.Lock()
         self._pending: list[str] = []
-        header = logschema.header_lines(self.metadata, n).encode()
+        self._events: list[dict] = []
+        self.events_recorded = 0
+        self.events_suppressed = 0
+        self._refusal_window, self._refusals = 0.0, 0
         try:
-            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            (path / "meta.json").write_text(json.dumps(self.metadata, indent=1, allow_nan=False))
+            self._ev_fd = os.open(path / "events.jsonl", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         except OSError as exc:
             raise LogUnwritable(
                 f"cannot write session logs to {str(self.directory)!r}: {exc.strerror or exc}"
             ) from None
-        self._size = 0  # bytes of whole lines on disk
+        self._part = -1
+        self._part_rows = 0
+        self._fd = -1
+        self._size = 0  # bytes of whole lines in the current part's journal
+        self._compact_q: queue.Queue = queue.Queue()
+        self._compactor = threading.Thread(target=self._compact_loop, name="ctr-log-compact", daemon=True)
+        self._compactor.start()
         try:
-            self._write(header)
+            self._new_part()
         except OSError as exc:
-            os.close(self._fd)
-            path.unlink(missing_ok=True)
             raise LogUnwritable(
                 f"cannot write session logs to {str(self.directory)!r}: {exc.strerror or exc}"
             ) from None
-        self._header_size = self._size
         self._last_flush = time.monotonic()
         self._closed = False
 
-    # ------------------------------------------------------------------ writing (control thread)
+    # ------------------------------------------------------------------ files
+    def part_path(self, k: int, ext: str) -> Path:
+        return self.path / f"part-{k:06d}.{ext}"
+
+    def _new_part(self) -> None:
+        """Close the current journal (queued for compaction) and start the next one."""
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._compact_q.put(self._part)
+        self._part += 1
+        self._part_rows = 0
+        self._fd = os.open(self.part_path(self._part, "csv"), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._size = 0
+        self._write(self._header)
+
     def _write(self, data: bytes) -> None:
-        """All of ``data`` at the end of the file, or (OSError) nothing: a partial write is cut back."""
+        """All of ``data`` at the end of the journal, or (OSError) nothing: a partial write is cut back."""
         done = 0
         try:
             while done < len(data):
@@ -102,8 +230,9 @@ class SessionLog:
             raise
         self._size += done
 
+    # ------------------------------------------------------------------ writing (control thread)
     def append(self, values) -> None:
-        """One row (len(columns) numbers or short strings)."""
+        """One row (len(columns) numbers or short strings, logschema order)."""
         line = logschema.format_row(values)
         with self._lock:
             if self._closed:
@@ -114,20 +243,30 @@ class SessionLog:
             self._pending.append(line)
             self.rows += 1
             now = time.monotonic()
-            if now - self._last_flush >= FLUSH_S:
+            if now - self._last_flush >= FLUSH_S or self._part_rows + len(self._pending) >= PART_ROWS:
                 self._flush_locked(now)
 
     def _flush_locked(self, now: float) -> None:
         self._last_flush = now
-        if not self._pending:
-            return
-        data = "".join(self._pending).encode()
-        try:
-            self._write(data)
-        except OSError as exc:
-            self.error = f"the session log cannot be written ({exc.strerror or exc}): {self.path}"
-            return
-        self._pending.clear()
+        while self._pending:
+            room = PART_ROWS - self._part_rows
+            take = self._pending[:room]
+            try:
+                if self._fd < 0:
+                    self._new_part()
+                self._write("".join(take).encode())
+            except OSError as exc:
+                self.error = f"the session log cannot be written ({exc.strerror or exc}): {self.path}"
+                return
+            del self._pending[: len(take)]
+            self._part_rows += len(take)
+            if self._part_rows >= PART_ROWS:
+                try:
+                    self._new_part()
+                except OSError as exc:
+                    self._fd = -1  # the next flush opens it
+                    self.error = f"the session log cannot be written ({exc.strerror or exc}): {self.path}"
+                    return
         self.error = None
 
     def flush(self) -> None:
@@ -135,71 +274,151 @@ class SessionLog:
             if not self._closed:
                 self._flush_locked(time.monotonic())
 
+    def event(self, kind: str, time_s: float, /, **fields) -> dict:
+        """Record one event (``kind``: command, refused, snap, resync, preset, ...); values SI, JSON-able."""
+        if kind == "refused":
+            now = time.monotonic()
+            if now - self._refusal_window >= 1.0:
+                self._refusal_window, self._refusals = now, 0
+            self._refusals += 1
+            if self._refusals > REFUSALS_PER_S:
+                self.events_suppressed += 1
+                return {}
+            if self.events_suppressed:
+                fields["suppressed_before"] = self.events_suppressed  # refusals not recorded since the last one
+                self.events_suppressed = 0
+        ev = {"kind": kind, "time_s": float(time_s), "wall_utc": datetime.now(UTC).isoformat(timespec="milliseconds")}
+        ev.update(_jsonable(fields))
+        ev["kind"] = kind
+        line = (json.dumps(ev, allow_nan=False) + "\n").encode()
+        with self._lock:
+            self._events.append(ev)
+            if len(self._events) > MAX_EVENTS_KEPT:
+                del self._events[: len(self._events) - MAX_EVENTS_KEPT]
+            self.events_recorded += 1
+            if not self._closed:
+                try:
+                    os.write(self._ev_fd, line)
+                except OSError as exc:
+                    self.error = f"the events log cannot be written ({exc.strerror or exc}): {self.path}"
+        return ev
+
+    def events(self) -> list[dict]:
+        """Every event recorded (from disk: also those older than the last ``MAX_EVENTS_KEPT``)."""
+        out = []
+        try:
+            with open(self.path / "events.jsonl", encoding="utf-8") as f:
+                for line in f:
+                    try:
+                        out.append(json.loads(line))
+                    except json.JSONDecodeError:  # a line cut short by a crash
+                        pass
+        except OSError:
+            with self._lock:
+                return list(self._events)
+        return out
+
+    def recent_events(self, k: int = 20) -> list[dict]:
+        with self._lock:
+            return self._events[-k:]
+
     def close(self) -> None:
         with self._lock:
-            if not self._closed:
-                self._flush_locked(time.monotonic())
+            if self._closed:
+                return
+            self._flush_locked(time.monotonic())
+            self._closed = True
+            if self._fd >= 0:
                 os.close(self._fd)
-                self._closed = True
+                self._fd = -1
+                if self._part_rows > 0:
+                    self._compact_q.put(self._part)
+                else:
+                    self.part_path(self._part, "csv").unlink(missing_ok=True)
+            os.close(self._ev_fd)
+        self._compact_q.put(None)
+        self._compactor.join(30.0)
+
+    # ------------------------------------------------------------------ compaction (its own thread)
+    def _compact_loop(self) -> None:
+        while True:
+            k = self._compact_q.get()
+            if k is None:
+                return
+            self._compact(k)
+
+    def _compact(self, k: int) -> None:
+        src, dst = self.part_path(k, "csv"), self.part_path(k, "parquet")
+        tmp = dst.with_suffix(".parquet.tmp")
+        try:
+            table = read_journal(src.read_bytes(), self.schema)
+            write_parquet(table, tmp)
+            os.replace(tmp, dst)
+            src.unlink()
+            self.compact_error = None
+        except OSError as exc:  # the CSV journal stays and is read instead; tried again at the next part
+            tmp.unlink(missing_ok=True)
+            self.compact_error = f"part {k} stays as CSV ({exc.strerror or exc})"
 
     # ------------------------------------------------------------------ reading (any thread)
-    def _snapshot_size(self) -> int:
+    def table(self) -> pa.Table:
+        """Every recorded step as one table of :func:`arrow_schema` (what the exports write)."""
         self.flush()
         with self._lock:
-            return self._size
-
-    def iter_csv(self, chunk: int = 1 << 16):
-        """The file as written up to now (whole lines only), in pieces of ``chunk`` bytes."""
-        size = self._snapshot_size()
-        with open(self.path, "rb") as f:
-            left = size
-            while left > 0:
-                piece = f.read(min(chunk, left))
-                if not piece:
-                    break
-                left -= len(piece)
-                yield piece
-
-    def iter_json(self):
-        """``{"metadata": {...}, "columns": [...], "rows": [[...], ...]}`` of every recorded step, in pieces of
-        ``CHUNK_ROWS`` rows (missing values as null)."""
-        size = self._snapshot_size()
-        head = json.dumps({"metadata": self.metadata, "columns": self.columns})
-        yield (head[:-1] + ', "rows": [').encode()
-        first = True
-        batch: list = []
-        with open(self.path, encoding="utf-8") as f:
-            f.seek(self._header_size)
-            left = size - self._header_size
-            for line in f:
-                left -= len(line.encode())
-                if left < 0:
-                    break
-                batch.append([_parse(v) for v in line.rstrip("\n").split(",")])
-                if len(batch) >= CHUNK_ROWS:
-                    yield _rows(batch, first)
-                    first, batch = False, []
-        if batch:
-            yield _rows(batch, first)
-        yield b"]}"
+            current, size = self._part, self._size
+        return read_session(self.path, self.schema, current=current, current_size=size)
 
     def csv_bytes(self) -> bytes:
-        """The whole log as written (metadata comment lines, header, rows)."""
-        return b"".join(self.iter_csv())
+        from .export import iter_csv
+
+        return b"".join(iter_csv(self))
 
     def json_bytes(self) -> bytes:
-        """{"metadata": {...}, "columns": [...], "rows": [[...], ...]} of every recorded step."""
-        return b"".join(self.iter_json())
+        from .export import iter_json
+
+        return b"".join(iter_json(self))
 
 
-def _rows(batch: list, first: bool) -> bytes:
-    text = json.dumps(batch, allow_nan=False)[1:-1]
-    return (text if first else "," + text).encode()
+def read_session(path, schema: pa.Schema, current: int | None = None, current_size: int | None = None) -> pa.Table:
+    """The steps of a session folder: each part from its Parquet file, else from its CSV journal (the part being
+    written is read up to ``current_size`` bytes, its whole lines)."""
+    path = Path(path)
+    parts = sorted({int(p.stem.split("-")[1]) for p in path.glob("part-*.*") if p.suffix in (".csv", ".parquet")})
+    tables = []
+    for k in parts:
+        pqf, csvf = path / f"part-{k:06d}.parquet", path / f"part-{k:06d}.csv"
+        if pqf.exists():
+            try:
+                tables.append(cast(pq.read_table(pqf), schema))
+                continue
+            except (OSError, pa.ArrowInvalid):
+                if not csvf.exists():
+                    raise
+        try:
+            with open(csvf, "rb") as f:
+                data = f.read(current_size) if k == current and current_size is not None else f.read()
+        except FileNotFoundError:  # compacted between the listing and now
+            tables.append(cast(pq.read_table(pqf), schema))
+            continue
+        tables.append(read_journal(data, schema))
+    if not tables:
+        return schema.empty_table()
+    return pa.concat_tables(tables).unify_dictionaries().combine_chunks()
 
 
-def _parse(v: str):
-    try:
-        f = float(v)
-    except ValueError:
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    if v is None or isinstance(v, str):
         return v
-    return None if math.isnan(f) or math.isinf(f) else f
+    return repr(v)

@@ -91,9 +91,12 @@ class ControlLoop:
         self._builder.describe(self.robot)
         self._described = self.robot
 
-    def replace_robot(self, robot: Robot, new_log: bool) -> None:
+    def replace_robot(self, robot: Robot) -> None:
+        """A new robot (Reset, preset change) in the same session log; a different tube count starts a new log
+        (its columns differ)."""
+        old_n = self.robot.tubes.n
         self.robot = robot
-        if new_log:
+        if robot.tubes.n != old_n:
             self._open_log()
 
     # ------------------------------------------------------------------ thread
@@ -118,7 +121,7 @@ class ControlLoop:
     def submit(self, command: Command, wait: bool) -> None:
         """Queue a validated command (or, with no control thread, apply it at once in the caller's thread)."""
         if not self.running:
-            command.apply(self)
+            self._apply(command)
             self._builder.retarget(self.robot)
             self.publish()
             return
@@ -168,6 +171,17 @@ class ControlLoop:
                     next_t = now
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
 
+    def _apply(self, command: Command) -> None:
+        """Apply one command and record it in the events log."""
+        try:
+            command.apply(self)
+        except Exception as exc:  # validated before enqueueing, so this is a bug: report, never die
+            self._fail(f"command {type(command).__name__} failed: {exc!r}")
+            self.log.event("failed", self.robot.time, error=repr(exc), **command.as_dict())
+        else:
+            if command.logged:
+                self.log.event(command.event_kind, self.robot.time, **command.as_dict())
+
     def _drain(self) -> None:
         """Apply queued commands, publish a snapshot that shows them, then release their waiting callers."""
         done = []
@@ -176,10 +190,7 @@ class ControlLoop:
                 command, ev = self._commands.get_nowait()
             except queue.Empty:
                 break
-            try:
-                command.apply(self)
-            except Exception as exc:  # validated before enqueueing, so this is a bug: report, never die
-                self._fail(f"command {type(command).__name__} failed: {exc!r}")
+            self._apply(command)
             done.append(ev)
         if done:
             self._builder.retarget(self.robot)
@@ -304,6 +315,7 @@ class ControlLoop:
             alpha_c=sign * abs(g.aC) if sign != 0.0 else 0.0,
             threshold=g.threshold,
             trajectory=trajectory_name,
+            preset=R.preset,
             clamped=bool(flags & CLAMPED),
             snap=ev is not None,
             snapping=R.plant.snapping,
@@ -324,6 +336,10 @@ class ControlLoop:
             beta=beta,
             q_model=R.q.copy(),
         )
+        if ev is not None:
+            self.log.event("snap", t, **ev.to_dict())
+            if R.auto_resync and not R.plant.snapping:
+                self.log.event("resync", t, command="auto re-sync after the snap")
         R.q = qn
         R.time = t + g.dt
         R.step += 1
@@ -335,6 +351,7 @@ class ControlLoop:
             self.log.close()
         R = self.robot
         meta = {
+            "session": "one folder per session: steps in part-*.parquet, events in events.jsonl (app/live/log.py)",
             "version": __version__,
             "preset": R.preset,
             "tubes": [dict(asdict(t)) for t in R.tubes.tubes],
@@ -346,6 +363,7 @@ class ControlLoop:
             "landing_rule": LANDING_RULE,
         }
         self.log = SessionLog(self.sessions_dir, meta, R.tubes.n)
+        self.log.event("start", R.time, preset=R.preset, tubes=meta["tubes"], gains=meta["gains"])
 
     def publish(self) -> None:
         R = self.robot

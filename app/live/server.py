@@ -67,6 +67,7 @@ class App:
         self.api_port = api_port
         self.viewer_url = self.access.url(port)
         self.api_url = self.access.url(api_port)
+        self.viewer.api_url = self.api_url
         config = uvicorn.Config(
             make_api(self.session, self.viewer_url, self.access),
             host=host,

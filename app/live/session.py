@@ -11,6 +11,7 @@ waits for that (``wait=True``) so a caller that reads the state afterwards sees 
 
 from __future__ import annotations
 
+import functools
 import sys
 import threading
 import time
@@ -67,6 +68,20 @@ class Kernels:
 
     def _say(self, text: str) -> None:
         print(f"ctr-teleop: {text}", file=self._out, flush=True)
+
+
+def _recorded(fn):
+    """A setter whose refusals (ValueError) are recorded in the events log before they propagate."""
+
+    @functools.wraps(fn)
+    def setter(self, *args, **kwargs):
+        try:
+            return fn(self, *args, **kwargs)
+        except ValueError as exc:
+            self.refused(fn.__name__, str(exc), args=list(args), **kwargs)
+            raise
+
+    return setter
 
 
 class Session:
@@ -166,9 +181,16 @@ class Session:
         return self._loop.robot.target_box()
 
     # ------------------------------------------------------------------ commands (validate, then enqueue)
+    def refused(self, what: str, reason: str, **values) -> None:
+        """Record a refused command in the events log (the setters below do it themselves; the API and the
+        viewer call this for what they refuse before it reaches the Session)."""
+        values.pop("wait", None)
+        self._loop.log.event("refused", self._loop.robot.time, what=what, reason=reason, values=values)
+
     def _submit(self, command: C.Command, wait: bool) -> None:
         self._loop.submit(command, wait)
 
+    @_recorded
     def set_target(self, p, wait: bool = True) -> None:
         """Operator target p (3,) [m] in the base frame (ends trajectory playback).
 
@@ -176,11 +198,13 @@ class Session:
         its best and the snapshot says whether it can get there (``reachable``, ``out_of_reach``)."""
         self._submit(C.SetTarget.make(p, self._loop.robot), wait)
 
+    @_recorded
     def resync(self, wait: bool = True) -> None:
         """Make the model take the physical robot's measured state (as a robot with tip sensing would): after a
         snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""
         self._submit(C.Resync.make(self._loop.robot), wait)
 
+    @_recorded
     def set_mode(
         self,
         stability_aware: bool | None = None,
@@ -191,6 +215,7 @@ class Session:
     ) -> None:
         self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync), wait)
 
+    @_recorded
     def set_gains(self, wait: bool = True, **changes) -> Gains:
         """Change any Gains fields (SI); returns the gains that will apply.  Unknown names raise ValueError."""
         cmd = C.SetGains.make(self._loop.robot, **changes)
@@ -198,10 +223,12 @@ class Session:
         self._submit(cmd, wait)
         return new
 
+    @_recorded
     def set_preset(self, name: str, wait: bool = True) -> None:
-        """Switch the tube set: the robot restarts at home and a new session log begins."""
+        """Switch the tube set: the robot restarts at home; the session log goes on (a `preset` event)."""
         self._submit(C.SetPreset.make(name), wait)
 
+    @_recorded
     def play(self, kind: str, wait: bool = True, **params) -> None:
         """Play back a trajectory: 'torus' (major_radius, minor_radius, turns, z_offset [m], duration [s]) or
         'regulation' (point (3,) [m], duration [s]).  It starts from the robot's present state."""

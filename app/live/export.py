@@ -1,0 +1,116 @@
+"""Exports of a session log (app/live/log.py) in every format the app offers: CSV, Parquet, JSON and MCAP.
+
+Each reads the whole session back (its Parquet parts and the journal being written) and renders it with Arrow's
+C++ writers in pieces of ``PIECE_ROWS`` rows, two pieces at a time (Arrow releases the interpreter lock), so an
+hour of steps exports in a few seconds and no piece holds the control thread for long.
+
+- CSV: ``# key: <json>`` metadata lines (``units`` gives every column's unit), the header, one row per step
+  (flags as 0/1), as ctr_core/logschema.py describes; ``logschema.read_csv`` reads it back.
+- JSON: ``{"metadata": {...}, "columns": [...], "data": {column: [values...]}}`` (columnar; NaN and ±inf as null).
+- Parquet: one file, the session's metadata as JSON under the schema key ``ctr_teleop``.
+- MCAP (app/live/mcapfile.py): channels for joint states, tip and target, S and σ_C, and events.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pcsv
+
+from ctr_core import logschema
+
+from .log import SessionLog, write_parquet
+
+PIECE_ROWS = 50_000
+
+
+def _plain(table: pa.Table) -> pa.Table:
+    """Flags as 0/1 and text as plain strings: what the CSV and JSON writers print."""
+    cols = []
+    for f in table.schema:
+        col = table.column(f.name)
+        if pa.types.is_boolean(f.type):
+            col = col.cast(pa.uint8())
+        elif pa.types.is_dictionary(f.type):
+            col = col.cast(pa.string())
+        cols.append(col)
+    return pa.Table.from_arrays(cols, names=table.column_names)
+
+
+def _pieces(n_rows: int):
+    return [(a, min(PIECE_ROWS, n_rows - a)) for a in range(0, n_rows, PIECE_ROWS)]
+
+
+def _in_order(fn, items):
+    """fn over items, two at a time, yielded in order."""
+    with ThreadPoolExecutor(2, thread_name_prefix="ctr-export") as pool:
+        yield from pool.map(fn, items)
+
+
+def iter_csv(log: SessionLog):
+    """The CSV export in pieces of bytes."""
+    table = _plain(log.table())
+    yield logschema.header_lines(log.metadata, log.n).encode()
+
+    def render(piece):
+        out = io.BytesIO()
+        pcsv.write_csv(table.slice(*piece), out, pcsv.WriteOptions(include_header=False))
+        return out.getvalue()
+
+    yield from _in_order(render, _pieces(table.num_rows))
+
+
+def _json_values(col: pa.ChunkedArray) -> bytes:
+    if pa.types.is_string(col.type):
+        return json.dumps(col.to_pylist()).encode()
+    if col.num_chunks == 0 or len(col) == 0:
+        return b"[]"
+    out = io.BytesIO()
+    pcsv.write_csv(pa.table({"v": col}), out, pcsv.WriteOptions(include_header=False))
+    text = out.getvalue()
+    if pa.types.is_floating(col.type):
+        text = text.replace(b"-inf", b"null").replace(b"inf", b"null").replace(b"nan", b"null")
+    return b"[" + text[:-1].replace(b"\n", b",") + b"]"
+
+
+def iter_json(log: SessionLog):
+    """The JSON export in pieces of bytes (one column per piece)."""
+    table = _plain(log.table())
+    head = {"metadata": log.metadata, "columns": table.column_names, "rows": table.num_rows}
+    yield (json.dumps(head, allow_nan=False)[:-1] + ', "data": {').encode()
+    names = table.column_names
+
+    def render(i):
+        return (b"," if i else b"") + json.dumps(names[i]).encode() + b": " + _json_values(table.column(i))
+
+    yield from _in_order(render, range(len(names)))
+    yield b"}}"
+
+
+def parquet_bytes(log: SessionLog) -> bytes:
+    table = log.table()
+    meta = {**(table.schema.metadata or {}), b"ctr_teleop": json.dumps(log.metadata, allow_nan=False).encode()}
+    out = io.BytesIO()
+    write_parquet(table.replace_schema_metadata(meta), out)
+    return out.getvalue()
+
+
+def mcap_bytes(log: SessionLog) -> bytes:
+    from .mcapfile import write_session
+
+    out = io.BytesIO()
+    write_session(out, log.table(), log.events(), log.metadata, log.n)
+    return out.getvalue()
+
+
+def events_json(log: SessionLog) -> bytes:
+    return json.dumps({"session": log.path.name, "events": log.events()}, allow_nan=False).encode()
+
+
+def columns(table: pa.Table, names) -> np.ndarray:
+    """(rows, len(names)) float64 of the named columns."""
+    return np.column_stack([table.column(n).to_numpy().astype(np.float64) for n in names])
