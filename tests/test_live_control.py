@@ -144,7 +144,7 @@ def test_reach_is_in_the_state_and_every_log_row(sess):
     assert not s.reachable and s.out_of_reach == pytest.approx(s.error_model)
     cols, rows = log_rows(sess)
     assert rows[-1, cols.index("reachable")] == 0
-    assert rows[-1, cols.index("out_of_reach")] == pytest.approx(s.error_model, rel=1e-9)
+    assert np.float32(rows[-1, cols.index("out_of_reach")]) == np.float32(s.error_model)  # float32 (app/live/log.py)
     sess.set_target(np.array([5, -25, 50]) * MM)
     run(sess, 2.0)
     assert sess.snapshot().reachable and sess.snapshot().out_of_reach == 0.0

@@ -8,6 +8,9 @@ event and the ``preset`` column, not a new log):
 - ``part-NNNNNN.parquet``: the steps, ``PART_ROWS`` per part (one minute), compressed columns (zstd,
   byte-stream-split floats).  Every value is stored as float32 (7 significant digits: 4 nm at 50 mm, 1 µrad at
   ψ = 10 rad) except ``time`` (float64), the flags (bool), ``guard`` (uint8) and the text columns (dictionary).
+  Where the physical robot coincides with the model (no snap since the last re-sync or reset), its columns hold
+  null in the part files: the same numbers are in the model's columns (``PHYSICAL_OF``); :func:`read_session` and
+  every export fill them back in.
 - ``part-NNNNNN.csv``: the part being filled, written through as CSV (full float64 text) and flushed every
   ``FLUSH_S``, so a ``kill -9`` loses at most that much.  A background thread turns a full part into Parquet and
   then removes its CSV; a part whose Parquet is missing is read from its CSV.
@@ -33,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
@@ -80,6 +84,39 @@ def arrow_schema(n: int) -> pa.Schema:
         for name, unit in zip(c.names(n), c.units(n)):
             fields.append(pa.field(name, t, metadata={"unit": unit, "meaning": c.meaning}))
     return pa.schema(fields)
+
+
+PHYSICAL_OF = {  # physical column key → the model's column key holding the same number while the two coincide
+    "q_physical": "q_model",
+    "tip_physical": "tip_model",
+    "error_physical": "error_model",
+    "stability_physical": "stability",
+    "sigma_c_physical": "sigma_c",
+}
+
+
+def _pairs(n: int):
+    by_key = {c.key: c for c in logschema.COLUMNS}
+    for phys, model in PHYSICAL_OF.items():
+        yield from zip(by_key[phys].names(n), by_key[model].names(n))
+
+
+def fold_physical(table: pa.Table, n: int) -> pa.Table:
+    """Null in a physical column where it equals the model's (stored once; see :func:`unfold_physical`)."""
+    for phys, model in _pairs(n):
+        p, m = table.column(phys), table.column(model)
+        same = pc.fill_null(pc.equal(p, m), False)
+        table = table.set_column(
+            table.schema.get_field_index(phys), table.schema.field(phys), pc.if_else(same, None, p)
+        )
+    return table
+
+
+def unfold_physical(table: pa.Table, n: int) -> pa.Table:
+    for phys, model in _pairs(n):
+        p, m = table.column(phys), table.column(model)
+        table = table.set_column(table.schema.get_field_index(phys), table.schema.field(phys), pc.coalesce(p, m))
+    return table
 
 
 def _csv_types(schema: pa.Schema) -> dict:
@@ -352,7 +389,7 @@ class SessionLog:
         tmp = dst.with_suffix(".parquet.tmp")
         try:
             table = read_journal(src.read_bytes(), self.schema)
-            write_parquet(table, tmp)
+            write_parquet(fold_physical(table, self.n), tmp)
             os.replace(tmp, dst)
             src.unlink()
             self.compact_error = None
@@ -389,7 +426,7 @@ def read_session(path, schema: pa.Schema, current: int | None = None, current_si
         pqf, csvf = path / f"part-{k:06d}.parquet", path / f"part-{k:06d}.csv"
         if pqf.exists():
             try:
-                tables.append(cast(pq.read_table(pqf), schema))
+                tables.append(_read_part(pqf, schema))
                 continue
             except (OSError, pa.ArrowInvalid):
                 if not csvf.exists():
@@ -398,12 +435,17 @@ def read_session(path, schema: pa.Schema, current: int | None = None, current_si
             with open(csvf, "rb") as f:
                 data = f.read(current_size) if k == current and current_size is not None else f.read()
         except FileNotFoundError:  # compacted between the listing and now
-            tables.append(cast(pq.read_table(pqf), schema))
+            tables.append(_read_part(pqf, schema))
             continue
         tables.append(read_journal(data, schema))
     if not tables:
         return schema.empty_table()
     return pa.concat_tables(tables).unify_dictionaries().combine_chunks()
+
+
+def _read_part(path, schema: pa.Schema) -> pa.Table:
+    n = sum(1 for f in schema if f.name.startswith("q_model_psi"))
+    return unfold_physical(cast(pq.read_table(path), schema), n)
 
 
 def _jsonable(v):
