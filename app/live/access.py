@@ -98,6 +98,8 @@ class Access:
         """(status, reason) when a request must be refused, else None.  ``headers``: lower-case names."""
         if self.token is None and headers.get("host", "").lower() not in self.hosts:
             return 400, f"Host {headers.get('host', '')!r} is not one this server serves (DNS rebinding?)"
+        if method.upper() == "OPTIONS":  # a CORS preflight never carries the token; it changes nothing
+            return None
         if method.upper() not in SAFE_METHODS:
             why = self.cross_site(headers)
             if why:

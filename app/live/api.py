@@ -11,6 +11,7 @@ from typing import Annotated, Literal
 import numpy as np
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
@@ -41,6 +42,19 @@ class Target(BaseModel):
     x: float = _coordinate()
     y: float = _coordinate()
     z: float = _coordinate()
+
+
+def _step(what: str):
+    return Field(default=0.0, allow_inf_nan=False, ge=-50.0, le=50.0, description=f"{what} (mm), within ±50")
+
+
+class Nudge(BaseModel):
+    """Move the target by this much from where it is (keyboard teleoperation)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    dx_mm: float = _step("x step")
+    dy_mm: float = _step("y step")
+    dz_mm: float = _step("z step")
 
 
 class Mode(BaseModel):
@@ -244,6 +258,15 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         docs_url=None,  # served below from static/vendor: the docs work without internet
         redoc_url=None,
     )
+    # the viewer's page (another port, so another origin) sends the keyboard's nudges: let it, and only it, read
+    # the answers; AccessGuard, outside, still checks Host, Origin and token first
+    api.add_middleware(
+        CORSMiddleware,
+        allow_origins=sorted(access.origins),
+        allow_methods=["GET", "POST"],
+        allow_headers=["content-type", "authorization"],
+        allow_credentials=True,
+    )
     api.add_middleware(AccessGuard, access=access)
 
     @api.get("/docs", include_in_schema=False)
@@ -296,6 +319,13 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     @api.post("/api/target")
     def post_target(t: Target):
         session.set_target(np.array([t.x, t.y, t.z]) * 1e-3)
+        return state_json(session)
+
+    @api.post("/api/target/nudge")
+    def post_nudge(d: Nudge):
+        """Move the target by (dx, dy, dz) mm from wherever it is when the control thread applies it (the viewer's
+        arrow and PageUp/PageDown keys send these)."""
+        session.nudge_target(np.array([d.dx_mm, d.dy_mm, d.dz_mm]) * 1e-3)
         return state_json(session)
 
     @api.put("/api/mode")

@@ -88,6 +88,9 @@ def finite_vector(v, n: int, what: str) -> np.ndarray:
     return a
 
 
+MAX_NUDGE = 0.05  # m per axis and press
+
+
 class Command:
     """Base of the commands: ``apply(world)`` runs in the control thread.  Once applied, each is an event of the
     session's events log (``event_kind``), except targets (``logged = False``: they are in every log row)."""
@@ -127,6 +130,35 @@ class SetTarget(Command):
     def apply(self, world) -> None:
         R = world.robot
         R.target = self.target
+        R.trajectory, R.trajectory_name = None, None
+        R.held = False
+
+
+@dataclass(frozen=True)
+class NudgeTarget(Command):
+    """Move the operator target by ``delta`` [m] from where it is when the command is applied (keyboard
+    teleoperation: presses from one client add up, whatever the snapshot they saw)."""
+
+    delta: np.ndarray
+    logged = False
+
+    @classmethod
+    def make(cls, d) -> NudgeTarget:
+        d = finite_vector(d, 3, "nudge")
+        if np.max(np.abs(d)) > MAX_NUDGE:
+            raise ValueError(f"a nudge moves the target by at most {MAX_NUDGE * 1e3:g} mm per axis")
+        return cls(d)
+
+    def apply(self, world) -> None:
+        R = world.robot
+        base = R.target
+        if R.trajectory is not None:  # a nudge during playback takes over from the point being played
+            base = np.asarray(R.trajectory(R.time - R.trajectory_t0), float)
+        p = base + self.delta
+        if np.max(np.abs(p)) > R.target_box():
+            world.report(f"nudge refused: the target would leave the accepted box of ±{R.target_box() * 1e3:.0f} mm")
+            return
+        R.target = p
         R.trajectory, R.trajectory_name = None, None
         R.held = False
 

@@ -8,6 +8,7 @@ the caller at its own rate.
 from __future__ import annotations
 
 import threading
+import time
 
 import matplotlib
 import numpy as np
@@ -16,7 +17,7 @@ from ctr_core.maps import relative_angle_map, wrap
 
 R_TOL = 0.5e-3  # [m]
 RESOLUTION = 48
-UPSCALE = 4
+MIN_PERIOD_S = 0.5  # at most two new maps per second
 
 
 class Heatmaps:
@@ -31,18 +32,30 @@ class Heatmaps:
         self.base_s = self.base_c = None
         self.map = None
         self.version = 0  # counts the maps made (a new one: redraw)
+        self.threshold = 0.0
+        self._drawn_threshold = None
+        self._asked = -1e9
+        self.box = None
+        self._sigma_lims = None
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ctr-heatmaps", daemon=True)
         self._thread.start()
 
-    def request(self, tubes, r) -> None:
-        """Ask for maps at r (3,) [m] if r moved by more than R_TOL (or the tube set changed)."""
+    def request(self, tubes, r, threshold: float = 0.0) -> None:
+        """Ask for maps at r (3,) [m] if r moved by more than R_TOL (or the tube set or S* changed); at most one
+        new map per MIN_PERIOD_S."""
         r = np.asarray(r, dtype=np.float64)
         if tubes.n != 3:
             return
-        if self._have_r is not None and self._have_preset == tubes.name and np.max(np.abs(r - self._have_r)) < R_TOL:
+        same = self._have_r is not None and self._have_preset == tubes.name and np.max(np.abs(r - self._have_r)) < R_TOL
+        if same and threshold == self._drawn_threshold:
             return
+        now = time.monotonic()
+        if now - self._asked < MIN_PERIOD_S:
+            return
+        self._asked = now
+        self.threshold = threshold
         with self._lock:
             self._want = (tubes, r.copy())
         self._wake.set()
@@ -65,9 +78,12 @@ class Heatmaps:
                 m = relative_angle_map(tubes, r, resolution=self.resolution, compliance=True)
             except ValueError:
                 continue
-            base_s, base_c = _render(m)
+            if self._sigma_lims is None or self._have_preset != tubes.name:
+                self._sigma_lims = sigma_range(m)  # one colour scale per tube set: colours compare across maps
+            base_s, base_c, box = _render(m, self.threshold, self._sigma_lims)
             with self._lock:
-                self.map, self.base_s, self.base_c = m, base_s, base_c
+                self.map, self.base_s, self.base_c, self.box = m, base_s, base_c, box
+                self._drawn_threshold = self.threshold
                 self.version += 1
                 self._have_r, self._have_preset = r, tubes.name
 
@@ -77,46 +93,112 @@ class Heatmaps:
             if self.base_s is None:
                 return None
             a, b = self.base_s.copy(), self.base_c.copy()
-        n = self.resolution * UPSCALE
+            box = self.box
         for img in (a, b):
             for th in trail:
-                _dot(img, th, n, 1, (255, 255, 255))
+                _dot(img, th, box, 1, (255, 255, 255))
             th = wrap(np.asarray(q_physical[1:3]) - q_physical[0])
-            _dot(img, th, n, 3, (255, 40, 40))
+            _dot(img, th, box, 3, (255, 40, 40))
         return a, b
 
 
-def _pixel(theta, n):
-    """(row, col) of relative angles (θ_2, θ_3) [rad] in an n×n image with θ_2 upwards."""
-    col = int(round((theta[1] + np.pi) / (2 * np.pi) * (n - 1)))
-    row = int(round((np.pi - theta[0]) / (2 * np.pi) * (n - 1)))
-    return min(max(row, 0), n - 1), min(max(col, 0), n - 1)
+FIG_PX = (420, 340)  # width, height of a map image
 
 
-def _dot(img, theta, n, half, color) -> None:
-    r, c = _pixel(theta, n)
+def _pixel(theta, box):
+    """(row, col) of relative angles (θ_2, θ_3) [rad] in a map image whose axes span ``box`` = (left, top, right,
+    bottom) pixels, θ_3 to the right and θ_2 upwards."""
+    left, top, right, bottom = box
+    col = int(round(left + (theta[1] + np.pi) / (2 * np.pi) * (right - left)))
+    row = int(round(bottom - (theta[0] + np.pi) / (2 * np.pi) * (bottom - top)))
+    return min(max(row, top), bottom), min(max(col, left), right)
+
+
+def _dot(img, theta, box, half, color) -> None:
+    r, c = _pixel(theta, box)
     img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = color
 
 
-def _render(m) -> tuple[np.ndarray, np.ndarray]:
-    viridis = matplotlib.colormaps["viridis"]
-    magma = matplotlib.colormaps["magma"]
-    S = np.clip(np.nan_to_num(m.stability, nan=-1.0), 0.0, 1.0)  # Fig. 5: S truncated to [0, 1]
-    img_s = (viridis(S)[..., :3] * 255).astype(np.uint8)
-    sig = np.where(m.stable, m.sigma_c, np.nan) * 1e3  # mm/N, stable region only
-    # σ_C diverges at the boundary (S → 0): scale colours on the 2nd–98th percentile so the interior shows
-    lo, hi = (np.nanpercentile(sig, 2), np.nanpercentile(sig, 98)) if np.any(m.stable) else (1.0, 10.0)
-    z = np.clip((np.log(sig) - np.log(lo)) / max(np.log(hi) - np.log(lo), 1e-9), 0, 1)
-    img_c = (magma(np.nan_to_num(z, nan=0.0) * 0.9 + 0.05)[..., :3] * 255).astype(np.uint8)
-    img_c[~m.stable] = (90, 90, 90)
-    unstable = ~m.stable
-    edge = np.zeros_like(unstable)  # the stability boundary in red, as in Fig. 5
-    edge[:-1] |= unstable[:-1] != unstable[1:]
-    edge[:, :-1] |= unstable[:, :-1] != unstable[:, 1:]
-    out = []
-    for img in (img_s, img_c):
-        img = img.copy()
-        img[edge] = (230, 30, 30)
-        img = img[::-1]  # θ_2 upwards
-        out.append(np.ascontiguousarray(np.repeat(np.repeat(img, UPSCALE, 0), UPSCALE, 1)))
-    return out[0], out[1]
+def _decor(kind: str, lo: float, hi: float):
+    """The static part of a map image (axes in degrees, labels, the colour bar) drawn once by matplotlib, and the
+    axes' pixel box (left, top, right, bottom) that :func:`_render` fills with the map."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(FIG_PX[0] / 100, FIG_PX[1] / 100), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.16, 0.15, 0.6, 0.74))
+    cax = fig.add_axes((0.8, 0.15, 0.04, 0.74))
+    norm = Normalize(0, 1) if kind == "S" else LogNorm(lo, hi)
+    cmap = "viridis" if kind == "S" else "magma"
+    im = ax.imshow(np.zeros((2, 2)), origin="lower", extent=(-180, 180, -180, 180), cmap=cmap, norm=norm)
+    label = "S (truncated to 0…1)" if kind == "S" else "σ_C (mm/N, log; grey: unstable)"
+    fig.colorbar(im, cax=cax, label=label)
+    ax.set_xticks([-180, -90, 0, 90, 180])
+    ax.set_yticks([-180, -90, 0, 90, 180])
+    ax.set_xlabel("θ_3 (deg)")
+    ax.set_ylabel("θ_2 (deg)")
+    ax.tick_params(labelsize=8)
+    canvas.draw()
+    img = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    x0, y0, x1, y1 = ax.get_window_extent().extents
+    h = img.shape[0]
+    return img, (int(np.ceil(x0)), int(np.ceil(h - y1)), int(np.floor(x1)) - 1, int(np.floor(h - y0)) - 1)
+
+
+_DECOR: dict = {}
+
+
+def sigma_range(m) -> tuple[float, float]:
+    """Whole decades around the 2nd–98th percentile of σ_C [mm/N] in the stable region (σ_C diverges at the
+    boundary, so the extremes would wash out the interior)."""
+    sig = np.where(m.stable, m.sigma_c, np.nan) * 1e3
+    if not np.any(np.isfinite(sig)):
+        return 1.0, 1000.0
+    lo, hi = np.nanpercentile(sig, 2), np.nanpercentile(sig, 98)
+    return 10.0 ** np.floor(np.log10(lo)), 10.0 ** np.ceil(np.log10(max(hi, lo * 1.01)))
+
+
+def _render(m, threshold: float, sigma_lims: tuple[float, float]) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """The two map images (uint8 RGB, FIG_PX): the map pasted into the static axes and colour bar of
+    :func:`_decor`, the stability boundary S = 0 (red) and the S* contour (white, dashed), as Fig. 5; and the
+    axes' pixel box for the robot's dot and trail.  numpy only (no matplotlib per map)."""
+    lo, hi = sigma_lims
+    out, box = [], None
+    for kind in ("S", "sigma"):
+        key = (kind, lo, hi) if kind == "sigma" else (kind,)
+        if key not in _DECOR:
+            _DECOR[key] = _decor(kind, lo, hi)
+        base, box = _DECOR[key]
+        left, top, right, bottom = box
+        w, h = right - left + 1, bottom - top + 1
+        n2, n3 = m.stability.shape
+        rows = np.minimum(((h - 1 - np.arange(h)) * n2) // h, n2 - 1)  # θ_2 upwards
+        cols = np.minimum((np.arange(w) * n3) // w, n3 - 1)
+        S = np.nan_to_num(m.stability, nan=-1.0)[rows][:, cols]
+        if kind == "S":
+            rgb = matplotlib.colormaps["viridis"](np.clip(S, 0.0, 1.0))[..., :3]
+        else:
+            sig = (np.where(m.stable, m.sigma_c, np.nan) * 1e3)[rows][:, cols]
+            z = (np.log(np.clip(sig, lo, hi)) - np.log(lo)) / (np.log(hi) - np.log(lo))
+            rgb = matplotlib.colormaps["magma"](np.nan_to_num(z, nan=0.0))[..., :3]
+            rgb[~np.isfinite(sig)] = 0.35
+        tile = (rgb * 255).astype(np.uint8)
+        tile[_edge(S, 0.0)] = (230, 30, 30)
+        if 0.0 < threshold < float(np.max(S)):
+            dash = ((np.arange(h)[:, None] + np.arange(w)[None, :]) // 4) % 2 == 0
+            tile[_edge(S, threshold) & dash] = (255, 255, 255)
+        img = base.copy()
+        img[top : bottom + 1, left : right + 1] = tile
+        out.append(img)
+    return out[0], out[1], box
+
+
+def _edge(values: np.ndarray, level: float) -> np.ndarray:
+    """Pixels where ``values`` crosses ``level`` toward a neighbour (a one-pixel contour)."""
+    above = values >= level
+    e = np.zeros_like(above)
+    e[:-1] |= above[:-1] != above[1:]
+    e[:, :-1] |= above[:, :-1] != above[:, 1:]
+    return e

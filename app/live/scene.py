@@ -17,6 +17,13 @@ from ctr_core import presets
 from .meshes import RINGS, SIDES, tube_faces, tube_vertices
 
 TUBE_COLOURS = [(235, 120, 60), (70, 150, 235), (120, 200, 110), (200, 120, 220), (230, 200, 80)]
+PLATE_HALF = 0.02  # m: the base plate is 40 mm square
+FRAME_DISTANCE = 1.5  # camera distance in robot extents (the robot fills about half of the view)
+FRAME_MIN = 0.04  # m: the smallest extent framed
+GIZMO_SCALE = 0.3  # of the framed extent
+CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)
+CUE_MARGIN = 1.0  # S within this of S* (or of 0) is "near"
+MARK_LENGTH = 6e-3  # m: the rotation stripe at each tube's distal end
 TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
 TARGET_OUT = (250, 180, 0)
 
@@ -48,13 +55,15 @@ class RobotScene:
             sc.configure_environment_map(None)
             sc.configure_default_lights(enabled=True, cast_shadow=False)
             sc.add_light_ambient("/light/ambient", intensity=0.6)
-        pos, look = self.camera_for(self.session.snapshot().preset)
+        pos, look = self.framing(self.session.snapshot())
         self.server.initial_camera.position = pos
         self.server.initial_camera.look_at = look
+        self._grid = None
+        self._draw_grid(self.session.snapshot())
         sc.add_box(
             "/plate",
             color=(150, 150, 160),
-            dimensions=(0.04, 0.04, 0.002),
+            dimensions=(2 * PLATE_HALF, 2 * PLATE_HALF, 0.002),
             position=(0, 0, -0.001),
             cast_shadow=False,
             receive_shadow=False,
@@ -62,11 +71,23 @@ class RobotScene:
         sc.add_frame("/base", axes_length=0.01, axes_radius=0.0004)
         snap = self.session.snapshot()
         self.gizmo = sc.add_transform_controls(
-            "/target", scale=0.025, disable_rotations=True, depth_test=False, position=tuple(snap.target)
+            "/target",
+            scale=self.gizmo_scale(snap),
+            line_width=2.0,
+            disable_rotations=True,
+            depth_test=False,
+            opacity=0.8,
+            position=tuple(snap.target),
         )
         self._target_ball = sc.add_icosphere(
-            "/target/ball", radius=0.0015, color=TARGET_OK, cast_shadow=False, receive_shadow=False
+            "/target/ball", radius=0.0007, color=TARGET_OK, cast_shadow=False, receive_shadow=False
         )
+        # the tip, coloured by how close S is to S* and to 0 (cue_colour); drawn a little larger than the tubes
+        self._tip = sc.add_icosphere("/tip", radius=0.0011, color=CUE_OK, cast_shadow=False, receive_shadow=False)
+        self._tip_colour = CUE_OK
+        self._marks = None  # rotation marks, one stripe per tube
+        self._ellipsoid = None
+        self.ellipsoid_force = 0.0  # N; 0: not drawn (viewer.py's toggle sets it)
 
         @self.gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
@@ -107,17 +128,85 @@ class RobotScene:
         )
 
     @staticmethod
-    def camera_for(preset: str):
-        """A view that frames the preset's workspace (its total exposed-length travel)."""
-        reach = float(sum(presets.limits(preset).r_max))
-        return (0.7 * reach, -0.7 * reach, 0.7 * reach), (0.0, 0.0, 0.3 * reach)
+    def framing(snap):
+        """(camera position, look-at) [m] that frame the robot as it stands (with its target), from the front
+        right and a little above, so that it fills about half of the view's height."""
+        pts = np.vstack([snap.backbone_physical, snap.target[None, :], np.zeros((1, 3))])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        centre = (lo + hi) / 2
+        extent = max(float(np.max(hi - lo)), FRAME_MIN)
+        view = np.array([1.0, -1.3, 0.55])
+        view /= np.linalg.norm(view)
+        return tuple(centre + FRAME_DISTANCE * extent * view), tuple(centre)
+
+    @classmethod
+    def gizmo_scale(cls, snap) -> float:
+        pts = np.vstack([snap.backbone_physical, np.zeros((1, 3))])
+        return GIZMO_SCALE * max(float(np.max(pts.max(axis=0) - pts.min(axis=0))), FRAME_MIN)
+
+    def frame(self, client=None) -> None:
+        """Put the camera of ``client`` (None: every open view, and new ones) back on the framing."""
+        pos, look = self.framing(self.session.snapshot())
+        if client is None:
+            self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
+        for c in [client] if client is not None else self.server.get_clients().values():
+            with c.atomic():
+                c.camera.up_direction = (0.0, 0.0, 1.0)
+                c.camera.position, c.camera.look_at = pos, look
+
+    def _draw_grid(self, snap) -> None:
+        """A millimetre grid in the plate's plane (1 mm cells and 10 mm lines; 5 and 50 mm for a long robot) and a
+        ruler along z, sized to the preset's reach."""
+        reach = float(sum(presets.limits(snap.preset).r_max))
+        half = 10e-3 * np.ceil(max(0.6 * reach, 30e-3) / 10e-3)
+        sc = self.server.scene
+        if self._grid is not None:
+            for h in self._grid:
+                h.remove()
+        self._grid = [
+            sc.add_grid(
+                "/grid",
+                width=2 * half,
+                height=2 * half,
+                cell_size=1e-3 if half <= 60e-3 else 5e-3,
+                section_size=10e-3 if half <= 60e-3 else 50e-3,
+                cell_color=(225, 225, 230),
+                section_color=(170, 170, 180),
+                position=(0.0, 0.0, -0.0021),
+                shadow_opacity=0.0,
+            )
+        ]
+        # a ruler up the plate's corner, ticks every 10 mm (labelled every 20 mm) to the robot's reach
+        zmax = 10e-3 * np.ceil(max(reach, 30e-3) / 10e-3)
+        c = np.array([PLATE_HALF, -PLATE_HALF, 0.0])
+        ticks = np.arange(0.0, zmax + 1e-9, 10e-3)
+        segs = [[c, c + [0, 0, zmax]]] + [[c + [0, 0, z], c + [-2e-3, 0, z]] for z in ticks]
+        self._grid.append(
+            sc.add_line_segments(
+                "/ruler/line", points=np.array(segs), colors=(110, 110, 120), thickness=1.5, thickness_units="screen"
+            )
+        )
+        for z in ticks[2::2]:
+            self._grid.append(
+                sc.add_label(
+                    f"/ruler/z{z * 1e3:.0f}", f"{z * 1e3:.0f} mm", position=tuple(c + [0, 0, z]), anchor="center-left"
+                )
+            )
+        for x in (-PLATE_HALF, 0.0, PLATE_HALF):
+            self._grid.append(
+                sc.add_label(
+                    f"/ruler/x{x * 1e3:+.0f}",
+                    f"x {x * 1e3:.0f} mm",
+                    position=(x, -PLATE_HALF, 0.0),
+                    anchor="top-center",
+                )
+            )
 
     def rebuild_tubes(self, snap) -> None:
         if self._preset_drawn is not None:  # a new preset: frame it in every open view
-            pos, look = self.camera_for(snap.preset)
-            self.server.initial_camera.position, self.server.initial_camera.look_at = pos, look
-            for client in self.server.get_clients().values():
-                client.camera.position, client.camera.look_at = pos, look
+            self._draw_grid(snap)
+            self.frame()
+            self.gizmo.scale = self.gizmo_scale(snap)
         for h in self._tube_handles + self._ghost_handles:
             h.remove()
         sc = self.server.scene
@@ -168,10 +257,56 @@ class RobotScene:
             if not self.dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
                 self.gizmo.position = tuple(snap.target)
             self._draw_reach(snap)
+            self._draw_cues(snap, radii)
             self._target_trail.append(snap.target.astype(np.float32))
             self._target_line.points = np.array(self._target_trail, dtype=np.float32)
             self._draw_snaps(snap)
         return rebuilt
+
+    def _draw_cues(self, snap, radii) -> None:
+        """The tip's S cue, a stripe on each tube showing its rotation, the compliance ellipsoid if asked for."""
+        self._tip.position = tuple(snap.tip_physical)
+        colour = cue_colour(snap.stability_physical, snap.threshold)
+        if colour != self._tip_colour:
+            self._tip.color = self._tip_colour = colour
+        if snap.frames_physical is not None:
+            segs, cols = rotation_marks(
+                snap.backbone_physical,
+                snap.backbone_physical_s,
+                snap.frames_physical,
+                snap.q_physical[: snap.n],
+                snap.tube_ends,
+                radii,
+            )
+            if self._marks is None:
+                self._marks = self.server.scene.add_line_segments(
+                    "/robot/marks", points=segs, colors=cols, thickness=4.0, thickness_units="screen"
+                )
+            else:
+                self._marks.points = segs
+        show = self.ellipsoid_force > 0 and snap.compliance_f is not None
+        if show:
+            verts = ellipsoid_vertices(
+                snap.tip_physical, snap.compliance_f, self.ellipsoid_force, getattr(self, "_unit_sphere", None)
+            )
+            if self._ellipsoid is None:
+                import trimesh
+
+                sphere = trimesh.creation.icosphere(subdivisions=2)
+                self._unit_sphere = np.asarray(sphere.vertices)
+                self._ellipsoid = self.server.scene.add_mesh_simple(
+                    "/compliance",
+                    vertices=verts,
+                    faces=np.asarray(sphere.faces, np.int32),
+                    color=(150, 80, 200),
+                    opacity=0.25,
+                    cast_shadow=False,
+                    receive_shadow=False,
+                )
+            else:
+                self._ellipsoid.vertices = verts
+        if self._ellipsoid is not None and self._ellipsoid.visible != show:
+            self._ellipsoid.visible = show
 
     def _draw_reach(self, snap) -> None:
         """Target amber and a marker at the closest reach while the target is out of reach; one notice each time."""
@@ -248,3 +383,40 @@ class RobotScene:
                 )
         elif traj != "torus" and self._path.visible:
             self._path.visible = False
+
+
+def cue_colour(S: float, threshold: float) -> tuple:
+    """Green while S is well above S* and 0; amber within CUE_MARGIN of either; red below S* or at S <= 0."""
+    if not np.isfinite(S) or S <= 0.0 or S < threshold:
+        return CUE_DANGER
+    if S < threshold + CUE_MARGIN or S < CUE_MARGIN:
+        return CUE_NEAR
+    return CUE_OK
+
+
+def rotation_marks(points, s, frames, psi, ends, radii):
+    """A stripe on each tube's surface over its last MARK_LENGTH, on the side its precurvature bends it toward,
+    R(s)·(sin ψ_i, −cos ψ_i, 0) with ψ_i the tube's tip angle (docs/model.md §2.1): it turns as the tube turns.
+    Returns (segments (M, 2, 3) [m], colours (M, 2, 3))."""
+    segs, cols = [], []
+    for i, (d, r) in enumerate(zip(ends, radii)):
+        lo = max(d - MARK_LENGTH, 0.0)
+        ss = np.linspace(lo, d, 7)
+        p = np.column_stack([np.interp(ss, s, points[:, a]) for a in range(3)])
+        k = np.clip(np.searchsorted(s, ss), 0, len(s) - 1)
+        side = frames[k] @ np.array([np.sin(psi[i]), -np.cos(psi[i]), 0.0])
+        line = p + 1.15 * r * side
+        segs += [[line[j], line[j + 1]] for j in range(len(line) - 1)]
+        dark = tuple(int(0.3 * c) for c in TUBE_COLOURS[i % len(TUBE_COLOURS)])
+        cols += [[dark, dark]] * (len(line) - 1)
+    return np.asarray(segs, np.float32), np.asarray(cols, np.uint8)
+
+
+def ellipsoid_vertices(tip, compliance_f, force: float, unit=None):
+    """The tip displacements C_f·f for every force f of magnitude ``force`` [N] (an ellipsoid around the tip,
+    to scale: its semi-axes are force·σ_k of C_f)."""
+    if unit is None:
+        import trimesh
+
+        unit = np.asarray(trimesh.creation.icosphere(subdivisions=2).vertices)
+    return (np.asarray(tip)[None, :] + force * unit @ np.asarray(compliance_f).T).astype(np.float32)

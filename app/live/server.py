@@ -58,7 +58,7 @@ class App:
             raise StartError(str(exc)) from None
         self.access = Access.for_host(host, [port, api_port], token)
         self.session = Session(preset, sessions_dir)
-        self.viewer = Viewer(self.session, host, port, light=light, access=self.access)
+        self.viewer = Viewer(self.session, host, port, light=light, access=self.access, api_port=api_port)
         if self.viewer.port != port:  # taken between the check and the bind: viser moved on to another port
             self.viewer.stop()
             self.session.stop()
@@ -67,7 +67,6 @@ class App:
         self.api_port = api_port
         self.viewer_url = self.access.url(port)
         self.api_url = self.access.url(api_port)
-        self.viewer.api_url = self.api_url
         config = uvicorn.Config(
             make_api(self.session, self.viewer_url, self.access),
             host=host,

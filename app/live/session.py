@@ -199,6 +199,12 @@ class Session:
         self._submit(C.SetTarget.make(p, self._loop.robot), wait)
 
     @_recorded
+    def nudge_target(self, d, wait: bool = True) -> None:
+        """Move the target by d (3,) [m] from wherever it is when the control thread applies it (at most
+        commands.MAX_NUDGE per axis)."""
+        self._submit(C.NudgeTarget.make(d), wait)
+
+    @_recorded
     def resync(self, wait: bool = True) -> None:
         """Make the model take the physical robot's measured state (as a robot with tip sensing would): after a
         snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""

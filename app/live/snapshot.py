@@ -67,6 +67,8 @@ class Snapshot:
     guard: int = 0  # the step guard's flags of the last step (ctr_core/controller/guard.py)
     auto_resync: bool = False
     held: bool = False  # after Reset: held at home until the next target, trajectory or Home
+    frames_physical: np.ndarray | None = None  # (k, 3, 3) Bishop frames along backbone_physical (base frame)
+    compliance_f: np.ndarray | None = None  # (3, 3) C_f of the physical robot: tip displacement per tip force [m/N]
 
 
 class SnapshotBuilder:
@@ -77,6 +79,8 @@ class SnapshotBuilder:
         self.last: dict = {}
         self.bb_physical = None
         self.bb_model = None
+        self.frames_physical = None
+        self.compliance_f = None
         self.diameters = None
 
     def describe(self, R) -> None:
@@ -84,6 +88,8 @@ class SnapshotBuilder:
         sol = kernel(R.tubes.params, R.q, self.max_step, 0.0, WANT_COMPLIANCE | WANT_BACKBONE, EMPTY, 1e-6)
         target = R.target_now()
         self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
+        self.frames_physical = sol.node_R.copy()
+        self.compliance_f = sol.C[:3, :3].copy()
         self.bb_model = None
         self.diameters = np.array([t.outer_diameter for t in R.tubes.tubes])
         self.last = dict(
@@ -115,6 +121,8 @@ class SnapshotBuilder:
         sol = kernel(P, R.plant.q, self.max_step, 0.0, WANT_COMPLIANCE | (WANT_BACKBONE if display else 0), EMPTY, 1e-6)
         if display:
             self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
+            self.frames_physical = sol.node_R.copy()
+            self.compliance_f = sol.C[:3, :3].copy()
             if R.plant.coincident:
                 self.bb_model = None
             else:
@@ -171,4 +179,6 @@ class SnapshotBuilder:
             guard=R.guard,
             auto_resync=R.auto_resync,
             held=R.held,
+            frames_physical=self.frames_physical,
+            compliance_f=self.compliance_f,
         )

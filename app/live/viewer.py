@@ -8,6 +8,7 @@ angles in degrees; everything passed to the Session is SI.
 from __future__ import annotations
 
 import collections
+import html
 import threading
 import time
 
@@ -15,17 +16,20 @@ import numpy as np
 import viser
 
 from ctr_core import presets
-from ctr_core.controller import GAIN_LABELS
+from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 from ctr_core.maps import wrap
 
 from .access import Access
 from .client_guard import ClientGuard
-from .heatmaps import RESOLUTION, UPSCALE, Heatmaps
-from .scene import RobotScene
+from .client_page import serving_extras
+from .heatmaps import FIG_PX, Heatmaps
+from .plots import WINDOWS, PlotHistory, length_unit
+from .scene import CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
 from .session import COMPILING_NOTICE, GAIN_NAMES, Session
 
+KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
 RENDER_HZ = 30.0
-PLOT_SECONDS = 10.0
+PLOT_EVERY = 3  # frames between plot updates (10 Hz)
 HEATMAP_HZ = 4.0
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
 TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
@@ -42,9 +46,12 @@ class Viewer:
         *,
         light: bool = True,
         access: Access | None = None,
+        api_port: int | None = None,
     ):
         self.session = session
-        self.server = viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
+        self.api_port = api_port
+        with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):  # static/viewer-extras.js
+            self.server = viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
         self.port = self.server.get_port()
         self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps()
@@ -52,7 +59,7 @@ class Viewer:
         self._syncing = False
         self._synced: dict = {}
         self._stop = threading.Event()
-        self._hist = collections.deque(maxlen=int(PLOT_SECONDS * RENDER_HZ))
+        self.history = PlotHistory()  # the whole session, on simulation time (plots.py)
         self._trail = collections.deque(maxlen=int(2 * HEATMAP_HZ * 4))
         self._maps_drawn = None  # what the map images show now (map, trail): redrawn only when it changes
         self.frames_rendered = 0
@@ -68,12 +75,17 @@ class Viewer:
         s = self.session
         snap = s.snapshot()
         g.configure_theme(control_width="large")
-        g.add_markdown("**ctr-teleop** — drag the gizmo's arrows to move the tip target (red ball)")
+        g.add_markdown(
+            "**ctr-teleop** — drag the gizmo's arrows or planes to move the tip target (red dot); keys: ←/→ x, "
+            "↑/↓ y, PgUp/PgDn z, 1 mm a press (Shift ×5, Alt ×0.2). Fields apply on Enter."
+        )
+        self.btn_view = g.add_button("Reset view", icon=viser.Icon.CAMERA_ROTATE, hint="frame the robot again")
+        self.legend = g.add_html(self._legend_html(snap))
         self.md_kernels = g.add_markdown(self._kernels_text(), visible=s.kernels.status != "ready")
         self.md_problems = g.add_markdown("", visible=False)  # what /api/health calls "degraded", and why
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
-            self.readout = g.add_markdown("…")
+            self.readout = g.add_html("…")
             with g.add_folder("Modes"):
                 self.cb_aware = g.add_checkbox(
                     "Stability-aware", snap.stability_aware, hint="instability avoidance objective (eqs 15–16)"
@@ -84,7 +96,15 @@ class Viewer:
                     initial_value=COMPLIANCE_LABELS[snap.compliance],
                     hint="stiffness tuning (eqs 19–20): maximise or minimise σ_C",
                 )
-                self.num_thr = g.add_number("Threshold S*", snap.threshold, min=-1.0, max=10.0, step=0.05)
+                lo, hi = GAIN_RANGES["threshold"]
+                self.num_thr = g.add_number(
+                    "Threshold S*",
+                    snap.threshold,
+                    min=lo,
+                    max=hi,
+                    step=0.05,
+                    hint="commits on Enter or leaving the field",
+                )
             with g.add_folder("Robot"):
                 self.dd_preset = g.add_dropdown("Preset", presets.names(), initial_value=snap.preset)
                 self.btn_pause = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
@@ -101,6 +121,13 @@ class Viewer:
                     "(as tip sensing would), so tracking resumes",
                 )
                 self.cb_resync = g.add_checkbox("Re-sync after each snap", snap.auto_resync)
+            with g.add_folder("View"):
+                self.cb_ellipsoid = g.add_checkbox(
+                    "Compliance ellipsoid",
+                    False,
+                    hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
+                )
+                self.num_force = g.add_number("Ellipsoid force (N)", 0.5, min=0.01, max=10.0, step=0.05)
             with g.add_folder("Trajectory"):
                 self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
                 self.vec_point = g.add_vector3("Regulation point (mm)", (1.0, 1.0, 55.0), step=0.5)
@@ -112,50 +139,64 @@ class Viewer:
                     k: g.add_number(GAIN_LABELS[k], getattr(snap.gains, k), min=0.0, step=None) for k in GAIN_NAMES
                 }
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.dd_window = g.add_dropdown("Window", tuple(WINDOWS), initial_value="last 60 s")
+            self.cb_freeze = g.add_checkbox(
+                "Freeze", False, hint="stop updating the plots, to zoom (drag across a plot; double-click: back)"
+            )
             x = np.zeros(1)
             sc = {"x": viser.uplot.Scale(time=False, auto=True)}
+            ax = (viser.uplot.Axis(label="simulation time t (s)"), viser.uplot.Axis())
+
+            def snaps(fill):
+                return snap_series(fill)
+
             self.plot_s = g.add_uplot(
-                (x, x, x),
+                (x, x, x, x),
                 (
                     viser.uplot.Series(label="t (s)"),
                     viser.uplot.Series(label="S", stroke="green", width=2),
-                    viser.uplot.Series(label="S*", stroke="gray", width=1),
+                    viser.uplot.Series(label="S*", stroke="gray", width=1, dash=(6, 4)),
+                    snaps("magenta"),
                 ),
-                title="Stability S",
+                title="Stability S (dashed: S*; dots: snaps)",
                 aspect=2.0,
                 scales=sc,
+                axes=ax,
             )
             self.plot_e = g.add_uplot(
-                (x, x, x),
-                (
-                    viser.uplot.Series(label="t (s)"),
-                    viser.uplot.Series(label="model (mm)", stroke="blue", width=2),
-                    viser.uplot.Series(label="physical (mm)", stroke="red", width=2),
-                ),
+                (x, x, x, x),
+                self._error_series("mm"),
                 title="Tip error (mm)",
                 aspect=2.0,
                 scales=sc,
+                axes=ax,
             )
+            self._error_unit = "mm"
             self.plot_c = g.add_uplot(
-                (x, x),
-                (viser.uplot.Series(label="t (s)"), viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2)),
+                (x, x, x),
+                (
+                    viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2),
+                    snaps("magenta"),
+                ),
                 title="Compliance σ_C (mm/N, log scale: it diverges at a snap)",
                 aspect=2.0,
                 scales={**sc, "y": viser.uplot.Scale(distr=3, log=10)},
+                axes=ax,
             )
+            self.md_plots = g.add_markdown("")
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):
             g.add_markdown(
-                "Relative tip angles θ_2 (up) and θ_3 (right), −180°…180°, at the current r. "
-                "Red: stability boundary; red dot: the robot; white: its trail."
+                "S and σ_C over the relative tip angles θ_2 (up) and θ_3 (right) at the current r (Fig. 5). "
+                "Red line: the stability boundary (S = 0); white dashed: S = S*; red dot: the robot; white: its trail."
             )
-            blank = np.zeros((RESOLUTION * UPSCALE, RESOLUTION * UPSCALE, 3), np.uint8)
+            blank = np.full((FIG_PX[1], FIG_PX[0], 3), 255, np.uint8)
             self.img_s = g.add_image(blank, label="S (truncated to 0…1)", format="jpeg")
             self.img_c = g.add_image(blank, label="σ_C (log scale, stable region)", format="jpeg")
             self.md_maps = g.add_markdown("computing…")
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             self.md_log = g.add_markdown("")
-            self.btn_csv = g.add_button("Download log.csv", icon=viser.Icon.DOWNLOAD)
-            self.btn_json = g.add_button("Download log.json", icon=viser.Icon.DOWNLOAD)
+            self.html_export = g.add_html(self._export_html())
         self._wire_gui()
 
     def _wire_gui(self) -> None:
@@ -198,15 +239,59 @@ class Viewer:
         for k, h in self.num_gains.items():
             h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
 
-        def download(fmt):
-            def fn(e):
-                data = s.log.csv_bytes() if fmt == "csv" else s.log.json_bytes()
-                e.client.send_file_download(f"ctr-teleop-{s.log.path.stem}.{fmt}", data, save_immediately=True)
+        self.btn_view.on_click(lambda e: self.scene.frame(e.client))
 
-            return fn
+        def ellipsoid(e):
+            self.scene.ellipsoid_force = float(self.num_force.value) if self.cb_ellipsoid.value else 0.0
 
-        self.btn_csv.on_click(guarded(download("csv")))
-        self.btn_json.on_click(guarded(download("json")))
+        self.cb_ellipsoid.on_update(guarded(ellipsoid))
+        self.num_force.on_update(guarded(ellipsoid))
+
+    # ------------------------------------------------------------------ static parts
+    @staticmethod
+    def _legend_html(snap) -> str:
+        """The tube colours with each tube's parameters (the paper's Table 3/4 numbering, innermost first)."""
+        tubes = presets.get(snap.preset).tubes
+        rows = []
+        for i, t in enumerate(tubes):
+            c = hex_colour(TUBE_COLOURS[i % len(TUBE_COLOURS)])
+            where = "inner" if i == 0 else ("outer" if i == len(tubes) - 1 else "middle")
+            rows.append(
+                f'<span style="display:inline-block;width:0.9em;height:0.9em;background:{c};border-radius:2px;'
+                f'vertical-align:middle"></span> tube {i + 1} ({where}): OD {t.outer_diameter * 1e3:.2f} mm, '
+                f"L {t.length * 1e3:.0f} mm, κ {t.curvature:.1f} /m"
+            )
+        return (
+            f'<div style="font-size:0.8em;line-height:1.5">{html.escape(snap.preset)} robot · '
+            "dark stripe: the side each tube's precurvature bends it toward (its rotation)<br>"
+            + "<br>".join(rows)
+            + "</div>"
+        )
+
+    def _export_html(self) -> str:
+        if self.api_port is None:
+            return "<div>Exports are served by the API (ctr-teleop serve).</div>"
+        links = [
+            ("log.parquet", "Parquet (compact, columnar: pandas, pyarrow, polars)"),
+            ("log.csv", "CSV (metadata lines, header, a row per step)"),
+            ("log.json", "JSON (columnar)"),
+            ("log.mcap", "MCAP (Foxglove, ROS 2 tools)"),
+            ("events.json", "events (commands applied or refused, snaps, re-syncs, presets)"),
+        ]
+        items = "".join(
+            f'<li><a href="#" data-ctr-api="api/{path}" style="color:#228be6">Download {path}</a> — {what}</li>'
+            for path, what in links
+        )
+        return f'<ul style="padding-left:1.2em;line-height:1.8">{items}</ul>'
+
+    @staticmethod
+    def _error_series(unit: str):
+        return (
+            viser.uplot.Series(label="t (s)"),
+            viser.uplot.Series(label=f"model ({unit})", stroke="blue", width=2),
+            viser.uplot.Series(label=f"physical ({unit})", stroke="red", width=2),
+            snap_series("magenta"),
+        )
 
     def _notify(self, client, title, body, color) -> None:
         targets = [client] if client is not None else list(self.server.get_clients().values())
@@ -246,37 +331,62 @@ class Viewer:
     def render(self, snap) -> None:
         """Draw one Snapshot: the scene, then the GUI's readouts and plots."""
         if self.scene.draw(snap):
-            self._hist.clear()
             self._trail.clear()
+            self.legend.content = self._legend_html(snap)
         self._sync_gui(snap)
-        self._hist.append(
-            (
-                snap.time_s,
-                snap.stability,
-                snap.threshold,
-                snap.error_model * 1e3,
-                snap.error_physical * 1e3,
-                snap.sigma_c * 1e3,
-            )
+        self.history.add(
+            snap.time_s,
+            snap.stability_physical,
+            snap.threshold,
+            snap.error_model,
+            snap.error_physical,
+            snap.sigma_c,
         )
-        if self.frames_rendered % 3 == 0:
+        for ev in snap.snaps:
+            self.history.add_snap(
+                (snap.preset, ev.time), ev.time, ev.stability_after, snap.error_physical, snap.sigma_c
+            )
+        if self.frames_rendered % PLOT_EVERY == 0:
             if self.md_kernels.visible:
                 self.md_kernels.content = self._kernels_text()
                 self.md_kernels.visible = self.session.kernels.status != "ready"
-            h = np.array(self._hist)
-            self.plot_s.data = (h[:, 0], h[:, 1], h[:, 2])
-            self.plot_e.data = (h[:, 0], h[:, 3], h[:, 4])
-            self.plot_c.data = (h[:, 0], h[:, 5])
+            if not self.cb_freeze.value:
+                self._draw_plots()
             self.readout.content = self._readout(snap)
             problems = "  \n".join(f"⚠ **{p}**" for p in snap.problems)
             if problems != self.md_problems.content or self.md_problems.visible != bool(problems):
                 self.md_problems.content = problems
                 self.md_problems.visible = bool(problems)
             self.md_log.content = (
-                f"Session log: `{snap.log_path}` · {snap.log_rows} rows (one per control step), "
-                "written to disk as the session runs."
+                f"Session log: `{snap.log_path}` · {snap.log_rows} steps · {self.session.log.events_recorded} "
+                "events; one log for the whole session (presets included), written as it runs."
             )
         self.frames_rendered += 1
+
+    def _draw_plots(self) -> None:
+        v = self.history.view(WINDOWS[self.dd_window.value])
+        t = v["t"]
+        if len(t) == 0:
+            return
+        unit, k = length_unit(float(np.nanmax(np.abs(np.r_[v["e_model"], v["e_physical"]]))))
+        if unit != self._error_unit:
+            self._error_unit = unit
+            self.plot_e.series = self._error_series(unit)
+            self.plot_e.title = f"Tip error ({unit})"
+        # viser's plot keeps its x range from the first data it got: give it the window's range explicitly
+        x = viser.uplot.Scale(time=False, auto=False, range=(float(t[0]), float(max(t[-1], t[0] + 1e-3))))
+        for p in (self.plot_s, self.plot_e, self.plot_c):
+            p.scales = {**(p.scales or {}), "x": x}
+        ok = np.isfinite(v["S"]) & np.isfinite(v["e_model"]) & np.isfinite(v["e_physical"])
+        self.plot_s.data = (t[ok], v["S"][ok], v["S*"][ok], v["snap_S"][ok])
+        self.plot_e.data = (t[ok], v["e_model"][ok] * k, v["e_physical"][ok] * k, v["snap_e"][ok] * k)
+        ok = np.isfinite(v["sigma_c"]) & (v["sigma_c"] > 0)  # a log scale: inf at a snap is left out
+        self.plot_c.data = (t[ok], v["sigma_c"][ok] * 1e3, v["snap_sigma"][ok] * 1e3)
+        span = f"{t[0]:.1f}–{t[-1]:.1f} s" if len(t) else "—"
+        self.md_plots.content = (
+            f"simulation time {span} · {self.history.n} samples kept (the whole session) · "
+            f"{len(self.history.snaps)} snap(s)"
+        )
 
     def _kernels_text(self) -> str:
         status = self.session.kernels.status
@@ -319,31 +429,44 @@ class Viewer:
             self._syncing = False
 
     def _readout(self, snap) -> str:
+        """The state line by line (HTML): the S line coloured by the same cue as the tip (scene.cue_colour)."""
         st = self.session.loop_stats()["step_time_ms"]
-        err = f" — **{snap.last_error}**" if snap.last_error else ""
+        esc = html.escape
         mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + (
             f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else ""
         )
         traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
-        if not snap.reachable:
-            err += f"  \n**target out of reach**: settled {snap.out_of_reach * 1e3:.2f} mm from it"
-        if snap.snapping:
-            err += "  \n**snapping** (the robot is in transit)"
-        return (
-            f"t = {snap.time_s:.2f} s · {traj} · {mode}{' · **paused**' if snap.paused else ''}  \n"
-            f"S = {snap.stability:.3f} (S* = {snap.threshold:g}) · physical S = {snap.stability_physical:.3f}  \n"
-            f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N  \n"
-            f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm  \n"
+        S, thr = snap.stability_physical, snap.threshold
+        colour = cue_colour(S, thr)
+        if colour == CUE_DANGER:
+            cue = " — <b>below S* or at 0: instability</b>" if S < thr or S <= 0 else ""
+        elif colour == CUE_NEAR:
+            cue = " — <b>near " + ("0: the robot may snap" if S < CUE_MARGIN else "S*") + "</b>"
+        else:
+            cue = ""
+        rgb = hex_colour(colour)
+        lines = [
+            f"t = {snap.time_s:.2f} s · {esc(traj)} · {mode}{' · <b>paused</b>' if snap.paused else ''}",
+            f'<span style="color:{rgb}">● S = {snap.stability:.3f} (S* = {thr:g}) · physical S = {S:.3f}{cue}</span>',
+            f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N",
+            f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm",
             f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
-            f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f}){err}"
-        )
+            f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f})",
+        ]
+        if snap.last_error:
+            lines.append(f"<b>{esc(snap.last_error)}</b>")
+        if not snap.reachable:
+            lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
+        if snap.snapping:
+            lines.append("<b>snapping</b> (the robot is in transit)")
+        return '<div style="font-size:0.85em;line-height:1.5">' + "<br>".join(lines) + "</div>"
 
     def _render_maps(self, snap) -> None:
         if snap.n != 3:
             self.md_maps.content = "maps need three tubes"
             return
         tubes = presets.get(snap.preset)
-        self.heatmaps.request(tubes, snap.q_physical[3:])
+        self.heatmaps.request(tubes, snap.q_physical[3:], snap.threshold)
         self._trail.append(wrap(snap.q_physical[1:3] - snap.q_physical[0]))
         key = (self.heatmaps.version, len(self._trail), tuple(np.round(np.degrees(self._trail[-1]), 1)))
         if key == self._maps_drawn:  # nothing new to draw: no image to encode and send
@@ -359,3 +482,14 @@ class Viewer:
             f"stable · robot at θ = "
             f"{np.round(np.degrees(wrap(snap.q_physical[1:3] - snap.q_physical[0])), 0).tolist()}°"
         )
+
+
+def snap_series(fill: str):
+    """Markers only (NaN between snaps); left out of the autoscale, which NaN would break."""
+    return viser.uplot.Series(
+        label="snap", stroke=fill, width=0, auto=False, points={"show": True, "size": 9, "fill": fill, "space": 0}
+    )
+
+
+def hex_colour(rgb) -> str:
+    return "#" + "".join(f"{int(c):02x}" for c in rgb)

@@ -30,7 +30,8 @@ class Gains:
     bR: float = _gain((180.0 / (2.0 * math.pi)) ** 2, "1", "b_R rot. damping", (1e-2, 1e7), True)  # eq 11
     aJ: float = _gain(20.0, "1", "α_J joint limits", (0.0, 1e5), True)  # eq 13
     aS: float = _gain(10.0, "1", "α_S stability", (0.0, 1e6), True)  # eq 16
-    threshold: float = _gain(0.0, "1", "S* threshold", (-1.0, 10.0))  # eq 15 (set through the mode)
+    # eq 15 (set through the mode); S itself reaches 13 at the Table 3 robot's home, so S* may go well above it
+    threshold: float = _gain(0.0, "1", "S* threshold", (-1.0, 100.0))
     aC: float = _gain(300.0, "1", "|α_C| compliance", (-1e8, 1e8), True)  # eq 20 (> 0 maximise σ_C, < 0 minimise)
     kC: float = _gain(1000.0, "1", "k_C compliance", (0.0, 1e7), True)  # eq 19, W_C = k_C I
     v_max: float = _gain(0.1, "m/s", "v_max")  # eqs 7–9 (Table 2)

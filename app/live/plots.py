@@ -1,0 +1,91 @@
+"""The Plots tab's data: the whole session's S, errors and σ_C on simulation time, decimated for display.
+
+:class:`PlotHistory` keeps one sample per rendered frame for the whole session (an hour at 30 Hz is 108 000
+samples of 6 numbers) and the snaps; :meth:`PlotHistory.view` returns at most ``MAX_POINTS`` points of a window
+("last N s" or the whole session) by min/max decimation, so a spike (a snap, an excursion of S) survives any
+zoom-out.  :func:`length_unit` picks mm, µm or nm so that tick labels are never all "0".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_POINTS = 1200
+FIELDS = ("t", "S", "S*", "e_model", "e_physical", "sigma_c")  # s, 1, 1, m, m, m/N
+WINDOWS = {"last 10 s": 10.0, "last 60 s": 60.0, "last 10 min": 600.0, "whole session": None}
+
+
+class PlotHistory:
+    def __init__(self, capacity: int = 4096):
+        self._data = np.empty((capacity, len(FIELDS)))
+        self.n = 0
+        self.snaps: list[tuple[float, float, float, float]] = []  # (t, S, e_physical, sigma_c) at each snap
+        self._snap_keys: set = set()
+
+    def add(self, t: float, S: float, threshold: float, e_model: float, e_physical: float, sigma_c: float) -> bool:
+        """One sample at simulation time t [s]; ignored unless time moved on (paused: nothing new)."""
+        if self.n and t <= self._data[self.n - 1, 0]:
+            return False
+        if self.n == len(self._data):
+            self._data = np.concatenate([self._data, np.empty_like(self._data)])
+        self._data[self.n] = (t, S, threshold, e_model, e_physical, sigma_c)
+        self.n += 1
+        return True
+
+    def add_snap(self, key, t: float, S: float, e_physical: float, sigma_c: float) -> None:
+        if key not in self._snap_keys:
+            self._snap_keys.add(key)
+            self.snaps.append((t, S, e_physical, sigma_c))
+
+    def view(self, window_s: float | None, max_points: int = MAX_POINTS) -> dict[str, np.ndarray]:
+        """The samples of the last ``window_s`` seconds (None: all), at most ``max_points``, and one marker
+        column per plot (``snap_S``, ``snap_e``, ``snap_sigma``: the value at a snap, NaN elsewhere)."""
+        d = self._data[: self.n]
+        if window_s is not None and self.n:
+            d = d[d[:, 0] >= d[-1, 0] - window_s]
+        d = decimate(d, max_points)
+        out = {f: d[:, i].copy() for i, f in enumerate(FIELDS)}
+        for key in ("snap_S", "snap_e", "snap_sigma"):
+            out[key] = np.full(len(d), np.nan)
+        if len(d) and self.snaps:
+            for t, S, e, sig in self.snaps:
+                if t < d[0, 0] or t > d[-1, 0]:
+                    continue
+                k = int(np.clip(np.searchsorted(d[:, 0], t), 0, len(d) - 1))
+                out["snap_S"][k], out["snap_e"][k], out["snap_sigma"][k] = S, e, sig
+        return out
+
+
+def decimate(d: np.ndarray, max_points: int) -> np.ndarray:
+    """Rows of ``d`` (time first) reduced to at most ``max_points``: per bucket of consecutive rows, the
+    bucket's first and last times carry each column's extreme values in the order they occur, so peaks and dips
+    stay visible (a column's value may move by up to one bucket in time)."""
+    n = len(d)
+    if n <= max_points:
+        return d
+    buckets = max_points // 2
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    out = np.empty((2 * buckets, d.shape[1]))
+    for b in range(buckets):
+        seg = d[edges[b] : edges[b + 1]]
+        out[2 * b, 0], out[2 * b + 1, 0] = seg[0, 0], seg[-1, 0]
+        vals = seg[:, 1:]
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(vals)
+            lo = np.where(finite, vals, np.inf).argmin(axis=0)
+            hi = np.where(finite, vals, -np.inf).argmax(axis=0)
+        cols = np.arange(vals.shape[1])
+        first = np.minimum(lo, hi)
+        second = np.maximum(lo, hi)
+        out[2 * b, 1:] = vals[first, cols]
+        out[2 * b + 1, 1:] = vals[second, cols]
+    return out
+
+
+def length_unit(max_abs_m: float) -> tuple[str, float]:
+    """(label, factor from m) so that the largest value shows as at least 1: mm, µm or nm."""
+    if not np.isfinite(max_abs_m) or max_abs_m >= 1e-3:
+        return "mm", 1e3
+    if max_abs_m >= 1e-6:
+        return "µm", 1e6
+    return "nm", 1e9

@@ -1,0 +1,151 @@
+// ctr-teleop additions to viser's viewer page (served by app/live/client_page.py, placed before viser's client so
+// these listeners run first).
+//
+// 1. Number and text fields commit on Enter or when they lose focus, never while typing: keystrokes reach the
+//    field but not viser's handlers until then; Escape puts back the value in force.  The field is never clamped
+//    here: the server refuses a value out of range and sends the value in force back (app/live/client_guard.py).
+// 2. Keyboard teleoperation of the target: ←/→ move it along x, ↑/↓ along y, PageUp/PageDown along z (advance /
+//    retract), by STEP_MM per press (Shift ×5, Alt ×0.2); held keys repeat.  These keys never reach the camera.
+//    Keys are ignored while a field has focus.  Presses become POST /api/target/nudge requests (one at a time; presses made meanwhile add up).
+(() => {
+  "use strict";
+  const cfg = window.__CTR_TELEOP__ || {};
+  const STEP_MM = cfg.step_mm || 1.0;
+  // the API on its own port of the host this page came from (same site, so its Origin checks pass)
+  const API = cfg.api_port ? `${location.protocol}//${location.hostname}:${cfg.api_port}/` : null;
+
+  // ------------------------------------------------------------------ 1. commit on Enter / blur
+  const FIELD = "input.mantine-NumberInput-input, input.mantine-TextInput-input";
+  const pending = new WeakMap(); // field → value in force when typing began
+  let committing = false;
+
+  const isField = (el) => el instanceof HTMLInputElement && el.matches(FIELD);
+  const setNative = (el, v) => {
+    const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+    setter.call(el, v);
+  };
+  const commit = (el) => {
+    if (!pending.has(el)) return;
+    pending.delete(el);
+    committing = true;
+    try {
+      el.dispatchEvent(new Event("input", { bubbles: true })); // viser now sees the final text, once
+    } finally {
+      committing = false;
+    }
+    window.__ctrCommits = (window.__ctrCommits || 0) + 1;
+  };
+
+  window.addEventListener(
+    "input",
+    (e) => {
+      const el = e.target;
+      if (committing || !isField(el)) return;
+      if (!pending.has(el)) pending.set(el, el.defaultValue);
+      e.stopImmediatePropagation(); // the field shows the keystroke; viser does not act on it yet
+    },
+    true,
+  );
+  window.addEventListener(
+    "beforeinput",
+    (e) => {
+      const el = e.target;
+      if (isField(el) && !pending.has(el)) pending.set(el, el.value); // the value before this edit
+    },
+    true,
+  );
+  window.addEventListener(
+    "keydown",
+    (e) => {
+      const el = e.target;
+      if (!isField(el)) return;
+      if (e.key === "Enter") {
+        commit(el);
+      } else if (e.key === "Escape" && pending.has(el)) {
+        setNative(el, pending.get(el));
+        pending.delete(el);
+        e.stopImmediatePropagation();
+      } else if ((e.key === "ArrowUp" || e.key === "ArrowDown") && pending.has(el)) {
+        e.stopImmediatePropagation(); // no stepping from a half-typed value
+        e.preventDefault();
+      }
+    },
+    true,
+  );
+  const onLeave = (e) => {
+    const el = e.target;
+    if (!isField(el)) return;
+    commit(el);
+    e.stopImmediatePropagation(); // viser's blur handler would clamp to the field's range: never silently
+  };
+  window.addEventListener("focusout", onLeave, true);
+  window.addEventListener("blur", onLeave, true);
+
+  // ------------------------------------------------------------------ 2. keyboard teleoperation
+  const KEYS = {
+    ArrowLeft: [-1, 0, 0],
+    ArrowRight: [1, 0, 0],
+    ArrowUp: [0, 1, 0],
+    ArrowDown: [0, -1, 0],
+    PageUp: [0, 0, 1],
+    PageDown: [0, 0, -1],
+  };
+  const typing = (el) =>
+    el instanceof HTMLElement && (el.isContentEditable || el.tagName === "INPUT" || el.tagName === "TEXTAREA" || el.tagName === "SELECT");
+  // export links in the Export tab point at the API (its own port of this host)
+  window.addEventListener(
+    "click",
+    (e) => {
+      const a = e.target instanceof Element ? e.target.closest("a[data-ctr-api]") : null;
+      if (a && API) a.href = API + a.dataset.ctrApi;
+    },
+    true,
+  );
+
+  // presses add up while a request is on its way, so none is lost and a slow server gets one request at a time
+  const queued = [0, 0, 0];
+  let busy = false;
+  const send = () => {
+    if (busy || !API || (queued[0] === 0 && queued[1] === 0 && queued[2] === 0)) return;
+    const [dx, dy, dz] = queued.map((v) => Math.max(-50, Math.min(50, v)));
+    queued[0] -= dx;
+    queued[1] -= dy;
+    queued[2] -= dz;
+    busy = true;
+    fetch(API + "api/target/nudge", {
+      method: "POST",
+      headers: { "content-type": "application/json" },
+      body: JSON.stringify({ dx_mm: dx, dy_mm: dy, dz_mm: dz }),
+      credentials: "include",
+    })
+      .then((r) => {
+        window.__ctrNudges = (window.__ctrNudges || 0) + (r.ok ? 1 : 0);
+      })
+      .catch(() => {})
+      .finally(() => {
+        busy = false;
+        send();
+      });
+  };
+  window.addEventListener(
+    "keydown",
+    (e) => {
+      const dir = KEYS[e.key];
+      if (!dir || typing(e.target) || e.ctrlKey || e.metaKey) return;
+      e.preventDefault();
+      e.stopImmediatePropagation(); // these keys belong to the target, not the camera
+      const k = STEP_MM * (e.shiftKey ? 5 : 1) * (e.altKey ? 0.2 : 1);
+      for (let i = 0; i < 3; i++) queued[i] += dir[i] * k;
+      window.__ctrPresses = (window.__ctrPresses || 0) + 1;
+      send();
+    },
+    true,
+  );
+  window.addEventListener(
+    "keyup",
+    (e) => {
+      if (KEYS[e.key] && !typing(e.target)) e.stopImmediatePropagation();
+    },
+    true,
+  );
+})();
