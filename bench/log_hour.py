@@ -65,11 +65,6 @@ class Operator:
             pass
 
 
-def journal_bytes(log) -> int:
-    """Bytes of CSV journal written so far (parts compacted into Parquet are gone; count them as they go)."""
-    return sum(p.stat().st_size for p in log.path.glob("part-*.csv"))
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=60.0)
@@ -82,8 +77,6 @@ def main(argv=None) -> int:
     op = Operator(sess, args.seed)
     steps = int(round(args.minutes * 60 / 0.005))
     next_act, next_preset = 0.0, 600.0
-    csv_total = 0
-    seen_parts: dict[str, int] = {}
     t0 = time.perf_counter()
     for k in range(steps):
         t = k * 0.005
@@ -94,15 +87,11 @@ def main(argv=None) -> int:
             sess.set_preset(op.presets[int(t // 600) % 3 - 1], wait=False)
             next_preset += 600.0
         loop.tick()
-        if k % 2000 == 0:  # journals are removed once compacted: note their sizes as they grow
-            for p in sess.log.path.glob("part-*.csv"):
-                seen_parts[p.name] = max(seen_parts.get(p.name, 0), p.stat().st_size)
+        if k % 2000 == 0:
             print(f"\r  {t / 60:5.1f} of {args.minutes:g} simulated minutes", end="", file=sys.stderr, flush=True)
     log = sess.log
     log.flush()
-    for p in log.path.glob("part-*.csv"):
-        seen_parts[p.name] = max(seen_parts.get(p.name, 0), p.stat().st_size)
-    csv_total = sum(seen_parts.values())
+    csv_total = log.journal_bytes  # the CSV text of every row, as the journals took it
     print(file=sys.stderr)
     run_s = time.perf_counter() - t0
     log.close()  # compacts the last part

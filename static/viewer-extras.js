@@ -92,6 +92,20 @@
   };
   const typing = (el) =>
     el instanceof HTMLElement && (el.isContentEditable || el.tagName === "INPUT" || el.tagName === "TEXTAREA" || el.tagName === "SELECT");
+  // a press anywhere but a field takes the keyboard from the field (the 3D view's controls prevent the
+  // browser's own blur, so a field would otherwise keep the arrow keys)
+  window.addEventListener(
+    "pointerdown",
+    (e) => {
+      const el = document.activeElement;
+      const t = e.target instanceof Element ? e.target : null;
+      if (!(el instanceof HTMLElement) || !typing(el) || !t) return;
+      if (typing(t) || t.closest(".mantine-NumberInput-wrapper, .mantine-Select-dropdown")) return;
+      el.blur();
+    },
+    true,
+  );
+
   // export links in the Export tab point at the API (its own port of this host)
   window.addEventListener(
     "click",

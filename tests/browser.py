@@ -85,7 +85,7 @@ def project(client, p_world) -> tuple[float, float]:
 
 def drag_gizmo_x(app, client, page, pixels=60, steps=10):
     """Press on the gizmo's +X arrow and drag it `pixels` to the right with the real mouse."""
-    p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * 0.025, 0.0, 0.0])
+    p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * float(app.viewer.gizmo.scale), 0.0, 0.0])
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)
     page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move

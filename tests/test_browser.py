@@ -75,16 +75,148 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     assert app.session.snapshot().tip_physical[0] > before.tip_physical[0] + 1e-3
 
 
-def test_export_button_downloads_a_csv_with_rows(live, tmp_path):
+def _read_export(fmt: str, data: bytes) -> int:
+    """Steps in an export, read with each format's own reader."""
+    import io
+    import json
+
+    if fmt == "csv":
+        meta, cols, rows = read_csv(data)
+        assert meta["preset"] == "table3" and "stability" in cols and meta["units"]["q_model_r1"] == "m"
+        return rows.shape[0]
+    if fmt == "parquet":
+        import pyarrow.parquet as pq
+
+        t = pq.read_table(io.BytesIO(data))
+        assert t.schema.field("q_model_psi1").metadata[b"unit"] == b"rad" and b"ctr_teleop" in t.schema.metadata
+        return t.num_rows
+    if fmt == "json":
+        j = json.loads(data)
+        assert len(j["data"]["time"]) == j["rows"]
+        return j["rows"]
+    if fmt == "mcap":
+        from mcap.reader import make_reader
+
+        reader = make_reader(io.BytesIO(data))
+        topics = {ch.topic for ch in reader.get_summary().channels.values()}
+        assert topics == {"/joint_states", "/tip", "/stability", "/events"}
+        joints = [m for _, ch, m in reader.iter_messages(topics=["/joint_states"])]
+        q = np.frombuffer(joints[-1].data[4:], "<f8")  # CDR: 4-byte header, then psi_model_rad[3], r_model_m[3], ...
+        assert np.all(q[3:6] > 0) and np.all(q[3:6] < 0.041)  # exposed lengths in m
+        return len(joints)
+    j = json.loads(data)  # events.json
+    kinds = {e["kind"] for e in j["events"]}
+    assert "start" in kinds and "command" in kinds
+    return len(j["events"])
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv", "json", "mcap", "events"])
+def test_each_export_downloads_and_reads_back(live, tmp_path, fmt):
     app, page, _ = live
+    app.session.set_mode(threshold=0.1)  # a command: at least one event besides the start
+    app.session.set_mode(threshold=0.0)
     page.get_by_role("tab", name="Export").click()
+    name = "events.json" if fmt == "events" else f"log.{fmt}"
     with page.expect_download(timeout=30000) as dl:
-        page.get_by_role("button", name="Download log.csv").click()
-    path = tmp_path / "log.csv"
+        page.get_by_text(f"Download {name}").click()
+    path = tmp_path / name
     dl.value.save_as(str(path))
-    meta, cols, rows = read_csv(path.read_bytes())
-    assert rows.shape[0] > 200 and "stability" in cols and meta["preset"] == "table3"
+    n = _read_export(fmt, path.read_bytes())
+    assert n > (2 if fmt == "events" else 200)
     page.get_by_role("tab", name="Control").click()
+
+
+def _legend_t(page) -> list[float]:
+    """Hover the middle of each plot and read the simulation time its legend shows for the cursor."""
+    out = []
+    for plot in page.locator(".uplot").all():
+        plot.scroll_into_view_if_needed()
+        box = plot.locator(".u-over").bounding_box()
+        page.mouse.move(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+        time.sleep(0.2)
+        out.append(float(plot.locator(".u-legend .u-series").first.locator(".u-value").inner_text()))
+    return out
+
+
+def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
+    app, page, _ = live
+    assert wait_until(lambda: app.session.snapshot().time_s > 5.0, 30)
+    for _ in range(2):
+        page.get_by_role("tab", name="Plots").click()
+        page.get_by_label("Window").wait_for(timeout=10000)
+        time.sleep(1.0)
+        now = app.session.snapshot().time_s
+        ts = _legend_t(page)
+        assert len(ts) == 3
+        for t in ts:  # the middle of the last-60-s window, in simulation time (not seconds since the page opened)
+            assert max(0.0, now - 60.0) - 1.0 < t < now + 1.0 and t > 1.0, (t, now)
+        page.get_by_role("tab", name="Control").click()
+        time.sleep(1.0)
+    assert app.viewer.history.n > 100
+
+
+def _field(page, label):
+    f = page.get_by_label(label)
+    f.click()
+    f.press("Control+a")
+    return f
+
+
+def test_threshold_typed_50_applies_once_and_only_on_enter(live):
+    app, page, _ = live
+    page.get_by_role("tab", name="Control").click()
+    app.session.set_mode(threshold=0.0)
+    n0 = len(app.session.log.events())
+    f = _field(page, "Threshold S*")
+    page.keyboard.type("5")
+    time.sleep(0.5)
+    assert app.session.snapshot().threshold == 0.0  # nothing applied while typing
+    page.keyboard.type("0")
+    time.sleep(0.5)
+    assert app.session.snapshot().threshold == 0.0
+    page.keyboard.press("Enter")
+    assert wait_until(lambda: app.session.snapshot().threshold == 50.0, 10)
+    time.sleep(0.5)
+    applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
+    assert [e["threshold"] for e in applied] == [50.0]  # once, and never 5
+    assert f.input_value() == "50"
+    app.session.set_mode(threshold=0.0)
+
+
+def test_a_refused_value_leaves_the_value_in_force(live):
+    app, page, _ = live
+    page.get_by_role("tab", name="Control").click()
+    app.session.set_mode(threshold=0.25)
+    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == "0.25", 10)
+    n0 = len(app.session.log.events())
+    f = _field(page, "Threshold S*")
+    page.keyboard.type("-3")
+    page.keyboard.press("Tab")  # leaving the field commits it: out of range, refused, never clamped
+    assert wait_until(lambda: f.input_value() == "0.25", 10)
+    time.sleep(0.5)
+    assert app.session.snapshot().threshold == 0.25
+    refused = [e for e in app.session.log.events()[n0:] if e["kind"] == "refused"]
+    assert refused and "outside" in refused[0]["reason"] and refused[0]["values"]["value"] == -3
+    assert page.get_by_text("the value in force is kept").count() >= 1
+    app.session.set_mode(threshold=0.0)
+
+
+def test_keyboard_moves_the_target_not_the_camera(live):
+    app, page, client = live
+    app.session.set_target([0.0, -0.03, 0.045])
+    page.evaluate("() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }")
+    page.mouse.click(400, 450)  # a press in the 3D view takes the keyboard from any field
+    assert wait_until(lambda: page.evaluate("() => document.activeElement === document.body"), 5)
+    cam0 = np.asarray(client.camera.position).copy()
+    t0 = app.session.snapshot().target.copy()
+    for key in ("ArrowRight", "ArrowRight", "ArrowRight", "ArrowUp", "PageUp", "PageUp"):
+        page.keyboard.press(key)
+    page.keyboard.press("Shift+ArrowLeft")  # ×5
+    expect = t0 + np.array([3.0 - 5.0, 1.0, 2.0]) * 1e-3
+    ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), 10)
+    assert ok, ((app.session.snapshot().target - t0) * 1e3, page.evaluate("() => [window.__ctrPresses, window.__kd, typeof window.__CTR_TELEOP__]"))
+    time.sleep(0.5)
+    np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
 def test_refused_request_leaves_the_state_unchanged(live):

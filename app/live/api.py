@@ -388,7 +388,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         return state_json(session)
 
     def _download(body, media: str, ext: str):
-        name = f"ctr-teleop-{session.log.path.name}.{ext}"
+        name = f"ctr-teleop-{session.log.path.name}{'-' if ext == 'events.json' else '.'}{ext}"
         headers = {"Content-Disposition": f'attachment; filename="{name}"'}
         if isinstance(body, bytes):
             return Response(body, media_type=media, headers=headers)
@@ -428,11 +428,15 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         (app/live/mcapfile.py)."""
         return _download(export.mcap_bytes(session.log), "application/octet-stream", "mcap")
 
-    @api.get("/api/events.json")
-    def events_json() -> dict:
-        """Every event of the session: commands applied or refused, snaps, re-syncs, preset changes (SI units,
-        ``time_s`` simulation time)."""
-        return {"session": session.log.path.name, "events": session.log.events()}
+    @api.get(
+        "/api/events.json",
+        response_class=Response,
+        responses={200: {"content": {"application/json": {"schema": {"type": "object"}}}, "description": "events"}},
+    )
+    def events_json():
+        """``{"session", "events": [...]}``: every event of the session (commands applied or refused, snaps,
+        re-syncs, preset changes; SI units, ``time_s`` simulation time), as a file download."""
+        return _download(export.events_json(session.log), "application/json", "events.json")
 
     def _with_cookie(response: Response, request: Request) -> Response:
         token = request.query_params.get("token")

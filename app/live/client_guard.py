@@ -64,6 +64,8 @@ class ClientGuard:
         self._dragging: set[tuple[int, str]] = set()
         self._ws = server._websock_server
         self._dispatch_inner = None
+        # on_refused(client_id, label, reason, value): a GUI value was refused (the viewer says so and records it)
+        self.on_refused = None
 
     def install(self) -> ClientGuard:
         ws = self._ws
@@ -107,6 +109,13 @@ class ClientGuard:
             self.refused[(type(message).__name__, why)] += 1
             if isinstance(message, M.GuiUpdateMessage):
                 self._restore(client_id, message.uuid)
+                handle = self.server.gui._gui_input_handle_from_uuid.get(message.uuid)
+                if self.on_refused is not None and handle is not None:
+                    value = message.updates.get("value") if isinstance(message.updates, dict) else None
+                    try:
+                        self.on_refused(client_id, getattr(handle, "label", "?"), why, value)
+                    except Exception:  # a report must never break the dispatch
+                        pass
             return
         await self._dispatch_inner(client_id, message)
 

@@ -212,6 +212,7 @@ class SessionLog:
         self._pending: list[str] = []
         self._events: list[dict] = []
         self.events_recorded = 0
+        self.journal_bytes = 0  # CSV text written to the journals (all parts, before compaction)
         self.events_suppressed = 0
         self._refusal_window, self._refusals = 0.0, 0
         try:
@@ -266,6 +267,7 @@ class SessionLog:
                 pass
             raise
         self._size += done
+        self.journal_bytes += done
 
     # ------------------------------------------------------------------ writing (control thread)
     def append(self, values) -> None:

@@ -66,6 +66,7 @@ class Viewer:
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
         self.guard = ClientGuard(self.server, self.access, {self.gizmo.name}).install()
+        self.guard.on_refused = self._refused
         self._build_gui()
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
 
@@ -293,6 +294,14 @@ class Viewer:
             snap_series("magenta"),
         )
 
+    def _refused(self, client_id, label: str, why: str, value) -> None:
+        """A value the guard refused: tell the client who typed it, and record it in the events log."""
+        shown = value if isinstance(value, int | float | str | bool) else repr(value)
+        self.session.refused(f"viewer field {label!r}", why, value=shown)
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            self._notify(client, "Refused", f"{label} = {shown}: {why}; the value in force is kept", "red")
+
     def _notify(self, client, title, body, color) -> None:
         targets = [client] if client is not None else list(self.server.get_clients().values())
         for c in targets:
@@ -373,10 +382,6 @@ class Viewer:
             self._error_unit = unit
             self.plot_e.series = self._error_series(unit)
             self.plot_e.title = f"Tip error ({unit})"
-        # viser's plot keeps its x range from the first data it got: give it the window's range explicitly
-        x = viser.uplot.Scale(time=False, auto=False, range=(float(t[0]), float(max(t[-1], t[0] + 1e-3))))
-        for p in (self.plot_s, self.plot_e, self.plot_c):
-            p.scales = {**(p.scales or {}), "x": x}
         ok = np.isfinite(v["S"]) & np.isfinite(v["e_model"]) & np.isfinite(v["e_physical"])
         self.plot_s.data = (t[ok], v["S"][ok], v["S*"][ok], v["snap_S"][ok])
         self.plot_e.data = (t[ok], v["e_model"][ok] * k, v["e_physical"][ok] * k, v["snap_e"][ok] * k)
