@@ -99,7 +99,9 @@ def main(argv=None) -> int:
     parquet = sum(p.stat().st_size for p in files if p.suffix == ".parquet")
     events = (log.path / "events.jsonl").stat().st_size
     rows = log.rows
-    print(f"session: {rows} steps ({rows * 0.005 / 60:.1f} simulated minutes, run in {run_s:.0f} s), {len(files)} files")
+    print(
+        f"session: {rows} steps ({rows * 0.005 / 60:.1f} simulated minutes, run in {run_s:.0f} s), {len(files)} files"
+    )
     scale = 3600 / (rows * 0.005)
     print(
         f"on disk: {(parquet + events) / 1e6:.2f} MB (Parquet {parquet / 1e6:.2f} MB, events {events / 1e3:.1f} kB, "
@@ -114,7 +116,9 @@ def main(argv=None) -> int:
             out = fn()
             times.append(time.perf_counter() - t)
         n = check(out)
-        print(f"export {name:8s} median {statistics.median(times):6.2f} s  {len(out) / 1e6:7.1f} MB  rows read back {n}")
+        print(
+            f"export {name:8s} median {statistics.median(times):6.2f} s  {len(out) / 1e6:7.1f} MB  rows read back {n}"
+        )
         return n
 
     import pyarrow.parquet as pq

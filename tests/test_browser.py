@@ -204,7 +204,9 @@ def test_a_refused_value_leaves_the_value_in_force(live):
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
-    page.evaluate("() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }")
+    page.evaluate(
+        "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
+    )
     page.mouse.click(400, 450)  # a press in the 3D view takes the keyboard from any field
     assert wait_until(lambda: page.evaluate("() => document.activeElement === document.body"), 5)
     cam0 = np.asarray(client.camera.position).copy()
@@ -214,7 +216,10 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     page.keyboard.press("Shift+ArrowLeft")  # ×5
     expect = t0 + np.array([3.0 - 5.0, 1.0, 2.0]) * 1e-3
     ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), 10)
-    assert ok, ((app.session.snapshot().target - t0) * 1e3, page.evaluate("() => [window.__ctrPresses, window.__kd, typeof window.__CTR_TELEOP__]"))
+    assert ok, (
+        (app.session.snapshot().target - t0) * 1e3,
+        page.evaluate("() => [window.__ctrPresses, window.__kd, typeof window.__CTR_TELEOP__]"),
+    )
     time.sleep(0.5)
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 

@@ -105,7 +105,8 @@ class Command:
         out = {"command": type(self).__name__}
         for f in fields(self):
             v = getattr(self, f.name)
-            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+            if v is not None:  # a field left unchanged (SetMode's None) is not part of the command
+                out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
 
 

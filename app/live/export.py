@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 
 from ctr_core import logschema
@@ -70,11 +71,15 @@ def _json_values(col: pa.ChunkedArray) -> bytes:
     if col.num_chunks == 0 or len(col) == 0:
         return b"[]"
     out = io.BytesIO()
-    pcsv.write_csv(pa.table({"v": col}), out, pcsv.WriteOptions(include_header=False))
-    text = out.getvalue()
-    if pa.types.is_floating(col.type):
+    out.write(b"[")
+    # one value per "line", the lines ending in commas: a JSON array's body straight from Arrow's writer
+    pcsv.write_csv(pa.table({"v": col}), out, pcsv.WriteOptions(include_header=False, delimiter=";", eol=","))
+    text = out.getbuffer()
+    text[-1:] = b"]"
+    text = bytes(text)
+    if pa.types.is_floating(col.type) and not pc.all(pc.is_finite(col)).as_py():
         text = text.replace(b"-inf", b"null").replace(b"inf", b"null").replace(b"nan", b"null")
-    return b"[" + text[:-1].replace(b"\n", b",") + b"]"
+    return text
 
 
 def iter_json(log: SessionLog):

@@ -420,29 +420,48 @@ class SessionLog:
 
 def read_session(path, schema: pa.Schema, current: int | None = None, current_size: int | None = None) -> pa.Table:
     """The steps of a session folder: each part from its Parquet file, else from its CSV journal (the part being
-    written is read up to ``current_size`` bytes, its whole lines)."""
+    written is read up to ``current_size`` bytes, its whole lines).  One chunk per part."""
     path = Path(path)
     parts = sorted({int(p.stem.split("-")[1]) for p in path.glob("part-*.*") if p.suffix in (".csv", ".parquet")})
-    tables = []
+    n = sum(1 for f in schema if f.name.startswith("q_model_psi"))
+    pieces: list = []  # ("pq", [paths]) runs and journal tables, in part order
     for k in parts:
         pqf, csvf = path / f"part-{k:06d}.parquet", path / f"part-{k:06d}.csv"
-        if pqf.exists():
-            try:
-                tables.append(_read_part(pqf, schema))
-                continue
-            except (OSError, pa.ArrowInvalid):
-                if not csvf.exists():
-                    raise
+        if pqf.exists() and not (k == current and csvf.exists()):
+            if pieces and pieces[-1][0] == "pq":
+                pieces[-1][1].append(pqf)
+            else:
+                pieces.append(("pq", [pqf]))
+            continue
         try:
             with open(csvf, "rb") as f:
                 data = f.read(current_size) if k == current and current_size is not None else f.read()
         except FileNotFoundError:  # compacted between the listing and now
-            tables.append(_read_part(pqf, schema))
+            pieces.append(("pq", [pqf]))
             continue
-        tables.append(read_journal(data, schema))
+        pieces.append(("csv", read_journal(data, schema)))
+    tables = []
+    for kind, what in pieces:
+        if kind == "csv":
+            tables.append(what)
+            continue
+        try:
+            t = pq.ParquetDataset(what).read(use_threads=True)
+        except (OSError, pa.ArrowInvalid):  # a damaged part: read the parts one by one, from their journals if need be
+            t = pa.concat_tables([_read_part_or_journal(p, schema) for p in what])
+            tables.append(t)
+            continue
+        tables.append(unfold_physical(cast(t, schema), n))
     if not tables:
         return schema.empty_table()
-    return pa.concat_tables(tables).unify_dictionaries().combine_chunks()
+    return pa.concat_tables(tables).unify_dictionaries()
+
+
+def _read_part_or_journal(pqf: Path, schema: pa.Schema) -> pa.Table:
+    try:
+        return _read_part(pqf, schema)
+    except (OSError, pa.ArrowInvalid):
+        return read_journal(pqf.with_suffix(".csv").read_bytes(), schema)
 
 
 def _read_part(path, schema: pa.Schema) -> pa.Table:

@@ -397,15 +397,16 @@ def cue_colour(S: float, threshold: float) -> tuple:
 def rotation_marks(points, s, frames, psi, ends, radii):
     """A stripe on each tube's surface over its last MARK_LENGTH, on the side its precurvature bends it toward,
     R(s)·(sin ψ_i, −cos ψ_i, 0) with ψ_i the tube's tip angle (docs/model.md §2.1): it turns as the tube turns.
-    Returns (segments (M, 2, 3) [m], colours (M, 2, 3))."""
+    The stripe runs through the backbone's nodes there (their Bishop frames R(s) are exact; between nodes the
+    frame turns with the curvature).  Returns (segments (M, 2, 3) [m], colours (M, 2, 3))."""
     segs, cols = [], []
     for i, (d, r) in enumerate(zip(ends, radii)):
-        lo = max(d - MARK_LENGTH, 0.0)
-        ss = np.linspace(lo, d, 7)
-        p = np.column_stack([np.interp(ss, s, points[:, a]) for a in range(3)])
-        k = np.clip(np.searchsorted(s, ss), 0, len(s) - 1)
+        k = np.flatnonzero((s >= d - MARK_LENGTH - 1e-12) & (s <= d + 1e-12))
+        if len(k) < 2:  # nodes sparser than the stripe: the two around the tube's end
+            j = int(np.clip(np.searchsorted(s, d), 1, len(s) - 1))
+            k = np.array([j - 1, j])
         side = frames[k] @ np.array([np.sin(psi[i]), -np.cos(psi[i]), 0.0])
-        line = p + 1.15 * r * side
+        line = points[k] + 1.15 * r * side
         segs += [[line[j], line[j + 1]] for j in range(len(line) - 1)]
         dark = tuple(int(0.3 * c) for c in TUBE_COLOURS[i % len(TUBE_COLOURS)])
         cols += [[dark, dark]] * (len(line) - 1)

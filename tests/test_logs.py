@@ -1,0 +1,150 @@
+"""The session log (app/live/log.py) and its exports (app/live/export.py, app/live/mcapfile.py): one folder per
+session, compact Parquet parts, a CSV journal that survives a crash, the events log, and every export format read
+back with its own reader against the values the control loop produced."""
+
+import io
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from conftest import run_steps
+from mcap.reader import make_reader
+
+from app.live import export
+from app.live import log as logmod
+from app.live.log import arrow_schema, fold_physical, read_session, unfold_physical
+from ctr_core.logschema import read_csv
+
+
+@pytest.fixture
+def small_parts(monkeypatch):
+    monkeypatch.setattr(logmod, "PART_ROWS", 50)
+
+
+def _snapped(sess):
+    """The unaware torus snaps at 0.37 s: afterwards the physical robot differs from the model."""
+    sess.set_mode(stability_aware=False)
+    sess.play("torus")
+    run_steps(sess, 200)
+    assert sess.snapshot().snaps and not sess.snapshot().coincident
+
+
+def test_parts_are_compacted_and_read_back_exactly_as_float32(sess, small_parts):
+    _snapped(sess)
+    sess.log.flush()
+    table = sess.log.table()
+    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    assert table.num_rows == rows.shape[0] == sess.log.rows == 200
+    # the journal holds full float64 text; what is read back is its float32 rounding, wherever the part lives
+    journal = b"".join(sess.log.part_path(k, "csv").read_bytes() for k in [sess.log._part])
+    assert journal.startswith(b"time,")
+    sess.stop()
+    assert not list(sess.log.path.glob("part-*.csv"))  # all compacted at the end
+    after = read_session(sess.log.path, sess.log.schema)
+    assert after.combine_chunks().equals(table.combine_chunks())  # journal or Parquet: the same numbers
+    np.testing.assert_allclose(after.column("time").to_numpy(), np.arange(200) * 0.005, rtol=0, atol=1e-12)
+    for name in ("q_physical_psi1", "tip_physical_x", "stability_physical"):
+        col = after.column(name).to_numpy()
+        assert np.all(np.isfinite(col)) and col.dtype == np.float32
+    # after the snap the physical robot's joints differ from the model's, and both are kept
+    assert np.any(after.column("q_physical_psi1").to_numpy() != after.column("q_model_psi1").to_numpy())
+
+
+def test_physical_columns_are_stored_once_while_they_equal_the_model(sess):
+    _snapped(sess)
+    table = sess.log.table()
+    folded = fold_physical(table, 3)
+    same = np.asarray(folded.column("tip_physical_x").is_null())
+    assert same.any() and not same.all()  # coincident before the snap, apart after it
+    equal = table.column("tip_physical_x").to_numpy() == table.column("tip_model_x").to_numpy()
+    np.testing.assert_array_equal(same, equal)
+    assert unfold_physical(folded, 3).equals(table)
+
+
+def test_a_crash_leaves_a_readable_journal(sess, tmp_path):
+    run_steps(sess, 30)
+    sess.log.flush()
+    path, k = sess.log.path, sess.log._part
+    journal = sess.log.part_path(k, "csv")
+    data = journal.read_bytes()
+    journal.write_bytes(data + b"0.15,0.001,0.0")  # a kill -9 in the middle of a line
+    t = read_session(path, arrow_schema(3))
+    assert t.num_rows == 30  # the torn line is dropped, every whole row is there
+
+
+def test_events_record_commands_refusals_snaps_and_presets(sess):
+    sess.set_mode(threshold=0.5)
+    with pytest.raises(ValueError):
+        sess.set_mode(threshold=float("nan"))
+    with pytest.raises(ValueError):
+        sess.set_target([2.0, 0.0, 0.0])  # outside the ±1 m box
+    sess.set_target([0.0, -0.03, 0.045])  # a target: in every row, not an event
+    _snapped(sess)
+    sess.set_preset("table4")
+    ev = sess.log.events()
+    kinds = [e["kind"] for e in ev]
+    assert kinds[0] == "start" and "snap" in kinds and kinds[-1] == "preset"
+    assert [e["threshold"] for e in ev if e.get("command") == "SetMode" and "threshold" in e] == [0.5]
+    refused = [e for e in ev if e["kind"] == "refused"]
+    assert [e["what"] for e in refused] == ["set_mode", "set_target"]
+    assert not any(e.get("command") == "SetTarget" for e in ev)
+    snap = next(e for e in ev if e["kind"] == "snap")
+    assert set(snap) >= {"psi_before_rad", "r_before_m", "tip_jump_m", "time_s"}  # SI, units in the names
+    assert len(ev[-1]["tubes"]) == 3 and ev[-1]["tubes"][0]["length"] == pytest.approx(0.3981)
+    # one log across the preset change: the column says which robot each row is
+    run_steps(sess, 5)
+    assert set(sess.log.table().column("preset").to_pylist()) == {"table3", "table4"}
+
+
+def test_refusals_are_rate_limited_so_a_client_cannot_fill_the_disk(sess):
+    for _ in range(500):
+        with pytest.raises(ValueError):
+            sess.set_target([float("inf"), 0.0, 0.0])
+    refused = [e for e in sess.log.events() if e["kind"] == "refused"]
+    assert len(refused) == logmod.REFUSALS_PER_S and sess.log.events_suppressed == 500 - logmod.REFUSALS_PER_S
+
+
+def test_every_export_reads_back_to_the_same_numbers(sess):
+    _snapped(sess)
+    table = sess.log.table()
+    n = table.num_rows
+    # CSV (the float32 values printed shortest, so they parse back to the same float32)
+    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    assert meta["units"]["q_model_r1"] == "m" and meta["units"]["q_model_psi1"] == "rad"
+    np.testing.assert_array_equal(rows[:, cols.index("stability")].astype(np.float32), table.column("stability"))
+    # JSON (columnar; NaN as null)
+    j = json.loads(sess.log.json_bytes())
+    assert j["rows"] == n and j["columns"] == cols
+    np.testing.assert_array_equal(np.float32(j["data"]["tip_physical_z"]), table.column("tip_physical_z"))
+    assert set(j["data"]["snap"]) == {0, 1}
+    # Parquet
+    t = pq.read_table(io.BytesIO(export.parquet_bytes(sess.log)))
+    assert t.equals(table.replace_schema_metadata(t.schema.metadata))
+    assert json.loads(t.schema.metadata[b"ctr_teleop"])["preset"] == "table3"
+    # MCAP: every step on each numeric channel, in order, log time = simulation time
+    reader = make_reader(io.BytesIO(export.mcap_bytes(sess.log)), validate_crcs=True)
+    summary = reader.get_summary()
+    assert summary.statistics.channel_message_counts == {1: n, 2: n, 3: n, 4: len(sess.log.events())}
+    msgs = list(reader.iter_messages(topics=["/joint_states", "/tip", "/stability"], log_time_order=True))
+    by = {topic: [m for _, ch, m in msgs if ch.topic == topic] for topic in ("/joint_states", "/tip", "/stability")}
+    t_ns = np.round(table.column("time").to_numpy() * 1e9).astype(np.int64)
+    for topic, ms in by.items():
+        assert [m.log_time for m in ms] == t_ns.tolist() and [m.sequence for m in ms] == list(range(n))
+    q = np.array([np.frombuffer(m.data[4:], "<f8") for m in by["/joint_states"]])
+    np.testing.assert_array_equal(q[:, 6:9], np.column_stack([table.column(f"q_physical_psi{i}") for i in (1, 2, 3)]))
+    st = by["/stability"][-1].data
+    s_model, s_phys = np.frombuffer(st[4:20], "<f8")
+    assert s_model == np.float32(table.column("stability")[-1].as_py())
+    flags = np.array([np.frombuffer(m.data[-4:], "u1") for m in by["/stability"]])
+    np.testing.assert_array_equal(flags[:, 1], table.column("snap").to_numpy(zero_copy_only=False))
+    schema = next(s for s in summary.schemas.values() if s.name == "ctr_teleop/msg/JointStates")
+    assert schema.encoding == "ros2msg" and b"float64[3] psi_model_rad" in schema.data
+    events = [json.loads(m.data) for _, ch, m in reader.iter_messages(topics=["/events"])]
+    assert [e["kind"] for e in events][0] == "start" and "snap" in {e["kind"] for e in events}
+
+
+def test_an_empty_session_exports(sess):
+    assert export.parquet_bytes(sess.log) and json.loads(sess.log.json_bytes())["rows"] == 0
+    reader = make_reader(io.BytesIO(export.mcap_bytes(sess.log)))
+    assert reader.get_summary().statistics.message_count == 1  # the start event only
