@@ -71,7 +71,7 @@ def test_rotation_stripe_of_the_innermost_tube_lies_on_its_inner_side(q):
     assert segs.shape[1:] == (2, 3) and cols.shape == segs.shape and len(segs) >= 3
     curv = np.zeros_like(p)
     curv[1:-1] = p[2:] - 2 * p[1:-1] + p[:-2]  # toward the centre of a circular arc through three even nodes
-    inner = segs[np.all(cols[:, 0] == cols[0, 0], axis=1)]  # tube 1's stripe (its colour)
+    inner = segs[: int(np.argmax(np.linalg.norm(segs[1:, 0] - segs[:-1, 1], axis=1) > 1e-9)) + 1]  # tube 1's stripe
     checked = 0
     for point in np.r_[inner[:, 0], inner[-1:, 1]]:
         k = int(np.argmin(np.linalg.norm(p - point, axis=1)))

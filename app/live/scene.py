@@ -23,7 +23,8 @@ FRAME_MIN = 0.04  # m: the smallest extent framed
 GIZMO_SCALE = 0.3  # of the framed extent
 CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)
 CUE_MARGIN = 1.0  # S within this of S* (or of 0) is "near"
-MARK_LENGTH = 6e-3  # m: the rotation stripe at each tube's distal end
+MARK_COLOUR = (25, 25, 30)
+MARK_LENGTH = 12e-3  # m: the rotation stripe at each tube's distal end
 TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
 TARGET_OUT = (250, 180, 0)
 
@@ -280,7 +281,7 @@ class RobotScene:
             )
             if self._marks is None:
                 self._marks = self.server.scene.add_line_segments(
-                    "/robot/marks", points=segs, colors=cols, thickness=4.0, thickness_units="screen"
+                    "/robot/marks", points=segs, colors=cols, thickness=5.0, thickness_units="screen"
                 )
             else:
                 self._marks.points = segs
@@ -408,8 +409,7 @@ def rotation_marks(points, s, frames, psi, ends, radii):
         side = frames[k] @ np.array([np.sin(psi[i]), -np.cos(psi[i]), 0.0])
         line = points[k] + 1.15 * r * side
         segs += [[line[j], line[j + 1]] for j in range(len(line) - 1)]
-        dark = tuple(int(0.3 * c) for c in TUBE_COLOURS[i % len(TUBE_COLOURS)])
-        cols += [[dark, dark]] * (len(line) - 1)
+        cols += [[MARK_COLOUR, MARK_COLOUR]] * (len(line) - 1)
     return np.asarray(segs, np.float32), np.asarray(cols, np.uint8)
 
 

@@ -155,7 +155,7 @@ class Viewer:
                 (x, x, x, x),
                 (
                     viser.uplot.Series(label="t (s)"),
-                    viser.uplot.Series(label="S", stroke="green", width=2),
+                    viser.uplot.Series(label="S (physical)", stroke="green", width=2),
                     viser.uplot.Series(label="S*", stroke="gray", width=1, dash=(6, 4)),
                     snaps("magenta"),
                 ),

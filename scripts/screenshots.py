@@ -1,0 +1,88 @@
+"""The README's screenshots, taken in real headless chromium from a served App (1600×1000).
+
+    .venv/bin/python scripts/screenshots.py [--out static]
+
+- ``screenshot-view.png``: the first view of the Table 3 robot after a drag toward the boundary (S cue amber),
+  with the compliance ellipsoid;
+- ``screenshot-plots.png``: the Plots tab after an unaware torus that snaps (snap markers, S*, errors in µm/mm);
+- ``screenshot-maps.png``: the Maps tab (colour bars, degrees, S* contour, the robot and its trail);
+- ``screenshot-table4.png``: the first view of the Table 4 robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+
+import numpy as np  # noqa: E402
+from browser import browser_page, open_viewer, wait_until  # noqa: E402
+
+from app.live.server import App  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=os.path.join(ROOT, "static"))
+    args = ap.parse_args(argv)
+    app = App(port=0, api_port=0, sessions_dir=tempfile.mkdtemp(prefix="ctr-shots-")).start()
+    s = app.session
+    try:
+        with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo", (1600, 1000)) as cm:
+            _, page = cm
+            open_viewer(app, cm)
+            wait_until(lambda: app.viewer.frames_rendered > 30, 30)
+            s.set_target(np.array([10.0, -20.0, 50.0]) * 1e-3)
+            wait_until(lambda: s.snapshot().error_physical < 1e-4, 20)
+            page.get_by_label("Compliance ellipsoid").check()
+            page.get_by_label("Ellipsoid force (N)").fill("0.1")
+            page.keyboard.press("Enter")
+            page.get_by_role("button", name="Reset view").click()
+            page.mouse.move(300, 900)
+            time.sleep(3.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-view.png"))
+            page.get_by_label("Compliance ellipsoid").uncheck()
+
+            s.reset()
+            s.set_mode(stability_aware=False, threshold=0.5)
+            s.play("torus", duration=12.0)
+            t_end = s.snapshot().time_s + 12.5
+            wait_until(lambda: s.snapshot().time_s > t_end, 40)
+            page.get_by_role("tab", name="Plots").click()
+            page.get_by_label("Window").wait_for(timeout=10000)
+            time.sleep(2.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-plots.png"))
+
+            s.reset()
+            s.set_mode(stability_aware=True, threshold=1.0)
+            s.set_target(np.array([5.0, -25.0, 50.0]) * 1e-3)
+            page.get_by_role("tab", name="Maps").click()
+            page.get_by_role("button", name="Reset view").click()
+            page.mouse.move(300, 900)
+            time.sleep(6.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-maps.png"))
+
+            page.get_by_role("tab", name="Control").click()
+            s.set_mode(threshold=0.0)
+            s.set_preset("table4")
+            time.sleep(4.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-table4.png"))
+    finally:
+        app.stop()
+    from PIL import Image
+
+    for k in ("view", "plots", "maps", "table4"):  # 256 colours: a quarter of the bytes, the same picture
+        path = os.path.join(args.out, f"screenshot-{k}.png")
+        Image.open(path).convert("RGB").quantize(256).save(path, optimize=True)
+    print("wrote", ", ".join(f"screenshot-{k}.png" for k in ("view", "plots", "maps", "table4")), "to", args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
