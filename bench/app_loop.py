@@ -72,7 +72,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
         wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
         time.sleep(1.0)
         x_before = app.session.snapshot().tip_physical[0]
-        p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * 0.025, 0.0, 0.0])
+        p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * float(app.viewer.gizmo.scale), 0.0, 0.0])
         x0, y0 = project(client, p)
         page.mouse.move(x0 - 5, y0)
         page.mouse.move(x0, y0, steps=3)

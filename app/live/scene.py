@@ -24,6 +24,7 @@ GIZMO_SCALE = 0.3  # of the framed extent
 CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)
 CUE_MARGIN = 1.0  # S within this of S* (or of 0) is "near"
 MARK_COLOUR = (25, 25, 30)
+MARKS_EVERY = 3  # frames between updates of the stripes (10 Hz: new line geometry is costly to a software renderer)
 MARK_LENGTH = 12e-3  # m: the rotation stripe at each tube's distal end
 TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
 TARGET_OUT = (250, 180, 0)
@@ -87,6 +88,7 @@ class RobotScene:
         self._tip = sc.add_icosphere("/tip", radius=0.0011, color=CUE_OK, cast_shadow=False, receive_shadow=False)
         self._tip_colour = CUE_OK
         self._marks = None  # rotation marks, one stripe per tube
+        self._cue_frames = 0
         self._ellipsoid = None
         self.ellipsoid_force = 0.0  # N; 0: not drawn (viewer.py's toggle sets it)
 
@@ -159,7 +161,7 @@ class RobotScene:
         """A millimetre grid in the plate's plane (1 mm cells and 10 mm lines; 5 and 50 mm for a long robot) and a
         ruler along z, sized to the preset's reach."""
         reach = float(sum(presets.limits(snap.preset).r_max))
-        half = 10e-3 * np.ceil(max(0.6 * reach, 30e-3) / 10e-3)
+        half = 10e-3 * np.ceil(max(0.35 * reach, 30e-3) / 10e-3)  # a grid beyond the robot's reach costs pixels
         sc = self.server.scene
         if self._grid is not None:
             for h in self._grid:
@@ -270,7 +272,8 @@ class RobotScene:
         colour = cue_colour(snap.stability_physical, snap.threshold)
         if colour != self._tip_colour:
             self._tip.color = self._tip_colour = colour
-        if snap.frames_physical is not None:
+        self._cue_frames += 1
+        if snap.frames_physical is not None and (self._marks is None or self._cue_frames % MARKS_EVERY == 0):
             segs, cols = rotation_marks(
                 snap.backbone_physical,
                 snap.backbone_physical_s,
