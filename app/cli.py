@@ -176,9 +176,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _robot_options(p: argparse.ArgumentParser) -> None:
+    """--preset NAME or --tubes FILE (a tube file, ctr_core/tubefile.py; main() checks and loads it)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    g.add_argument("--tubes", default=None, metavar="FILE", help="your own robot: a tube file (.toml or .json)")
+
+
 def _simulate_options(s: argparse.ArgumentParser) -> None:
     """The options of one closed-loop run (shared by `simulate` and `sweep`)."""
-    s.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    _robot_options(s)
     s.add_argument("--trajectory", choices=("torus", "regulate"), default="torus")
     s.add_argument("--controller", choices=("unaware", "aware"), default="aware")
     s.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
@@ -287,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="solve one pose headless and print what the model computes")
-    d.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    _robot_options(d)
     d.add_argument(
         "--q",
         type=_parse_q,
@@ -327,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
     m.add_argument("kind", choices=("stability", "compliance", "workspace"))
-    m.add_argument("--preset", default="table3")
+    _robot_options(m)
     m.add_argument(
         "--r",
         type=lambda t: tuple(float(v) for v in t.split(",")),
@@ -345,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_map)
 
     v = sub.add_parser("serve", help="the browser teleoperation simulator (viser 3D view + FastAPI)")
-    v.add_argument("--preset", default="table3", help="table3 | table3-stiffness | table4")
+    _robot_options(v)
     v.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
     v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
@@ -381,6 +388,13 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
+        if getattr(args, "tubes", None):  # a tube file: checked here (one line naming the tube and the field)
+            from pathlib import Path
+
+            from ctr_core import presets
+
+            args.preset = str(Path(args.tubes).resolve())
+            presets.get(args.preset)
         return args.func(args)
     except ValueError as exc:
         print(f"ctr-teleop: error: {exc}", file=sys.stderr)

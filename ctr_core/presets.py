@@ -1,4 +1,5 @@
-"""Named tube sets from the paper (SI units, innermost tube first).
+"""Named tube sets (SI units, innermost tube first): the paper's, shipped as tube files in ``ctr_core/tubesets/``
+(ctr_core/tubefile.py), and any registered in this process or given by a file's path.
 
 - ``table3``: the simulation robot of Table 3 (κ = 30/30/30 m⁻¹).
 - ``table3-stiffness``: Table 3 geometry with κ = 10/12/22 m⁻¹ (paper §3.2, stiffness-tuning simulations).
@@ -11,63 +12,56 @@ r_1,min = 10 mm, so ``table4`` assumes r ∈ [(10, 1, 1), 100] mm — §4.2's ma
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from .joints import JointLimits
-from .tubes import Tube, TubeSet
+from .tubes import TubeSet
 
-__all__ = ["get", "names", "limits"]
+__all__ = ["get", "names", "limits", "register", "FOLDER"]
 
-_MM = 1e-3
-
-
-def _set(name: str, od, id_, length, straight, kappa) -> TubeSet:
-    return TubeSet(
-        tuple(
-            Tube(outer_diameter=o * _MM, inner_diameter=i * _MM, length=L * _MM, straight_length=s * _MM, curvature=k)
-            for o, i, L, s, k in zip(od, id_, length, straight, kappa)
-        ),
-        name=name,
-    )
+FOLDER = Path(__file__).resolve().parent / "tubesets"  # the shipped tube files (ctr_core/tubefile.py format)
+_SHIPPED = ("table3", "table3-stiffness", "table4")
+_CACHE: dict[str, tuple[TubeSet, JointLimits]] = {}
 
 
-def _table3(name: str, kappa) -> TubeSet:
-    return _set(name, (1.1, 1.4, 1.7), (1.0, 1.3, 1.6), (150.0, 100.0, 50.0), (100.0, 60.0, 25.0), kappa)
+def _entry(name: str) -> tuple[TubeSet, JointLimits]:
+    if not isinstance(name, str):
+        raise ValueError(f"a preset is named by text, got {type(name).__name__}")
+    if name in _CACHE:
+        return _CACHE[name]
+    from . import tubefile
 
-
-_PRESETS = {
-    "table3": lambda: _table3("table3", (30.0, 30.0, 30.0)),
-    "table3-stiffness": lambda: _table3("table3-stiffness", (10.0, 12.0, 22.0)),
-    "table4": lambda: _set(
-        "table4",
-        (1.2446, 2.0547, 2.540),
-        (1.0287, 1.6002, 2.2479),
-        (398.1, 284.7, 162.3),
-        (301.0, 200.2, 89.96),
-        (9.174, 10.075, 4.794),
-    ),
-}
-_LIMITS = {
-    "table3": JointLimits.uniform(3, 1 * _MM, 40 * _MM),
-    "table3-stiffness": JointLimits.uniform(3, 1 * _MM, 40 * _MM),
-    "table4": JointLimits((10 * _MM, 1 * _MM, 1 * _MM), (100 * _MM,) * 3),
-}
-_CACHE: dict[str, TubeSet] = {}
+    if name in _SHIPPED:
+        _CACHE[name] = tubefile.load(FOLDER / f"{name}.toml")
+    elif name.lower().endswith((".toml", ".json")):  # a tube file by its path (so worker processes can load it)
+        _CACHE[name] = tubefile.load(name)
+    else:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(names())} or give a tube file")
+    return _CACHE[name]
 
 
 def names() -> tuple[str, ...]:
-    """The preset names."""
-    return tuple(_PRESETS)
+    """The preset names: the shipped tube sets, then those registered in this process."""
+    return _SHIPPED + tuple(k for k in _CACHE if k not in _SHIPPED and not k.lower().endswith((".toml", ".json")))
 
 
 def get(name: str) -> TubeSet:
-    """The tube set called ``name`` (see :func:`names`)."""
-    if not isinstance(name, str) or name not in _PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(_PRESETS)}")
-    if name not in _CACHE:
-        _CACHE[name] = _PRESETS[name]()
-    return _CACHE[name]
+    """The tube set called ``name`` (see :func:`names`), or the tube file at that path (.toml / .json)."""
+    return _entry(name)[0]
 
 
 def limits(name: str) -> JointLimits:
     """The exposed-length limits [m] of the preset called ``name``."""
-    get(name)
-    return _LIMITS[name]
+    return _entry(name)[1]
+
+
+def register(tubes: TubeSet, joint_limits: JointLimits) -> str:
+    """Make a tube set (from a file or the API) a preset of this process under its name; returns the name.  A
+    shipped preset's name is refused; registering a name again replaces that set."""
+    name = tubes.name
+    if name in _SHIPPED or name.lower().endswith((".toml", ".json")):
+        raise ValueError(f"the name {name!r} is taken by a shipped preset or looks like a file; choose another")
+    if len(joint_limits.r_min) != tubes.n:
+        raise ValueError(f"{tubes.n} tubes but {len(joint_limits.r_min)} joint limits")
+    _CACHE[name] = (tubes, joint_limits)
+    return name

@@ -48,9 +48,16 @@ __all__ = [
 COMPLIANCE_MODES = {"off": 0.0, "max": 1.0, "min": -1.0}
 
 
-def home(n: int = 3) -> np.ndarray:
-    """The home pose: ψ_L = 0, r = 20 mm for every tube (2N,)."""
-    return np.r_[np.zeros(n), np.full(n, 0.02)]
+HOME_R = 0.02  # m
+
+
+def home(n: int = 3, limits=None) -> np.ndarray:
+    """The home pose (2N,): ψ_L = 0 and r = 20 mm for every tube, or the nearest r within ``limits``
+    (a JointLimits) for a robot whose range leaves 20 mm out."""
+    r = np.full(n, HOME_R)
+    if limits is not None:
+        r = np.clip(r, limits.r_min, limits.r_max)
+    return np.r_[np.zeros(n), r]
 
 
 def LOG_COLUMNS(n: int) -> list[tuple[str, int]]:
@@ -206,7 +213,7 @@ def simulate(
     comp_of_t = compliance if callable(compliance) else (lambda t, c=compliance: c)
     if not callable(compliance) and compliance not in COMPLIANCE_MODES:
         raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
-    q = np.array(home(n) if q0 is None else q0, dtype=np.float64)
+    q = np.array(home(n, limits) if q0 is None else q0, dtype=np.float64)
     code, bad = check_joints(ts.params[:, LEN].copy(), q) if q.shape == (2 * n,) else (1, -1)
     if code != 0:
         raise ValueError(pose_error(code, bad, n, q))

@@ -16,8 +16,9 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, create_model
+from starlette.concurrency import run_in_threadpool
 
-from ctr_core import __version__, presets
+from ctr_core import __version__, presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 
 from . import export
@@ -363,6 +364,53 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     @api.put("/api/preset")
     def put_preset(p: PresetIn):
         session.set_preset(p.preset)
+        return state_json(session)
+
+    tube_file_schema = {
+        "type": "object",
+        "required": ["name", "tube"],
+        "properties": {
+            "name": {"type": "string"},
+            "tube": {
+                "type": "array",
+                "minItems": tubefile.MIN_TUBES,
+                "maxItems": tubefile.MAX_TUBES,
+                "items": {"type": "object", "properties": {k: {"type": "number"} for k in tubefile.FIELDS}},
+            },
+        },
+    }
+
+    @api.get("/api/robot", responses={200: {"content": {"application/json": {"schema": tube_file_schema}}}})
+    def get_robot() -> dict:
+        """The robot being driven, as a tube file (JSON form; ctr_core/tubefile.py)."""
+        s = session.snapshot()
+        return tubefile.to_dict(presets.get(s.preset), presets.limits(s.preset))
+
+    @api.put(
+        "/api/robot",
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": tube_file_schema},
+                    "application/toml": {"schema": {"type": "string"}},
+                },
+            }
+        },
+    )
+    async def put_robot(request: Request):
+        """Drive your own robot: a tube file's content (JSON, or TOML with ``Content-Type: application/toml``).
+        The robot restarts at home; the session log goes on (a ``preset`` event with the tube set).  A bad file is
+        a 422 whose message names the tube and the field."""
+        body = (await request.body()).decode("utf-8", "replace")
+        fmt = "toml" if "toml" in request.headers.get("content-type", "") else "json"
+        try:
+            tubes, limits = tubefile.parse(body, fmt, "the tube file")
+            name = presets.register(tubes, limits)
+        except ValueError as exc:  # → 422 with the message (the _refused handler); recorded as an event
+            session.refused("PUT /api/robot", str(exc))
+            raise
+        await run_in_threadpool(session.set_preset, name)
         return state_json(session)
 
     @api.post("/api/pause")

@@ -52,7 +52,7 @@ class Robot:
     def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> Robot:
         tubes = presets.get(preset)
         limits = presets.limits(preset)
-        q = home(tubes.n)
+        q = home(tubes.n, limits)
         plant = Plant(tubes, q, max_step=max_step, budget=LAND_BUDGET)
         return cls(
             preset,

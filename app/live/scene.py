@@ -16,7 +16,7 @@ from ctr_core import presets
 
 from .meshes import RINGS, SIDES, tube_faces, tube_vertices
 
-TUBE_COLOURS = [(235, 120, 60), (70, 150, 235), (120, 200, 110), (200, 120, 220), (230, 200, 80)]
+TUBE_COLOURS = [(235, 120, 60), (70, 150, 235), (120, 200, 110), (200, 120, 220), (230, 200, 80), (90, 200, 200)]
 PLATE_HALF = 0.02  # m: the base plate is 40 mm square
 FRAME_DISTANCE = 1.5  # camera distance in robot extents (the robot fills about half of the view)
 FRAME_MIN = 0.04  # m: the smallest extent framed

@@ -70,6 +70,14 @@ class Kernels:
         print(f"ctr-teleop: {text}", file=self._out, flush=True)
 
 
+def preset_key(preset: str) -> str:
+    """The preset name for ``preset``: a name, or a tube file's path (loaded and registered under its name)."""
+    tubes = presets.get(preset)  # ValueError (a TubeFileError names the tube and the field) if it cannot be
+    if preset.lower().endswith((".toml", ".json")):
+        return presets.register(tubes, presets.limits(preset))
+    return preset
+
+
 def _recorded(fn):
     """A setter whose refusals (ValueError) are recorded in the events log before they propagate."""
 
@@ -100,7 +108,7 @@ class Session:
         self.max_step = max_step
         self.kernels = Kernels()
         self.kernels.prepare("loop", "control loop")
-        robot = C.Robot.at_home(presets.get(preset).name, gains or Gains(), stability_aware, "off", max_step)
+        robot = C.Robot.at_home(preset_key(preset), gains or Gains(), stability_aware, "off", max_step)
         self._loop = ControlLoop(robot, sessions_dir, max_step)
 
     # ------------------------------------------------------------------ reading
@@ -254,9 +262,9 @@ class Session:
 
     def home(self, wait: bool = True) -> None:
         """Drive the tip back to the home tip position under the controller (the robot moves; nothing jumps)."""
-        tubes = self._loop.robot.tubes
+        R = self._loop.robot
         tip = solve(
-            tubes, home(tubes.n), jacobian=False, compliance=False, backbone=False, max_step=self.max_step
+            R.tubes, home(R.tubes.n, R.limits), jacobian=False, compliance=False, backbone=False, max_step=self.max_step
         ).tip_position
         self.set_target(tip, wait)
 

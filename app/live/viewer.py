@@ -422,6 +422,8 @@ class Viewer:
         }
         self._syncing = True
         try:
+            if snap.preset not in self.dd_preset.options:  # a robot registered since (PUT /api/robot, --tubes)
+                self.dd_preset.options = presets.names()
             for key, value in values.items():
                 if self._synced.get(key, value) == value and key in self._synced:
                     continue
