@@ -37,7 +37,7 @@ def test_history_windows_and_snap_markers():
     v = h.view(10.0)
     assert v["t"][0] >= 299.9 - 10.0 - 1e-9 and v["t"][-1] == pytest.approx(299.9)
     assert np.count_nonzero(np.isfinite(v["snap_S"])) == 1 and np.nanmax(v["snap_e"]) == 3e-3
-    assert len(h.view(None)["t"]) <= 1200 and h.view(None)["t"][0] == 0.0
+    assert len(h.view(None)["t"]) <= 500 and h.view(None)["t"][0] == 0.0
 
 
 @pytest.mark.parametrize("m, unit", [(2e-2, "mm"), (4e-4, "µm"), (3e-9, "nm"), (float("nan"), "mm")])

@@ -8,6 +8,9 @@ hour of steps exports in a few seconds and no piece holds the control thread for
   (flags as 0/1), as ctr_core/logschema.py describes; ``logschema.read_csv`` reads it back.
 - JSON: ``{"metadata": {...}, "columns": [...], "data": {column: [values...]}}`` (columnar; NaN and ±inf as null).
 - Parquet: one file, the session's metadata as JSON under the schema key ``ctr_teleop``.
+
+CSV and Parquet are read and written ten minutes at a time (their memory does not grow with the session); JSON
+(columnar) and MCAP (chunk indexes) are built from the whole session's table.
 - MCAP (app/live/mcapfile.py): channels for joint states, tip and target, S and σ_C, and events.
 """
 
@@ -24,7 +27,7 @@ import pyarrow.csv as pcsv
 
 from ctr_core import logschema
 
-from .log import SessionLog, write_parquet
+from .log import SessionLog, parquet_writer
 
 PIECE_ROWS = 50_000
 
@@ -50,19 +53,21 @@ def _in_order(fn, items):
     """fn over items, two at a time, yielded in order."""
     with ThreadPoolExecutor(2, thread_name_prefix="ctr-export") as pool:
         yield from pool.map(fn, items)
+    pa.default_memory_pool().release_unused()  # an export's buffers go back to the system, not to a cache
 
 
 def iter_csv(log: SessionLog):
-    """The CSV export in pieces of bytes."""
-    table = _plain(log.table())
+    """The CSV export in pieces of bytes, read and written ten minutes at a time."""
     yield logschema.header_lines(log.metadata, log.n).encode()
+    for table in log.iter_tables():
+        table = _plain(table)
 
-    def render(piece):
-        out = io.BytesIO()
-        pcsv.write_csv(table.slice(*piece), out, pcsv.WriteOptions(include_header=False))
-        return out.getvalue()
+        def render(piece, table=table):
+            out = io.BytesIO()
+            pcsv.write_csv(table.slice(*piece), out, pcsv.WriteOptions(include_header=False))
+            return out.getvalue()
 
-    yield from _in_order(render, _pieces(table.num_rows))
+        yield from _in_order(render, _pieces(table.num_rows))
 
 
 def _json_values(col: pa.ChunkedArray) -> bytes:
@@ -97,10 +102,14 @@ def iter_json(log: SessionLog):
 
 
 def parquet_bytes(log: SessionLog) -> bytes:
-    table = log.table()
-    meta = {**(table.schema.metadata or {}), b"ctr_teleop": json.dumps(log.metadata, allow_nan=False).encode()}
+    """One Parquet file of the session, written ten minutes (a row group) at a time."""
+    meta = {**(log.schema.metadata or {}), b"ctr_teleop": json.dumps(log.metadata, allow_nan=False).encode()}
+    schema = log.schema.with_metadata(meta)
     out = io.BytesIO()
-    write_parquet(table.replace_schema_metadata(meta), out)
+    with parquet_writer(out, schema) as w:
+        for table in log.iter_tables():
+            w.write_table(table.replace_schema_metadata(meta))
+    pa.default_memory_pool().release_unused()
     return out.getvalue()
 
 
@@ -109,6 +118,7 @@ def mcap_bytes(log: SessionLog) -> bytes:
 
     out = io.BytesIO()
     write_session(out, log.table(), log.events(), log.metadata, log.n)
+    pa.default_memory_pool().release_unused()
     return out.getvalue()
 
 

@@ -158,18 +158,23 @@ def cast(table: pa.Table, schema: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def write_parquet(table: pa.Table, where) -> None:
-    """One Parquet file (path or writable file object) with the session log's encodings."""
-    floats = [f.name for f in table.schema if pa.types.is_floating(f.type)]
-    pq.write_table(
-        table,
-        where,
+def _parquet_options(schema: pa.Schema) -> dict:
+    return dict(
         compression="zstd",
         compression_level=ZSTD_LEVEL,
-        use_dictionary=[f.name for f in table.schema if pa.types.is_dictionary(f.type)],
-        use_byte_stream_split=floats,
-        row_group_size=PART_ROWS * 60,
+        use_dictionary=[f.name for f in schema if pa.types.is_dictionary(f.type)],
+        use_byte_stream_split=[f.name for f in schema if pa.types.is_floating(f.type)],
     )
+
+
+def write_parquet(table: pa.Table, where) -> None:
+    """One Parquet file (path or writable file object) with the session log's encodings."""
+    pq.write_table(table, where, row_group_size=PART_ROWS * 60, **_parquet_options(table.schema))
+
+
+def parquet_writer(where, schema: pa.Schema) -> pq.ParquetWriter:
+    """A ParquetWriter with the same encodings, one row group per table written."""
+    return pq.ParquetWriter(where, schema, **_parquet_options(schema))
 
 
 class SessionLog:
@@ -395,6 +400,7 @@ class SessionLog:
             os.replace(tmp, dst)
             src.unlink()
             self.compact_error = None
+            pa.default_memory_pool().release_unused()  # hand the part's buffers back to the system
         except OSError as exc:  # the CSV journal stays and is read instead; tried again at the next part
             tmp.unlink(missing_ok=True)
             self.compact_error = f"part {k} stays as CSV ({exc.strerror or exc})"
@@ -407,6 +413,16 @@ class SessionLog:
             current, size = self._part, self._size
         return read_session(self.path, self.schema, current=current, current_size=size)
 
+    def iter_tables(self, parts_per_table: int = 10):
+        """The recorded steps as consecutive tables of at most ``parts_per_table`` parts (ten minutes each), so an
+        export that writes as it reads holds ten minutes of the session in memory, not all of it."""
+        self.flush()
+        with self._lock:
+            current, size = self._part, self._size
+        parts = [k for k in session_parts(self.path) if k <= current]
+        for a in range(0, len(parts), parts_per_table):
+            yield read_session(self.path, self.schema, current, size, only=parts[a : a + parts_per_table])
+
     def csv_bytes(self) -> bytes:
         from .export import iter_csv
 
@@ -418,11 +434,18 @@ class SessionLog:
         return b"".join(iter_json(self))
 
 
-def read_session(path, schema: pa.Schema, current: int | None = None, current_size: int | None = None) -> pa.Table:
-    """The steps of a session folder: each part from its Parquet file, else from its CSV journal (the part being
-    written is read up to ``current_size`` bytes, its whole lines).  One chunk per part."""
+def session_parts(path) -> list[int]:
+    """The part numbers of a session folder, in order."""
+    return sorted({int(p.stem.split("-")[1]) for p in Path(path).glob("part-*.*") if p.suffix in (".csv", ".parquet")})
+
+
+def read_session(
+    path, schema: pa.Schema, current: int | None = None, current_size: int | None = None, only=None
+) -> pa.Table:
+    """The steps of a session folder (or of the parts ``only``): each part from its Parquet file, else from its
+    CSV journal (the part being written is read up to ``current_size`` bytes, its whole lines)."""
     path = Path(path)
-    parts = sorted({int(p.stem.split("-")[1]) for p in path.glob("part-*.*") if p.suffix in (".csv", ".parquet")})
+    parts = session_parts(path) if only is None else list(only)
     n = sum(1 for f in schema if f.name.startswith("q_model_psi"))
     pieces: list = []  # ("pq", [paths]) runs and journal tables, in part order
     for k in parts:

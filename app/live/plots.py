@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-MAX_POINTS = 1200
+MAX_POINTS = 500  # a plot is some 300 px wide: more points only cost every client bandwidth
 FIELDS = ("t", "S", "S*", "e_model", "e_physical", "sigma_c")  # s, 1, 1, m, m, m/N
 WINDOWS = {"last 10 s": 10.0, "last 60 s": 60.0, "last 10 min": 600.0, "whole session": None}
 

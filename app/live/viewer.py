@@ -29,7 +29,7 @@ from .session import COMPILING_NOTICE, GAIN_NAMES, Session
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
 RENDER_HZ = 30.0
-PLOT_EVERY = 3  # frames between plot updates (10 Hz)
+PLOT_EVERY = 6  # frames between plot updates (5 Hz; each one goes to every open tab)
 HEATMAP_HZ = 4.0
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
 TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
@@ -355,12 +355,12 @@ class Viewer:
             self.history.add_snap(
                 (snap.preset, ev.time), ev.time, ev.stability_after, snap.error_physical, snap.sigma_c
             )
-        if self.frames_rendered % PLOT_EVERY == 0:
+        if self.frames_rendered % PLOT_EVERY == 0 and not self.cb_freeze.value:
+            self._draw_plots()
+        if self.frames_rendered % 3 == 0:
             if self.md_kernels.visible:
                 self.md_kernels.content = self._kernels_text()
                 self.md_kernels.visible = self.session.kernels.status != "ready"
-            if not self.cb_freeze.value:
-                self._draw_plots()
             self.readout.content = self._readout(snap)
             problems = "  \n".join(f"⚠ **{p}**" for p in snap.problems)
             if problems != self.md_problems.content or self.md_problems.visible != bool(problems):
@@ -382,11 +382,12 @@ class Viewer:
             self._error_unit = unit
             self.plot_e.series = self._error_series(unit)
             self.plot_e.title = f"Tip error ({unit})"
+        f4 = np.float32  # display precision, half the bytes to every tab
         ok = np.isfinite(v["S"]) & np.isfinite(v["e_model"]) & np.isfinite(v["e_physical"])
-        self.plot_s.data = (t[ok], v["S"][ok], v["S*"][ok], v["snap_S"][ok])
-        self.plot_e.data = (t[ok], v["e_model"][ok] * k, v["e_physical"][ok] * k, v["snap_e"][ok] * k)
+        self.plot_s.data = tuple(a[ok].astype(f4) for a in (t, v["S"], v["S*"], v["snap_S"]))
+        self.plot_e.data = tuple(a[ok].astype(f4) for a in (t, v["e_model"] * k, v["e_physical"] * k, v["snap_e"] * k))
         ok = np.isfinite(v["sigma_c"]) & (v["sigma_c"] > 0)  # a log scale: inf at a snap is left out
-        self.plot_c.data = (t[ok], v["sigma_c"][ok] * 1e3, v["snap_sigma"][ok] * 1e3)
+        self.plot_c.data = tuple(a[ok].astype(f4) for a in (t, v["sigma_c"] * 1e3, v["snap_sigma"] * 1e3))
         span = f"{t[0]:.1f}–{t[-1]:.1f} s" if len(t) else "—"
         self.md_plots.content = (
             f"simulation time {span} · {self.history.n} samples kept (the whole session) · "
