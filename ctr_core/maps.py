@@ -1,4 +1,5 @@
-"""Batched maps of the model over the relative tip angles (paper Fig. 5): S and σ_C on a (θ_2, θ_3) grid.
+"""Batched maps of the model over the relative tip angles (paper Fig. 5): S and σ_C on a (θ_2, θ_3) grid (for
+three tubes; a θ_2 curve for two, a chosen pair for more).
 
 At fixed exposed lengths r the model is invariant to a common rotation, so every quantity here depends only on
 the relative tip angles θ_i = ψ_iL − ψ_1L; the grid sets ψ_L = (0, θ_2, θ_3).  One compiled loop (GIL released,
@@ -20,19 +21,19 @@ __all__ = ["relative_angle_map", "RelativeAngleMap", "wrap", "workspace_counts"]
 
 
 @njit(cache=True, nogil=True)
-def _grid(P, r, th2, th3, want_c, h_max):
-    n = P.shape[0]
+def _grid(P, q0, ia, ib, th2, th3, want_c, h_max):
+    """S, stability and σ_C at q0 with q[ia] = th2[a] and (ib ≥ 0) q[ib] = th3[b] over the grid."""
     S = np.empty((th2.shape[0], th3.shape[0]))
     stable = np.empty((th2.shape[0], th3.shape[0]), dtype=np.bool_)
     sig = np.full((th2.shape[0], th3.shape[0]), np.nan)
-    q = np.zeros(2 * n)
-    q[n:] = r
+    q = q0.copy()
     what = WANT_COMPLIANCE if want_c else WANT_STABILITY
     steps = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).steps
     for a in range(th2.shape[0]):
         for b in range(th3.shape[0]):
-            q[1] = th2[a]
-            q[2] = th3[b]
+            q[ia] = th2[a]
+            if ib >= 0:
+                q[ib] = th3[b]
             sol = kernel(P, q, h_max, 0.0, what, steps, 1e-6)
             S[a, b] = sol.S
             stable[a, b] = sol.S > 0.0 and sol.min_det > 0.0
@@ -92,11 +93,17 @@ def workspace_counts(tubes, limits, count: int, seed: int, R_edges, z_edges, max
 
 
 class RelativeAngleMap:
-    """S (n2, n3), the stable mask, and σ_C (n2, n3) [m/N] (NaN unless asked) over θ_2 (n2,) × θ_3 (n3,) [rad]."""
+    """S (n2, n3), the stable mask, and σ_C (n2, n3) [m/N] (NaN unless asked) over θ_2 (n2,) × θ_3 (n3,) [rad].
 
-    def __init__(self, r, theta2, theta3, S, stable, sigma_c):
+    ``pair``: the tube numbers whose relative angles the two axes are (default (2, 3); (2,) for two tubes, whose
+    map is one column: a curve over θ_2).  ``relative`` (N−1,): the relative angles θ_2 … θ_N [rad] of the
+    tubes not on an axis."""
+
+    def __init__(self, r, theta2, theta3, S, stable, sigma_c, pair=(2, 3), relative=None):
         self.r, self.theta2, self.theta3 = r, theta2, theta3
         self.stability, self.stable, self.sigma_c = S, stable, sigma_c
+        self.pair = tuple(pair)
+        self.relative = np.zeros(len(r) - 1) if relative is None else np.asarray(relative, float)
 
     def __repr__(self) -> str:
         return (
@@ -115,28 +122,41 @@ def relative_angle_map(
     theta3=None,
     compliance: bool = False,
     max_step: float = DEFAULT_STEP,
+    pair=None,
+    relative=None,
 ) -> RelativeAngleMap:
-    """S (and σ_C if ``compliance``) over relative tip angles for a 3-tube set at exposed lengths r (3,) [m].
+    """S (and σ_C if ``compliance``) over relative tip angles at exposed lengths r (N,) [m], for 2 to 6 tubes.
 
-    The grid defaults to ``resolution`` points on [−π, π] for each angle (Fig. 5).
+    Three tubes: over (θ_2, θ_3), as Fig. 5.  Two tubes: over θ_2 (a curve; one column).  More: over the two
+    relative angles of ``pair`` (tube numbers, default (2, 3)), the others held at ``relative`` (N−1,) [rad]
+    (θ_2 … θ_N; default 0).  The grid defaults to ``resolution`` points on [−π, π] for each axis.
     """
     ts = as_tube_set(tubes)
-    if ts.n != 3:
-        raise ValueError(f"the (theta_2, theta_3) map needs 3 tubes, this set has {ts.n}")
+    n = ts.n
+    if n < 2:
+        raise ValueError("a relative-angle map needs at least 2 tubes")
+    pair = ((2,) if n == 2 else (2, 3)) if pair is None else tuple(int(k) for k in pair)
+    if not (1 <= len(pair) <= 2 and all(2 <= k <= n for k in pair) and len(set(pair)) == len(pair)):
+        raise ValueError(f"pair must name one or two different tubes among 2 … {n}, got {pair!r}")
     r = np.asarray(r, dtype=np.float64)
-    q = np.r_[np.zeros(3), r] if r.shape == (3,) else r
-    code, bad = check_joints(ts.params[:, LEN].copy(), q) if q.shape == (6,) else (1, -1)
+    q = np.r_[np.zeros(n), r] if r.shape == (n,) else r
+    code, bad = check_joints(ts.params[:, LEN].copy(), q) if q.shape == (2 * n,) else (1, -1)
     if code != 0:
-        raise ValueError(pose_error(code, bad, 3, q))
+        raise ValueError(pose_error(code, bad, n, q))
+    rel = np.zeros(n - 1) if relative is None else np.asarray(relative, dtype=np.float64)
+    if rel.shape != (n - 1,) or not np.all(np.isfinite(rel)):
+        raise ValueError(f"relative must be {n - 1} finite angles [rad] (theta_2 … theta_{n})")
     if not (isinstance(resolution, int) and 2 <= resolution <= 2001):
         raise ValueError(f"resolution must be an integer in [2, 2001], got {resolution!r}")
     grid = np.linspace(-np.pi, np.pi, resolution)
     th2 = np.asarray(grid if theta2 is None else theta2, dtype=np.float64)
-    th3 = np.asarray(grid if theta3 is None else theta3, dtype=np.float64)
+    th3 = np.asarray((grid if len(pair) == 2 else np.zeros(1)) if theta3 is None else theta3, dtype=np.float64)
     if th2.ndim != 1 or th3.ndim != 1 or not (np.all(np.isfinite(th2)) and np.all(np.isfinite(th3))):
         raise ValueError("theta2 and theta3 must be 1-D arrays of finite angles [rad]")
-    S, stable, sig = _grid(ts.params, r, th2, th3, compliance, max_step)
-    return RelativeAngleMap(r.copy(), th2, th3, S, stable, sig)
+    q0 = np.r_[0.0, rel, q[n:]]
+    ia, ib = pair[0] - 1, (pair[1] - 1 if len(pair) == 2 else -1)
+    S, stable, sig = _grid(ts.params, q0, ia, ib, th2, th3, compliance, max_step)
+    return RelativeAngleMap(q[n:].copy(), th2, th3, S, stable, sig, pair, rel)
 
 
 def wrap(angle):

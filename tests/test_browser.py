@@ -305,3 +305,29 @@ def test_no_request_leaves_the_machine(live, which):
         page.close()
     foreign = [u for u in requests if not u.startswith(("http://127.0.0.1:", "ws://127.0.0.1:", "data:", "blob:"))]
     assert requests and not foreign, foreign
+
+
+def test_maps_for_two_and_four_tubes(live):
+    """Two tubes: the S and σ_C curves over θ_2; four tubes: the map of the pair chosen in the page."""
+    from test_tubefile import robot
+
+    app, page, _ = live
+    api = app.api_url
+    try:
+        httpx.put(api + "api/robot", json=robot(2)).raise_for_status()
+        page.get_by_role("tab", name="Maps").click()
+        assert wait_until(lambda: app.viewer.plot_curve_s.visible and len(app.viewer.plot_curve_s.data[0]) > 40, 30)
+        page.get_by_text("S over θ_2 (two tubes)").wait_for(timeout=10000)
+        assert not app.viewer.img_s.visible and not app.viewer.dd_pair.visible
+        S = app.viewer.plot_curve_s.data[1]
+        np.testing.assert_allclose(S, np.float32(app.viewer.heatmaps.map.stability[:, 0]))
+        httpx.put(api + "api/robot", json=robot(4)).raise_for_status()
+        assert wait_until(lambda: app.viewer.dd_pair.visible and len(app.viewer.dd_pair.options) == 6, 30)
+        page.get_by_label("Map pair").click()
+        page.get_by_role("option", name="θ_2 × θ_4").click()
+        assert wait_until(lambda: app.viewer.heatmaps.map is not None and app.viewer.heatmaps.map.pair == (2, 4), 30)
+        assert wait_until(lambda: "held: θ_3" in app.viewer.md_maps.content, 10)
+        assert app.viewer.img_s.visible and not app.viewer.plot_curve_s.visible
+    finally:
+        httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
+        page.get_by_role("tab", name="Control").click()

@@ -28,8 +28,65 @@ def test_map_equals_single_solves(table3):
 def test_map_bad_input(table3):
     with pytest.raises(ValueError, match="r_1"):
         relative_angle_map(table3, [-0.01, 0.02, 0.02])
-    with pytest.raises(ValueError, match="3 tubes"):
-        relative_angle_map(presets.get("table3").__class__(presets.get("table3").tubes[:2]), [0.02, 0.02])
+    with pytest.raises(ValueError, match="pair must name"):
+        relative_angle_map(table3, [0.02] * 3, pair=(2, 4))
+    with pytest.raises(ValueError, match="relative must be 2"):
+        relative_angle_map(table3, [0.02] * 3, relative=[0.1])
     with pytest.raises(ValueError, match="resolution"):
         relative_angle_map(table3, [0.02] * 3, resolution=1)
     np.testing.assert_allclose(wrap([3 * np.pi / 2, -3 * np.pi / 2, 0.1]), [-np.pi / 2, np.pi / 2, 0.1])
+
+
+def test_two_tubes_give_a_curve_and_more_tubes_a_chosen_pair():
+    """Each grid point is the model at that pose: θ_2 alone for two tubes; for four tubes (θ_2, θ_4) with θ_3 held."""
+    t3 = presets.get("table3")
+    two = t3.__class__(t3.tubes[1:])  # the middle and outer tubes of Table 3
+    m = relative_angle_map(two, [0.02, 0.02], resolution=9, compliance=True)
+    assert m.stability.shape == (9, 1) and m.pair == (2,)
+    for a in (0, 4, 7):
+        st = solve(two, np.r_[0.0, m.theta2[a], 0.02, 0.02])
+        assert m.stability[a, 0] == pytest.approx(st.stability, rel=1e-12)
+        assert m.sigma_c[a, 0] == pytest.approx(st.sigma_c, rel=1e-12)
+    from ctr_core import tubefile
+
+    four = tubefile.from_dict(
+        {
+            "name": "four",
+            "tube": [
+                {
+                    "outer_diameter_mm": 0.8,
+                    "inner_diameter_mm": 0.6,
+                    "length_mm": 180,
+                    "straight_length_mm": 120,
+                    "curvature_per_m": 20,
+                    "r_min_mm": 1,
+                    "r_max_mm": 40,
+                },
+                *[
+                    {
+                        **dict(
+                            zip(
+                                (
+                                    "outer_diameter_mm",
+                                    "inner_diameter_mm",
+                                    "length_mm",
+                                    "straight_length_mm",
+                                    "curvature_per_m",
+                                ),
+                                row,
+                            )
+                        ),
+                        "r_min_mm": 1,
+                        "r_max_mm": 40,
+                    }
+                    for row in ((1.1, 1.0, 150, 100, 25), (1.4, 1.3, 100, 60, 15), (1.7, 1.6, 50, 25, 10))
+                ],
+            ],
+        }
+    )[0]
+    r = [0.02, 0.018, 0.015, 0.012]
+    m = relative_angle_map(four, r, resolution=7, pair=(2, 4), relative=[0.0, 0.5, 0.0])
+    assert m.stability.shape == (7, 7)
+    for a, b in ((0, 3), (5, 1), (6, 6)):
+        st = solve(four, np.r_[0.0, m.theta2[a], 0.5, m.theta3[b], r], jacobian=False, compliance=False)
+        assert m.stability[a, b] == pytest.approx(st.stability, rel=1e-12)

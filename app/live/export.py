@@ -16,6 +16,7 @@ CSV and Parquet are read and written ten minutes at a time (their memory does no
 
 from __future__ import annotations
 
+import collections
 import io
 import json
 from concurrent.futures import ThreadPoolExecutor
@@ -49,10 +50,18 @@ def _pieces(n_rows: int):
     return [(a, min(PIECE_ROWS, n_rows - a)) for a in range(0, n_rows, PIECE_ROWS)]
 
 
-def _in_order(fn, items):
-    """fn over items, two at a time, yielded in order."""
+def _in_order(fn, items, ahead: int = 2):
+    """fn over items on two threads, yielded in order, at most ``ahead`` results waiting (a slow reader must not
+    make the whole export wait in memory: Executor.map would start every item at once)."""
+    items = list(items)
     with ThreadPoolExecutor(2, thread_name_prefix="ctr-export") as pool:
-        yield from pool.map(fn, items)
+        running = collections.deque(pool.submit(fn, it) for it in items[:ahead])
+        for it in items[ahead:]:
+            done = running.popleft().result()
+            running.append(pool.submit(fn, it))
+            yield done
+        while running:
+            yield running.popleft().result()
     pa.default_memory_pool().release_unused()  # an export's buffers go back to the system, not to a cache
 
 

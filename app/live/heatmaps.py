@@ -18,6 +18,7 @@ from ctr_core.maps import relative_angle_map, wrap
 R_TOL = 0.5e-3  # [m]
 RESOLUTION = 48
 MIN_PERIOD_S = 0.5  # at most two new maps per second
+REL_TOL = np.radians(5.0)  # a tube held off the map's axes that turned this much: a new map
 
 
 class Heatmaps:
@@ -37,18 +38,29 @@ class Heatmaps:
         self._asked = -1e9
         self.box = None
         self._sigma_lims = None
+        self._have_pair = None
+        self._have_rel = None
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ctr-heatmaps", daemon=True)
         self._thread.start()
 
-    def request(self, tubes, r, threshold: float = 0.0) -> None:
-        """Ask for maps at r (3,) [m] if r moved by more than R_TOL (or the tube set or S* changed); at most one
-        new map per MIN_PERIOD_S."""
+    def request(self, tubes, r, threshold: float = 0.0, pair=None, relative=None) -> None:
+        """Ask for maps at r (N,) [m] if r moved by more than R_TOL, the tubes held off the axes turned by more
+        than REL_TOL, or the tube set, the pair or S* changed; at most one new map per MIN_PERIOD_S.  ``pair``:
+        the tube numbers on the axes (maps.relative_angle_map); ``relative`` (N−1,) the robot's relative angles."""
         r = np.asarray(r, dtype=np.float64)
-        if tubes.n != 3:
-            return
-        same = self._have_r is not None and self._have_preset == tubes.name and np.max(np.abs(r - self._have_r)) < R_TOL
+        pair = ((2,) if tubes.n == 2 else (2, 3)) if pair is None else tuple(pair)
+        rel = np.zeros(tubes.n - 1) if relative is None else np.asarray(relative, dtype=np.float64)
+        held = [k - 2 for k in range(2, tubes.n + 1) if k not in pair]
+        same = (
+            self._have_r is not None
+            and self._have_preset == tubes.name
+            and self._have_pair == pair
+            and len(self._have_r) == len(r)
+            and np.max(np.abs(r - self._have_r)) < R_TOL
+            and (not held or np.max(np.abs(wrap(rel[held] - self._have_rel[held]))) < REL_TOL)
+        )
         if same and threshold == self._drawn_threshold:
             return
         now = time.monotonic()
@@ -57,7 +69,7 @@ class Heatmaps:
         self._asked = now
         self.threshold = threshold
         with self._lock:
-            self._want = (tubes, r.copy())
+            self._want = (tubes, r.copy(), pair, np.where(np.isin(np.arange(len(rel)), held), rel, 0.0))
         self._wake.set()
 
     def stop(self) -> None:
@@ -73,36 +85,45 @@ class Heatmaps:
                 want, self._want = self._want, None
             if want is None or self._stop.is_set():
                 continue
-            tubes, r = want
+            tubes, r, pair, rel = want
             try:
-                m = relative_angle_map(tubes, r, resolution=self.resolution, compliance=True)
+                m = relative_angle_map(tubes, r, resolution=self.resolution, compliance=True, pair=pair, relative=rel)
             except ValueError:
                 continue
             if self._sigma_lims is None or self._have_preset != tubes.name:
                 self._sigma_lims = sigma_range(m)  # one colour scale per tube set: colours compare across maps
-            base_s, base_c, box = _render(m, self.threshold, self._sigma_lims)
+            if len(pair) == 2:
+                base_s, base_c, box = _render(m, self.threshold, self._sigma_lims)
+            else:  # two tubes: a curve, drawn by the viewer as a plot
+                base_s = base_c = box = None
             with self._lock:
                 self.map, self.base_s, self.base_c, self.box = m, base_s, base_c, box
                 self._drawn_threshold = self.threshold
                 self.version += 1
-                self._have_r, self._have_preset = r, tubes.name
+                self._have_r, self._have_preset, self._have_pair, self._have_rel = r, tubes.name, pair, rel
 
     def images(self, q_physical, trail) -> tuple[np.ndarray, np.ndarray] | None:
-        """(S image, σ_C image) with the current relative tip angles and the trail (k, 2) drawn; None if no map."""
+        """(S image, σ_C image) with the robot's relative tip angles on the map's axes and its trail (k, 2)
+        drawn; None if there is no 2-D map."""
         with self._lock:
-            if self.base_s is None:
+            if self.base_s is None or self.map is None:
                 return None
             a, b = self.base_s.copy(), self.base_c.copy()
             box = self.box
         for img in (a, b):
             for th in trail:
                 _dot(img, th, box, 1, (255, 255, 255))
-            th = wrap(np.asarray(q_physical[1:3]) - q_physical[0])
+            th = axis_angles(q_physical, self.map.pair)
             _dot(img, th, box, 3, (255, 40, 40))
         return a, b
 
 
 FIG_PX = (420, 340)  # width, height of a map image
+
+
+def axis_angles(q, pair) -> np.ndarray:
+    """The robot's relative tip angles θ_k = ψ_kL − ψ_1L [rad] of the map's axis tubes ``pair`` (q (2N,))."""
+    return wrap(np.array([q[k - 1] - q[0] for k in pair]))
 
 
 def _pixel(theta, box):
@@ -119,7 +140,7 @@ def _dot(img, theta, box, half, color) -> None:
     img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = color
 
 
-def _decor(kind: str, lo: float, hi: float):
+def _decor(kind: str, lo: float, hi: float, pair=(2, 3)):
     """The static part of a map image (axes in degrees, labels, the colour bar) drawn once by matplotlib, and the
     axes' pixel box (left, top, right, bottom) that :func:`_render` fills with the map."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -137,8 +158,8 @@ def _decor(kind: str, lo: float, hi: float):
     fig.colorbar(im, cax=cax, label=label)
     ax.set_xticks([-180, -90, 0, 90, 180])
     ax.set_yticks([-180, -90, 0, 90, 180])
-    ax.set_xlabel("θ_3 (deg)")
-    ax.set_ylabel("θ_2 (deg)")
+    ax.set_xlabel(f"θ_{pair[1]} (deg)")
+    ax.set_ylabel(f"θ_{pair[0]} (deg)")
     ax.tick_params(labelsize=8)
     canvas.draw()
     img = np.asarray(canvas.buffer_rgba())[..., :3].copy()
@@ -167,9 +188,9 @@ def _render(m, threshold: float, sigma_lims: tuple[float, float]) -> tuple[np.nd
     lo, hi = sigma_lims
     out, box = [], None
     for kind in ("S", "sigma"):
-        key = (kind, lo, hi) if kind == "sigma" else (kind,)
+        key = ((kind, lo, hi) if kind == "sigma" else (kind,)) + (m.pair,)
         if key not in _DECOR:
-            _DECOR[key] = _decor(kind, lo, hi)
+            _DECOR[key] = _decor(kind, lo, hi, m.pair)
         base, box = _DECOR[key]
         left, top, right, bottom = box
         w, h = right - left + 1, bottom - top + 1

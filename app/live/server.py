@@ -23,6 +23,19 @@ class StartError(RuntimeError):
     """The server cannot start (a port in use, a sessions folder that cannot take logs); nothing was created."""
 
 
+def _fixed_mmap_threshold(threshold: int = 128 * 1024) -> None:
+    """glibc: serve every allocation above ``threshold`` bytes from its own mmap, returned to the system when
+    freed.  By default glibc raises that threshold after the first large free, and the exports' pieces (MBs,
+    made and freed every export) then fragment the heap: a 10-minute soak grew 44 MB a minute.  Elsewhere: nothing."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, threshold)  # M_MMAP_THRESHOLD (setting it also stops glibc adjusting it)
+    except (OSError, AttributeError):
+        pass
+
+
 class App:
     """Session + Viewer + API, started and stopped together.  Ports 0 pick free ports (read them back).
 
@@ -86,6 +99,7 @@ class App:
         return f"{self.api_url}view?token={self.access.token}"
 
     def start(self) -> App:
+        _fixed_mmap_threshold()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
         gc.collect()
         gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
