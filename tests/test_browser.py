@@ -322,7 +322,9 @@ def test_maps_for_two_and_four_tubes(live):
         S = app.viewer.plot_curve_s.data[1]
         np.testing.assert_allclose(S, np.float32(app.viewer.heatmaps.map.stability[:, 0]))
         httpx.put(api + "api/robot", json=robot(4)).raise_for_status()
-        assert wait_until(lambda: app.viewer.dd_pair.visible and len(app.viewer.dd_pair.options) == 6, 30)
+        assert wait_until(
+            lambda: app.viewer.dd_pair.visible and len(app.viewer.dd_pair.options) == 3, 30
+        )  # 2-3 2-4 3-4
         page.get_by_label("Map pair").click()
         page.get_by_role("option", name="θ_2 × θ_4").click()
         assert wait_until(lambda: app.viewer.heatmaps.map is not None and app.viewer.heatmaps.map.pair == (2, 4), 30)

@@ -60,7 +60,7 @@ def test_tube_is_frozen():
 
 
 def test_presets():
-    assert set(presets.names()) == {"table3", "table3-stiffness", "table4"}
+    assert presets.names()[:3] == ("table3", "table3-stiffness", "table4")  # then any registered in this process
     t3 = presets.get("table3")
     assert [t.curvature for t in t3] == [30.0, 30.0, 30.0]
     assert [t.curvature for t in presets.get("table3-stiffness")] == [10.0, 12.0, 22.0]
