@@ -57,6 +57,10 @@ def test_a_failing_step_keeps_the_last_good_state(sess, monkeypatch):
     assert bad.failures == 3 and "boom" in bad.last_error
     np.testing.assert_array_equal(bad.q_model, good.q_model)
     assert bad.time_s == good.time_s and sess.log.rows == rows  # nothing half-applied, nothing logged
+    failed = [e for e in sess.log.events() if e["kind"] == "step_failed"]  # the first of the run, in full
+    assert len(failed) == 1 and failed[0]["error"] == "FloatingPointError: boom"
+    assert failed[0]["q_model"] == sess._loop.robot.q.tolist() and failed[0]["target_m"] == good.target.tolist()
+    assert failed[0]["gains"]["aS"] == good.gains.aS and failed[0]["stability_aware"] is True
     monkeypatch.setattr(loop_mod, "law", real)
     run(sess, 3)
     assert sess.snapshot().time_s > good.time_s and sess.log.rows == rows + 3

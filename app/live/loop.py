@@ -214,6 +214,8 @@ class ControlLoop:
         try:
             values = self._control_step(R)
         except Exception as exc:  # keep the last good state and go on
+            if self.last_error is None:  # the first of a run of failures: its full state, to replay it offline
+                self.log.event("step_failed", R.time, error=f"{type(exc).__name__}: {exc}", **self._state_of(R))
             self._fail(f"t = {R.time:.3f} s: {exc}")
             self._update_rate(time.perf_counter(), stepped=False)
             self.publish()
@@ -228,6 +230,23 @@ class ControlLoop:
         self.step_stamps.append(now)
         self._update_rate(now, stepped=True)
         self.publish()
+
+    @staticmethod
+    def _state_of(R: Robot) -> dict:
+        """Everything a control period reads, at full precision (the log stores float32): q of model and plant,
+        the target in force, gains, modes, the plant's branch state."""
+        return {
+            "q_model": R.q.tolist(),
+            "q_physical": R.plant.q.tolist(),
+            "target_m": R.target_now().tolist(),
+            "gains": asdict(R.gains),
+            "stability_aware": R.stability_aware,
+            "compliance": R.compliance,
+            "auto_resync": R.auto_resync,
+            "snapping": R.plant.snapping,
+            "coincident": R.plant.coincident,
+            "preset": R.preset,
+        }
 
     def _update_rate(self, now: float, stepped: bool) -> None:
         """Control steps per second over the last second (decays to 0 while paused or failing)."""
