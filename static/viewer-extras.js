@@ -94,14 +94,24 @@
     el instanceof HTMLElement && (el.isContentEditable || el.tagName === "INPUT" || el.tagName === "TEXTAREA" || el.tagName === "SELECT");
   // a press anywhere but a field takes the keyboard from the field (the 3D view's controls prevent the
   // browser's own blur, so a field would otherwise keep the arrow keys)
+  let pressedOutside = 0; // time of the last press outside any field
+  let focusedField = 0; // time a field last took the focus
+  const outside = (t) => !typing(t) && !t.closest(".mantine-NumberInput-wrapper, .mantine-Select-dropdown");
   window.addEventListener(
     "pointerdown",
     (e) => {
-      const el = document.activeElement;
       const t = e.target instanceof Element ? e.target : null;
-      if (!(el instanceof HTMLElement) || !typing(el) || !t) return;
-      if (typing(t) || t.closest(".mantine-NumberInput-wrapper, .mantine-Select-dropdown")) return;
-      el.blur();
+      if (!t || !outside(t)) return;
+      pressedOutside = performance.now();
+      const el = document.activeElement;
+      if (el instanceof HTMLElement && typing(el)) el.blur();
+    },
+    true,
+  );
+  window.addEventListener(
+    "focusin",
+    (e) => {
+      if (typing(e.target)) focusedField = performance.now();
     },
     true,
   );
@@ -145,7 +155,11 @@
     "keydown",
     (e) => {
       const dir = KEYS[e.key];
-      if (!dir || typing(e.target) || e.ctrlKey || e.metaKey) return;
+      if (!dir || e.ctrlKey || e.metaKey) return;
+      if (typing(e.target)) {
+        if (pressedOutside <= focusedField) return; // the user is in the field: its keys are its own
+        e.target.blur(); // pressed elsewhere since: the keys are the target's again
+      }
       e.preventDefault();
       e.stopImmediatePropagation(); // these keys belong to the target, not the camera
       const k = STEP_MM * (e.shiftKey ? 5 : 1) * (e.altKey ? 0.2 : 1);

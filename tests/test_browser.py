@@ -208,7 +208,8 @@ def test_keyboard_moves_the_target_not_the_camera(live):
         "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
     )
     page.mouse.click(400, 450)  # a press in the 3D view takes the keyboard from any field
-    assert wait_until(lambda: page.evaluate("() => document.activeElement === document.body"), 5)
+    no_field = "() => !document.activeElement.matches('input, textarea, select, [contenteditable]')"
+    assert wait_until(lambda: page.evaluate(no_field), 5), page.evaluate("() => document.activeElement.outerHTML")
     cam0 = np.asarray(client.camera.position).copy()
     t0 = app.session.snapshot().target.copy()
     for key in ("ArrowRight", "ArrowRight", "ArrowRight", "ArrowUp", "PageUp", "PageUp"):
