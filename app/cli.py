@@ -63,23 +63,6 @@ def _parse_point(text: str) -> tuple[float, float, float]:
     return tuple(v * 1e-3 for v in vals)
 
 
-def strict_json(v):
-    """``v`` with every NaN or infinity replaced by None (JSON has no NaN) and numpy numbers as Python ones."""
-    if isinstance(v, dict):
-        return {str(k): strict_json(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [strict_json(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return strict_json(v.tolist())
-    if isinstance(v, bool | np.bool_):
-        return bool(v)
-    if isinstance(v, int | np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        return float(v) if np.isfinite(v) else None
-    return v
-
-
 def write_log_csv(res, path, trajectory: str) -> None:
     """One row per control step in the session log's schema (ctr_core/logschema.py), with the run's
     configuration as metadata."""
@@ -135,6 +118,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     write_log_csv(res, out / "log.csv", args.trajectory)
     summary = {**res.summary, "config": res.config, "snap_events": [e.to_dict() for e in res.snaps]}
+    from ctr_core.logschema import strict_json
+
     (out / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False))
     from .paper import plotting
 

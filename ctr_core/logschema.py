@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "strict_json",
     "Column",
     "COLUMNS",
     "csv_names",
@@ -176,3 +177,23 @@ def _float_or_nan(x: str) -> float:
         return float(x)
     except ValueError:
         return math.nan
+
+
+def strict_json(v):
+    """``v`` as plain JSON values: NaN and infinities as None (JSON has no NaN), numpy numbers and arrays as Python
+    ones, tuples as lists; anything else that JSON cannot hold as its repr."""
+    if isinstance(v, dict):
+        return {str(k): strict_json(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [strict_json(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return strict_json(v.tolist())
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    if v is None or isinstance(v, str):
+        return v
+    return repr(v)

@@ -139,7 +139,7 @@ def test_summary_json_is_strict_json(tmp_path):
 def test_strict_json_replaces_every_non_finite_number():
     import numpy as np
 
-    from app.cli import strict_json
+    from ctr_core.logschema import strict_json
 
     v = {"a": float("nan"), "b": [np.inf, np.float64(2.5), np.int64(3)], "c": {"d": -np.inf, "e": np.bool_(True)}}
     assert (

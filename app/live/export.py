@@ -21,7 +21,6 @@ import io
 import json
 from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
@@ -133,8 +132,3 @@ def mcap_bytes(log: SessionLog) -> bytes:
 
 def events_json(log: SessionLog) -> bytes:
     return json.dumps({"session": log.path.name, "events": log.events()}, allow_nan=False).encode()
-
-
-def columns(table: pa.Table, names) -> np.ndarray:
-    """(rows, len(names)) float64 of the named columns."""
-    return np.column_stack([table.column(n).to_numpy().astype(np.float64) for n in names])

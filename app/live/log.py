@@ -34,7 +34,6 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
@@ -332,7 +331,7 @@ class SessionLog:
                 fields["suppressed_before"] = self.events_suppressed  # refusals not recorded since the last one
                 self.events_suppressed = 0
         ev = {"kind": kind, "time_s": float(time_s), "wall_utc": datetime.now(UTC).isoformat(timespec="milliseconds")}
-        ev.update(_jsonable(fields))
+        ev.update(logschema.strict_json(fields))
         ev["kind"] = kind
         line = (json.dumps(ev, allow_nan=False) + "\n").encode()
         with self._lock:
@@ -490,21 +489,3 @@ def _read_part_or_journal(pqf: Path, schema: pa.Schema) -> pa.Table:
 def _read_part(path, schema: pa.Schema) -> pa.Table:
     n = sum(1 for f in schema if f.name.startswith("q_model_psi"))
     return unfold_physical(cast(pq.read_table(path), schema), n)
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, bool | np.bool_):
-        return bool(v)
-    if isinstance(v, int | np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        return float(v) if np.isfinite(v) else None
-    if v is None or isinstance(v, str):
-        return v
-    return repr(v)

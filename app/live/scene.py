@@ -7,6 +7,7 @@ Drawn from Snapshots only; the gizmo's callback calls the Session's validated se
 from __future__ import annotations
 
 import collections
+import functools
 import time
 
 import numpy as np
@@ -290,18 +291,12 @@ class RobotScene:
                 self._marks.points = segs
         show = self.ellipsoid_force > 0 and snap.compliance_f is not None
         if show:
-            verts = ellipsoid_vertices(
-                snap.tip_physical, snap.compliance_f, self.ellipsoid_force, getattr(self, "_unit_sphere", None)
-            )
+            verts = ellipsoid_vertices(snap.tip_physical, snap.compliance_f, self.ellipsoid_force)
             if self._ellipsoid is None:
-                import trimesh
-
-                sphere = trimesh.creation.icosphere(subdivisions=2)
-                self._unit_sphere = np.asarray(sphere.vertices)
                 self._ellipsoid = self.server.scene.add_mesh_simple(
                     "/compliance",
                     vertices=verts,
-                    faces=np.asarray(sphere.faces, np.int32),
+                    faces=unit_sphere()[1],
                     color=(150, 80, 200),
                     opacity=0.25,
                     cast_shadow=False,
@@ -416,11 +411,16 @@ def rotation_marks(points, s, frames, psi, ends, radii):
     return np.asarray(segs, np.float32), np.asarray(cols, np.uint8)
 
 
-def ellipsoid_vertices(tip, compliance_f, force: float, unit=None):
-    """The tip displacements C_f·f for every force f of magnitude ``force`` [N] (an ellipsoid around the tip,
-    to scale: its semi-axes are force·σ_k of C_f)."""
-    if unit is None:
-        import trimesh
+@functools.cache
+def unit_sphere() -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3), faces (F, 3) int32) of a unit icosphere (trimesh, built once)."""
+    import trimesh
 
-        unit = np.asarray(trimesh.creation.icosphere(subdivisions=2).vertices)
-    return (np.asarray(tip)[None, :] + force * unit @ np.asarray(compliance_f).T).astype(np.float32)
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    return np.asarray(sphere.vertices), np.asarray(sphere.faces, np.int32)
+
+
+def ellipsoid_vertices(tip, compliance_f, force: float):
+    """The tip displacements C_f·f for every force f of magnitude ``force`` [N] (an ellipsoid around the tip,
+    to scale: its semi-axes are force·σ_k of C_f), on the vertices of :func:`unit_sphere`."""
+    return (np.asarray(tip)[None, :] + force * unit_sphere()[0] @ np.asarray(compliance_f).T).astype(np.float32)
