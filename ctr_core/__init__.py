@@ -12,10 +12,10 @@ from ._cache import configure as _configure_cache
 _configure_cache()  # before any kernel is defined: ctr_core/_cache.py
 
 from . import presets  # noqa: E402
-from .kinematics import State, solve  # noqa: E402
+from .kinematics import LoadedState, State, solve  # noqa: E402
 from .tubes import Tube, TubeSet, as_tube_set  # noqa: E402
 
-__all__ = ["Tube", "TubeSet", "as_tube_set", "presets", "solve", "State", "warm_up"]
+__all__ = ["Tube", "TubeSet", "as_tube_set", "presets", "solve", "State", "LoadedState", "warm_up"]
 __version__ = "0.1.0"
 
 

@@ -18,6 +18,70 @@ def _hat(v):
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
+def _pass(ts, psiL, r, f_tip, tau_tip, rtol, atol):
+    """One tip→plate integration of the loaded IVP at tip angles psiL (N,) [rad] and exposed lengths r (N,) [m]
+    under the tip-frame wrench (f_tip [N], tau_tip [N·m]); returns the tip pose in the base frame and α (N,)."""
+    n = ts.n
+    kb = np.array([t.bending_stiffness for t in ts])
+    kt = np.array([t.torsional_stiffness for t in ts])
+    kap = np.array([t.curvature for t in ts])
+    Ls = np.array([t.straight_length for t in ts])
+    L = np.array([t.length for t in ts])
+    beta = beta_from_r(L, np.asarray(r, float).copy())
+    d = beta + L
+    sL = d.max()
+    bps = sorted(set([b for b in np.r_[0.0, beta, beta + Ls, d] if beta.min() <= b <= sL]))
+    # y = [psi (n), m_i (n), R (9), p (3), nvec (3), mvec (3)]
+    y = np.zeros(2 * n + 18)
+    y[:n] = psiL
+    y[n] = tau_tip[2]
+    y[2 * n : 2 * n + 9] = np.eye(3).ravel()
+    y[2 * n + 12 : 2 * n + 15] = f_tip
+    y[2 * n + 15 : 2 * n + 18] = tau_tip
+    y0_plate = None
+    for hi, lo in zip(bps[::-1][:-1], bps[::-1][1:]):
+        mid = 0.5 * (hi + lo)
+        present = (mid > beta) & (mid < d)
+        kloc = np.where(present & (mid > beta + Ls), kap, 0.0)
+        above = mid > 0
+        if not above and y0_plate is None:
+            y0_plate = y.copy()
+        if not above:  # the plate reacts all external loads
+            y[2 * n + 12 :] = 0.0
+
+        def rhs(s, y, present=present, kloc=kloc, above=above):
+            psi = y[:n]
+            R = y[2 * n : 2 * n + 9].reshape(3, 3)
+            nv = y[2 * n + 12 : 2 * n + 15]
+            mv = y[2 * n + 15 : 2 * n + 18]
+            Fi = np.stack([np.cos(psi) * kloc, np.sin(psi) * kloc], axis=1)
+            K = kb[present].sum()
+            if above and K > 0:
+                u = ((kb[:, None] * Fi)[present].sum(axis=0) + (R.T @ mv)[:2]) / K
+            else:
+                u = np.zeros(2)
+            dy = np.zeros_like(y)
+            dy[:n] = np.where(present, y[n : 2 * n] / kt, 0.0)
+            dy[n : 2 * n] = np.where(present & above, kb * (Fi[:, 1] * u[0] - Fi[:, 0] * u[1]), 0.0)
+            u3 = np.array([u[0], u[1], 0.0])
+            dy[2 * n : 2 * n + 9] = (R @ _hat(u3)).ravel()
+            dy[2 * n + 9 : 2 * n + 12] = R[:, 2]
+            if above:
+                dy[2 * n + 15 : 2 * n + 18] = np.cross(nv, R[:, 2])
+            return dy
+
+        sol = solve_ivp(rhs, (hi, lo), y, method="DOP853", rtol=rtol, atol=atol)
+        y = sol.y[:, -1].copy()
+        if lo == 0.0:
+            y0_plate = y.copy()
+    if y0_plate is None:
+        y0_plate = y.copy()
+    R0 = y0_plate[2 * n : 2 * n + 9].reshape(3, 3)
+    p0 = y0_plate[2 * n + 9 : 2 * n + 12]
+    # α from the state at β_min: every tube's ψ is frozen below its own β_i
+    return R0.T, -R0.T @ p0, y[:n].copy()
+
+
 def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0), rtol=1e-11, atol=1e-13):
     """Tip position (3,) [m] and rotation (3,3) in the base frame and actuator angles α (N,) [rad] of the robot at
     tip angles ψ_L = q[:N] and exposed lengths r = q[N:], under a tip wrench given in the base frame
@@ -26,72 +90,46 @@ def loaded_tip(tubes, q, force_base=(0.0, 0.0, 0.0), moment_base=(0.0, 0.0, 0.0)
     The wrench is applied in the tip frame of the unloaded robot (equivalent to first order in the load)."""
     ts = as_tube_set(tubes)
     n = ts.n
-    kb = np.array([t.bending_stiffness for t in ts])
-    kt = np.array([t.torsional_stiffness for t in ts])
-    kap = np.array([t.curvature for t in ts])
-    Ls = np.array([t.straight_length for t in ts])
-    L = np.array([t.length for t in ts])
     q = np.asarray(q, float)
-    psiL = q[:n]
-    beta = beta_from_r(L, q[n:].copy())
-    d = beta + L
-    sL = d.max()
-    bps = sorted(set([b for b in np.r_[0.0, beta, beta + Ls, d] if beta.min() <= b <= sL]))
     fb = np.asarray(force_base, float)
     mb = np.asarray(moment_base, float)
-
-    def run(f_tip, tau_tip):
-        # y = [psi (n), m_i (n), R (9), p (3), nvec (3), mvec (3)]
-        y = np.zeros(2 * n + 18)
-        y[:n] = psiL
-        y[n] = tau_tip[2]
-        y[2 * n : 2 * n + 9] = np.eye(3).ravel()
-        y[2 * n + 12 : 2 * n + 15] = f_tip
-        y[2 * n + 15 : 2 * n + 18] = tau_tip
-        y0_plate = None
-        for hi, lo in zip(bps[::-1][:-1], bps[::-1][1:]):
-            mid = 0.5 * (hi + lo)
-            present = (mid > beta) & (mid < d)
-            kloc = np.where(present & (mid > beta + Ls), kap, 0.0)
-            above = mid > 0
-            if not above and y0_plate is None:
-                y0_plate = y.copy()
-            if not above:  # the plate reacts all external loads
-                y[2 * n + 12 :] = 0.0
-
-            def rhs(s, y):
-                psi = y[:n]
-                R = y[2 * n : 2 * n + 9].reshape(3, 3)
-                nv = y[2 * n + 12 : 2 * n + 15]
-                mv = y[2 * n + 15 : 2 * n + 18]
-                Fi = np.stack([np.cos(psi) * kloc, np.sin(psi) * kloc], axis=1)
-                K = kb[present].sum()
-                if above and K > 0:
-                    u = ((kb[:, None] * Fi)[present].sum(axis=0) + (R.T @ mv)[:2]) / K
-                else:
-                    u = np.zeros(2)
-                dy = np.zeros_like(y)
-                dy[:n] = np.where(present, y[n : 2 * n] / kt, 0.0)
-                dy[n : 2 * n] = np.where(present & above, kb * (Fi[:, 1] * u[0] - Fi[:, 0] * u[1]), 0.0)
-                u3 = np.array([u[0], u[1], 0.0])
-                dy[2 * n : 2 * n + 9] = (R @ _hat(u3)).ravel()
-                dy[2 * n + 9 : 2 * n + 12] = R[:, 2]
-                if above:
-                    dy[2 * n + 15 : 2 * n + 18] = np.cross(nv, R[:, 2])
-                return dy
-
-            sol = solve_ivp(rhs, (hi, lo), y, method="DOP853", rtol=rtol, atol=atol)
-            y = sol.y[:, -1].copy()
-            if lo == 0.0:
-                y0_plate = y.copy()
-        if y0_plate is None:
-            y0_plate = y.copy()
-        R0 = y0_plate[2 * n : 2 * n + 9].reshape(3, 3)
-        p0 = y0_plate[2 * n + 9 : 2 * n + 12]
-        # α from the state at β_min: every tube's ψ is frozen below its own β_i
-        return R0.T, -R0.T @ p0, y[:n].copy()
-
-    R_tip, p_tip, alpha = run(np.zeros(3), np.zeros(3))
+    zero = np.zeros(3)
+    R_tip, p_tip, alpha = _pass(ts, q[:n], q[n:], zero, zero, rtol, atol)
     if fb.any() or mb.any():
-        R_tip, p_tip, alpha = run(R_tip.T @ fb, R_tip.T @ mb)
+        R_tip, p_tip, alpha = _pass(ts, q[:n], q[n:], R_tip.T @ fb, R_tip.T @ mb, rtol, atol)
     return p_tip, R_tip, alpha
+
+
+def loaded_equilibrium(tubes, q, force_base, moment_base=(0.0, 0.0, 0.0), rtol=1e-10, atol=1e-12, ramp=8):
+    """The exact equilibrium under a base-frame tip wrench with the actuators held where the unloaded robot at
+    q has them: scipy's ``root`` (MINPACK hybrd) on x = (ψ_L, f_t, τ_t) with α(x) = α₀ and R_tip(x)·(f_t, τ_t) =
+    (f, τ), the load applied in ``ramp`` equal steps (the branch the robot follows as the load is hung on).
+    RuntimeError if a step fails or a tip angle jumps by more than 0.5 rad.  Returns (tip position (3,) [m], tip rotation (3,3), ψ_L (N,) [rad], α (N,) [rad])."""
+    from scipy.optimize import root
+
+    ts = as_tube_set(tubes)
+    n = ts.n
+    q = np.asarray(q, float)
+    r = q[n:]
+    fb = np.asarray(force_base, float)
+    mb = np.asarray(moment_base, float)
+    zero = np.zeros(3)
+    R0, _p0, alpha0 = _pass(ts, q[:n], r, zero, zero, rtol, atol)
+    fs = max(np.linalg.norm(fb), 1e-3)
+    ms = max(np.linalg.norm(mb), 1e-5)
+
+    def residual(x, f, m):
+        R, _p, al = _pass(ts, x[:n], r, x[n : n + 3], x[n + 3 :], rtol, atol)
+        return np.r_[al - alpha0, (R @ x[n : n + 3] - f) / fs, (R @ x[n + 3 :] - m) / ms]
+
+    x = np.r_[q[:n], R0.T @ fb, R0.T @ mb]
+    for lam in np.linspace(0.0, 1.0, ramp + 1)[1:]:  # the load applied in equal steps, each from the last
+        flam, mlam = lam * fb, lam * mb
+        sol = root(lambda x: residual(x, flam, mlam), x, method="hybr", options={"xtol": 1e-13})
+        if not sol.success:
+            raise RuntimeError(f"reference equilibrium did not converge at {lam:.3f} of the load: {sol.message}")
+        if np.abs(sol.x[:n] - x[:n]).max() > 0.5:
+            raise RuntimeError(f"reference equilibrium jumped at {lam:.3f} of the load")
+        x = sol.x
+    R, p, al = _pass(ts, x[:n], r, x[n : n + 3], x[n + 3 :], rtol, atol)
+    return p, R, x[:n], al

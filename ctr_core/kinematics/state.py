@@ -10,8 +10,11 @@ import numpy as np
 from ..joints import BAD_SHAPE, OK, pose_error
 from ..tubes import as_tube_set
 from .kernel import _HEADER, WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel_packed
+from .loaded import LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
 
 DEFAULT_STEP = 2e-3  # [m] largest RK4 step; tests/test_kinematics.py bounds its error against a fine-step solve
+MAX_TIP_FORCE = 100.0  # N: far beyond what any CTR carries (1 N bends the Table 3 robot by millimetres)
+MAX_TIP_MOMENT = 10.0  # N·m
 _EMPTY_STEPS = np.empty(0, dtype=np.int64)
 
 
@@ -166,8 +169,10 @@ def solve(
     smoothing: float = 0.0,
     steps=None,
     fd_step: float = 1e-6,
-) -> State:
-    """Solve the unloaded CTR model at joints q.
+    tip_force=None,
+    tip_moment=None,
+) -> State | LoadedState:
+    """Solve the CTR model at joints q: unloaded, or under a tip load with the actuators held.
 
     Args:
         tubes: a TubeSet (e.g. ``presets.get("table3")``) or any sequence of Tube, innermost first.
@@ -177,9 +182,16 @@ def solve(
         max_step: largest RK4 step [m].  smoothing: curvature smoothing width [m] (0 = sharp, the exact model).
         steps: RK4 step counts per segment from an earlier State.steps (for finite differences of one smooth map).
         fd_step: central-difference step for J's r columns [m], used only when smoothing > 0.
+        tip_force, tip_moment: (3,) a load on the tip [N] and a moment about the tip [N·m], base frame.  With
+            either given, the result is a :class:`LoadedState`: the exact nonlinear equilibrium under that load
+            with the actuators (α, β) where they are for the unloaded robot at q (docs/model.md §5.1; sharp model).
     Raises:
-        ValueError: invalid tubes, q of the wrong shape or non-finite, or r the tube lengths cannot give.
+        ValueError: invalid tubes, q of the wrong shape or non-finite, r the tube lengths cannot give, a load that
+            is not 3 finite numbers within ±MAX_TIP_FORCE N (±MAX_TIP_MOMENT N·m), or no loaded equilibrium found
+            near the unloaded robot (the load is too large for it, or it snaps under the load).
     """
+    if tip_force is not None or tip_moment is not None:
+        return _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian, compliance, backbone)
     ts = as_tube_set(tubes)
     qa = np.asarray(q, dtype=np.float64)
     n = ts.n
@@ -214,3 +226,98 @@ def solve(
     st._k = int(buf[3])
     st._nseg = int(buf[4])
     return st
+
+
+def _load_vector(v, what: str, limit: float, unit: str) -> np.ndarray:
+    if v is None:
+        return np.zeros(3)
+    try:
+        a = np.array(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be 3 numbers [{unit}], got {v!r}") from None
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be 3 finite numbers [{unit}], got {np.asarray(v).tolist()!r}")
+    if np.max(np.abs(a)) > limit:
+        raise ValueError(f"{what} {a.tolist()} {unit} is beyond ±{limit:g} {unit} per axis")
+    return a
+
+
+class LoadedState:
+    """The robot in equilibrium under a tip load, its actuators held where the unloaded robot at q has them.
+
+    Attributes (SI, base frame):
+        unloaded: the unloaded :class:`State` at q (with the Jacobian/compliance asked for).
+        tip_force (3,) [N], tip_moment (3,) [N·m about the tip]: the load.
+        q: (2N,) the loaded robot's joints [ψ_L (rad), r (m)]: its tip angles change under load, r does not.
+        base_angles (N,) [rad], beta (N,) [m]: the actuators, held (α equal to the unloaded robot's).
+        tip_position (3,) [m], tip_rotation (3,3): the loaded tip.  tip_wrench (6,): the load in the loaded tip frame.
+        deflection (3,) [m]: loaded tip − unloaded tip (both from the same integration, so a zero load gives 0).
+        linear_deflection (3,) [m]: the first-order prediction C_f·f + C_fτ·τ of the unloaded compliance.
+        backbone (k,3) [m], backbone_s (k,) [m], backbone_rotations (k,3,3): the loaded centreline, plate → tip.
+        iterations: Newton iterations taken.
+    """
+
+    __slots__ = (
+        "tubes",
+        "unloaded",
+        "tip_force",
+        "tip_moment",
+        "q",
+        "base_angles",
+        "beta",
+        "tip_position",
+        "tip_rotation",
+        "tip_wrench",
+        "deflection",
+        "backbone",
+        "backbone_s",
+        "backbone_rotations",
+        "iterations",
+    )
+
+    @property
+    def linear_deflection(self) -> np.ndarray:
+        C = self.unloaded.compliance
+        return C[:3, :3] @ self.tip_force + C[:3, 3:] @ self.tip_moment
+
+    @property
+    def r(self) -> np.ndarray:
+        return self.q[self.tubes.n :]
+
+    def __repr__(self) -> str:
+        d = self.deflection * 1e3
+        return f"LoadedState(f={self.tip_force.tolist()} N, deflection=({d[0]:.3f}, {d[1]:.3f}, {d[2]:.3f}) mm)"
+
+
+def _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian, compliance, backbone):
+    if smoothing != 0.0:
+        raise ValueError("a tip load is solved with the sharp model only (smoothing = 0)")
+    f = _load_vector(tip_force, "tip_force", MAX_TIP_FORCE, "N")
+    tau = _load_vector(tip_moment, "tip_moment", MAX_TIP_MOMENT, "N·m")
+    un = solve(tubes, q, jacobian=jacobian, compliance=compliance, backbone=backbone, max_step=max_step)
+    ts, n = un.tubes, un.tubes.n
+    qa = un.q
+    conv, it, x, alpha0, tip0, R_tip, p_tip, node_s, node_p, node_R = loaded_equilibrium(
+        ts.params, qa[:n].copy(), qa[n:].copy(), f, tau, max_step, np.empty(0), LOAD_TOL, LOAD_MAX_ITER
+    )
+    if not conv:
+        raise ValueError(
+            f"no equilibrium under the tip load f = {f.tolist()} N, τ = {tau.tolist()} N·m was found near the "
+            f"unloaded robot at q = {qa.tolist()} ({it} Newton iterations): the load is too large for this pose, "
+            "or the robot snaps under it"
+        )
+    out = LoadedState()
+    out.tubes = ts
+    out.unloaded = un
+    out.tip_force, out.tip_moment = f, tau
+    out.q = np.concatenate([x[:n], qa[n:]])
+    out.base_angles = alpha0
+    out.beta = np.array(un.beta)
+    out.tip_position, out.tip_rotation = p_tip, R_tip
+    out.tip_wrench = x[n:].copy()
+    out.deflection = p_tip - tip0
+    out.backbone, out.backbone_s, out.backbone_rotations = node_p, node_s, node_R
+    out.iterations = int(it)
+    for a in (out.q, out.base_angles, out.tip_position, out.tip_rotation, out.deflection, out.backbone):
+        a.flags.writeable = False
+    return out
