@@ -53,3 +53,24 @@ def test_reproduce_writes_every_figure_and_the_report(tmp_path):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["fig4a"]["snaps"] == N["fig4a"]["snaps"] and "sec42" in saved
     assert (tmp_path / "report.md").read_text().startswith("# ctr-teleop — reproduction")
+
+
+def test_the_hanging_mass_is_the_loaded_model_at_the_runs_final_poses(short_runs):
+    """§4.2's 50 g: each deflection in the report is solve(..., tip_force=m g d) at that run's final pose."""
+    import numpy as np
+
+    from app.paper import sec42_load
+    from ctr_core import presets, solve
+
+    N = sec42_load.numbers(short_runs)["sec42_load"]
+    assert N["force_n"] == pytest.approx(0.050 * 9.81)
+    c = N["configurations"]
+    assert list(c)[:3] == ["nominal", "minimised", "maximised"]
+    t4 = presets.get("table4")
+    q = short_runs["sec42_minimised"].log["q_model"][-1]
+    ld = solve(t4, q, tip_force=(0.0, -N["force_n"], 0.0))
+    assert c["minimised"]["gravity-y"]["deflection_mm"] == pytest.approx(np.linalg.norm(ld.deflection) * 1e3, rel=1e-9)
+    sv = np.linalg.svd(solve(t4, q).compliance_force, compute_uv=False)[0]
+    assert c["minimised"]["linear_mm"] == pytest.approx(sv * N["force_n"] * 1e3, rel=1e-12)
+    rows = sec42_load.rows(numbers(short_runs))
+    assert len(rows) >= 3 and all("measured" in r for r in rows)

@@ -17,9 +17,9 @@ import numpy as np
 from ctr_core import __version__
 from ctr_core.plant import LANDING_RULE
 
-from . import fig4, fig5, fig6, fig7, fig8, fig9, sec42
+from . import fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load
 
-FIGURES = (fig4, fig5, fig6, fig7, fig8, fig9, sec42)
+FIGURES = (fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load)
 
 
 def plan() -> list:
