@@ -33,7 +33,7 @@ def warm_up(part: str = "all") -> float:
     ``part``: "loop" — what a control period calls while nothing snaps (the model with its gradients, eq 6, the
     step guard, the plant following the commands, in each mode, and the display solve), so a loop can start;
     "rest" — the others: a torus that snaps and lands (the landing search), the saddle escape, the Python entry
-    points (wdls_step, solve) and the maps; "all" — both.
+    points (wdls_step, solve), the maps and the loaded model; "all" — both.
     """
     import time
 
@@ -84,5 +84,6 @@ def warm_up(part: str = "all") -> float:
         np.zeros(10),
     )
     relative_angle_map(ts, q[3:], resolution=2, compliance=True)
+    solve(ts, q, tip_force=(0.0, 0.01, 0.0))  # the loaded model (a tip load in the live app)
     _WARMED.add("rest")
     return time.perf_counter() - t0

@@ -6,7 +6,9 @@
   with the compliance ellipsoid;
 - ``screenshot-plots.png``: the Plots tab after an unaware torus that snaps (snap markers, S*, errors in µm/mm);
 - ``screenshot-maps.png``: the Maps tab (colour bars, degrees, S* contour, the robot and its trail);
-- ``screenshot-table4.png``: the first view of the Table 4 robot.
+- ``screenshot-table4.png``: the first view of the Table 4 robot;
+- ``screenshot-load.png``: the Table 4 robot at §4.2's (50, 0, 100) mm with 50 g hung on its tip (the bent
+  physical robot, the unloaded model as the ghost, the load arrow, the deflection beside C_f·f in the readout).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import numpy as np  # noqa: E402
 from browser import browser_page, open_viewer, wait_until  # noqa: E402
 
 from app.live.server import App  # noqa: E402
+
+SHOTS = ("view", "plots", "maps", "table4", "load")
 
 
 def main(argv=None) -> int:
@@ -73,14 +77,24 @@ def main(argv=None) -> int:
             s.set_preset("table4")
             time.sleep(4.0)
             page.screenshot(path=os.path.join(args.out, "screenshot-table4.png"))
+
+            wait_until(lambda: s.kernels.status == "ready", 300)
+            s.set_target(np.array([50.0, 0.0, 100.0]) * 1e-3)
+            wait_until(lambda: s.snapshot().error_physical < 1e-4, 30)
+            s.set_load(mass_g=50, gravity="-y")
+            wait_until(lambda: s.snapshot().load_deflection is not None, 10)
+            page.get_by_role("button", name="Reset view").click()
+            page.mouse.move(300, 900)
+            time.sleep(4.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-load.png"))
     finally:
         app.stop()
     from PIL import Image
 
-    for k in ("view", "plots", "maps", "table4"):  # 256 colours: a quarter of the bytes, the same picture
+    for k in SHOTS:  # 256 colours: a quarter of the bytes, the same picture
         path = os.path.join(args.out, f"screenshot-{k}.png")
         Image.open(path).convert("RGB").quantize(256).save(path, optimize=True)
-    print("wrote", ", ".join(f"screenshot-{k}.png" for k in ("view", "plots", "maps", "table4")), "to", args.out)
+    print("wrote", ", ".join(f"screenshot-{k}.png" for k in SHOTS), "to", args.out)
     return 0
 
 

@@ -83,9 +83,11 @@ def project(client, p_world) -> tuple[float, float]:
     return float(f * pc[0] / pc[2] + cam.image_width / 2), float(f * pc[1] / pc[2] + cam.image_height / 2)
 
 
-def drag_gizmo_x(app, client, page, pixels=60, steps=10):
-    """Press on the gizmo's +X arrow and drag it `pixels` to the right with the real mouse."""
-    p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * float(app.viewer.gizmo.scale), 0.0, 0.0])
+def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
+    """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
+    `pixels` to the right with the real mouse."""
+    handle = app.viewer.gizmo if handle is None else handle
+    p = np.asarray(handle.position) + np.array([0.6 * float(handle.scale), 0.0, 0.0])
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)
     page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move

@@ -334,3 +334,37 @@ def test_maps_for_two_and_four_tubes(live):
     finally:
         httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
         page.get_by_role("tab", name="Control").click()
+
+
+def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
+    """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),
+    the force arrow's handle dragged with the mouse changes the force, Remove the load takes it off."""
+    app, page, client = live
+    assert wait_until(lambda: app.session.kernels.status == "ready", 300)  # the loaded model compiles at start
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    page.get_by_role("tab", name="Control").click()
+    page.get_by_text("Tip load").click()
+    page.get_by_role("button", name="Hang the mass").click()
+    f = np.array([0.0, -0.050 * 9.81, 0.0])
+    assert wait_until(
+        lambda: (s := app.session.snapshot()).load_deflection is not None and np.allclose(s.tip_force, f), 15
+    )
+    assert wait_until(lambda: page.get_by_text("linear C_f·f").count() >= 1, 15)
+    snap = app.session.snapshot()
+    assert np.linalg.norm(snap.load_deflection) > 1e-3  # 50 g bends this robot by millimetres
+    time.sleep(1.0)
+    page.screenshot(path=str(tmp_path / "load.png"))
+    page.get_by_label("Drag a force arrow").click()
+    assert wait_until(lambda: app.viewer.scene.load_handle.visible, 5)
+    app.viewer.events.clear()
+    for attempt in range(3):
+        time.sleep(1.0)
+        drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
+        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
+            break
+    assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
+    assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, 10)  # dragged along +x: a +x force
+    page.get_by_role("button", name="Remove the load").click()
+    assert wait_until(lambda: app.session.snapshot().tip_force is None, 10)
+    page.get_by_label("Drag a force arrow").click()

@@ -58,6 +58,20 @@ class Nudge(BaseModel):
     dz_mm: float = _step("z step")
 
 
+class Load(BaseModel):
+    """A load on the physical robot's tip: a force (N, base frame), or a mass (g) hung under gravity along a base
+    axis.  Zero removes it."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    force_n: tuple[float, float, float] | None = Field(
+        default=None, description="force on the tip (N), base frame, each within ±5 N"
+    )
+    mass_g: float | None = Field(default=None, allow_inf_nan=False, ge=0.0, le=500.0, description="mass (g)")
+    gravity: Literal["-x", "+x", "-y", "+y", "-z", "+z"] = Field(
+        default="-y", description="the base axis gravity pulls along (the paper's §4.2 set-up: base y vertical)"
+    )
+
+
 class Mode(BaseModel):
     """Any subset of the controller modes."""
 
@@ -242,7 +256,21 @@ def state_json(session: Session) -> dict:
         "failures": s.failures,
         "recent_errors": [{"time_s": t, "message": m} for t, m in list(session.errors)[-5:]],
         "log": {"path": s.log_path, "rows": s.log_rows},
+        "load": _load_json(s),
     }
+
+
+def _load_json(s) -> dict | None:
+    """The tip load and what it does (mm): the exact deflection of the physical robot beside C_f·f."""
+    if s.tip_force is None:
+        return None
+    out = {"force_n": s.tip_force.tolist(), "equilibrium": s.load_ok}
+    out["linear_deflection_mm"] = (s.load_linear * 1e3).tolist()
+    if s.load_deflection is not None:
+        out["deflection_mm"] = (s.load_deflection * 1e3).tolist()
+        out["deflection_norm_mm"] = float(np.linalg.norm(s.load_deflection) * 1e3)
+        out["linear_norm_mm"] = float(np.linalg.norm(s.load_linear) * 1e3)
+    return out
 
 
 def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAPI:
@@ -327,6 +355,22 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         """Move the target by (dx, dy, dz) mm from wherever it is when the control thread applies it (the viewer's
         arrow and PageUp/PageDown keys send these)."""
         session.nudge_target(np.array([d.dx_mm, d.dy_mm, d.dz_mm]) * 1e-3)
+        return state_json(session)
+
+    @api.put("/api/load")
+    def put_load(load: Load):
+        """Hang a load on the physical robot's tip: ``force_n`` [N], or ``mass_g`` with ``gravity``.  The physical
+        robot deflects to its exact loaded equilibrium (actuators held); the controller keeps the unloaded model.
+        ``load`` in the state gives the deflection beside the linear C_f·f."""
+        if load.force_n is not None and not all(math.isfinite(v) for v in load.force_n):
+            raise ValueError("force_n must be 3 finite numbers (N)")
+        session.set_load(force=load.force_n, mass_g=load.mass_g, gravity=load.gravity)
+        return state_json(session)
+
+    @api.delete("/api/load")
+    def delete_load():
+        """Take the load off the tip."""
+        session.set_load(force=(0.0, 0.0, 0.0))
         return state_json(session)
 
     @api.put("/api/mode")

@@ -47,6 +47,9 @@ class Robot:
     held: bool = False  # after Reset: held at home until the next target, trajectory or Home
     guard: int = 0  # the step guard's flags of the last step
     cache: ModelCache = field(default_factory=ModelCache)
+    load: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N, base frame: the tip load on the plant
+    load_x: np.ndarray | None = None  # the last loaded equilibrium (ψ_L, tip wrench): the next period's guess
+    load_lost_at: int = -1  # the step the loaded equilibrium was lost at (-1: it was not)
 
     @classmethod
     def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> Robot:
@@ -89,6 +92,9 @@ def finite_vector(v, n: int, what: str) -> np.ndarray:
 
 
 MAX_NUDGE = 0.05  # m per axis and press
+MAX_LOAD = 5.0  # N per axis: a tip load the live robot accepts (50 g is 0.49 N)
+GRAVITY = 9.81  # m/s²
+GRAVITY_AXES = {"-x": (-1, 0, 0), "+x": (1, 0, 0), "-y": (0, -1, 0), "+y": (0, 1, 0), "-z": (0, 0, -1), "+z": (0, 0, 1)}
 
 
 class Command:
@@ -162,6 +168,38 @@ class NudgeTarget(Command):
         R.target = p
         R.trajectory, R.trajectory_name = None, None
         R.held = False
+
+
+@dataclass(frozen=True)
+class SetLoad(Command):
+    """A force [N, base frame] on the physical robot's tip (zero: none).  The physical robot takes the exact loaded
+    equilibrium with its actuators where the controller puts them; the controller keeps the unloaded model, as in
+    the paper's §4.2 experiment."""
+
+    force: np.ndarray
+    label: str = ""
+
+    @classmethod
+    def make(cls, force=None, mass_g=None, gravity="-y") -> SetLoad:
+        if mass_g is not None:
+            if force is not None:
+                raise ValueError("give either a force or a mass, not both")
+            if gravity not in GRAVITY_AXES:
+                raise ValueError(f"gravity must be one of {sorted(GRAVITY_AXES)}, got {gravity!r}")
+            m = finite_vector([mass_g], 1, "mass_g")[0]
+            if not 0.0 <= m <= MAX_LOAD / GRAVITY * 1e3:
+                raise ValueError(f"mass {m:g} g is outside [0, {MAX_LOAD / GRAVITY * 1e3:.0f}] g")
+            f = np.asarray(GRAVITY_AXES[gravity], float) * m * 1e-3 * GRAVITY
+            return cls(f, f"{m:g} g, gravity along {gravity}")
+        f = finite_vector(np.zeros(3) if force is None else force, 3, "force")
+        if np.max(np.abs(f)) > MAX_LOAD:
+            raise ValueError(f"force {np.round(f, 3).tolist()} N is beyond ±{MAX_LOAD:g} N per axis")
+        return cls(f, "force" if np.any(f) else "none")
+
+    def apply(self, world) -> None:
+        R = world.robot
+        R.load = self.force
+        R.load_lost_at = -1
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from ctr_core import __version__, logschema
 from ctr_core.controller.guard import CLAMPED, HELD, NONFINITE_RATE
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import WANT_COMPLIANCE, kernel
+from ctr_core.kinematics.loaded import LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
 from ctr_core.plant import LANDING_RULE
 from ctr_core.simulate import COMPLIANCE_MODES, control_period
 from ctr_core.tubes import LEN
@@ -33,6 +34,11 @@ CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronise
 COMMAND_TIMEOUT_S = 2.0  # a caller waiting for its command gives up after this
 STOP_TIMEOUT_S = 5.0
 STEP_HISTORY = 2000  # step times kept for the percentiles
+LOAD_ITERATIONS = 30  # Newton iterations a period may spend following the loaded equilibrium from the last one
+LOAD_FIRST_ITERATIONS = 300  # … finding it afresh (the load ramped up from zero): one late period, now and then
+LOAD_RETRY_STEPS = 200  # a lost loaded equilibrium (the robot would snap under the load) is sought again every 1 s
+_ZERO3 = np.zeros(3)
+_NO_GUESS = np.empty(0)
 
 
 class ControlLoop:
@@ -231,6 +237,42 @@ class ControlLoop:
         self._update_rate(now, stepped=True)
         self.publish()
 
+    def _load_step(self, R: Robot, t: float) -> dict | None:
+        """The physical robot under its tip load (None: no load): the exact equilibrium at the plant's joints
+        (ctr_core/kinematics/loaded.py), from last period's as the guess.  A load that has no equilibrium near
+        the robot (it would snap under it) is an event, and is sought again every LOAD_RETRY_STEPS."""
+        if not np.any(R.load):
+            R.load_x = None
+            return None
+        lost = R.load_lost_at >= 0
+        if lost and (R.step - R.load_lost_at) % LOAD_RETRY_STEPS:
+            return {"ok": False}
+        n = R.tubes.n
+        q = R.plant.q
+
+        def equilibrium(guess, budget):
+            return loaded_equilibrium(
+                R.tubes.params, q[:n].copy(), q[n:].copy(), R.load, _ZERO3, self.max_step, guess, LOAD_TOL,
+                LOAD_MAX_ITER, budget,
+            )  # fmt: skip
+
+        out = equilibrium(R.load_x, LOAD_ITERATIONS) if R.load_x is not None else None
+        if out is None or not out[0]:  # no last equilibrium to follow, or it was lost: ramp the load up afresh
+            out = equilibrium(_NO_GUESS, LOAD_FIRST_ITERATIONS)
+        conv, it, x, _a0, tip0, _Rt, p_tip, node_s, node_p, node_R = out
+        if not conv:
+            R.load_x = None
+            if not lost:
+                R.load_lost_at = R.step
+                self.log.event("load_lost", t, force_n=R.load.tolist(), q_physical=q.tolist())
+            return {"ok": False}
+        if lost:
+            self.log.event("load_regained", t, force_n=R.load.tolist())
+        R.load_lost_at = -1
+        R.load_x = x
+        return {"ok": True, "tip": p_tip, "unloaded_tip": tip0, "psi": x[:n].copy(), "nodes": (node_p, node_s),
+                "frames": node_R, "iterations": int(it)}  # fmt: skip
+
     @staticmethod
     def _state_of(R: Robot) -> dict:
         """Everything a control period reads, at full precision (the log stores float32): q of model and plant,
@@ -299,6 +341,9 @@ class ControlLoop:
         R.guard = int(flags)
         display = R.step % DISPLAY_EVERY == 0 or ev is not None
         phys = self._builder.physical(R, display)
+        load = self._load_step(R, t)
+        self._builder.loaded(R, load, phys, display)
+        tip_phys = load["tip"] if load is not None and load["ok"] else R.plant.tip
         sigma_model = info.sigma_c
         if not np.isfinite(sigma_model):  # compliance off: the controller did not need it
             sigma_model = (
@@ -308,7 +353,7 @@ class ControlLoop:
             )
         beta = beta_from_r(P[:, LEN].copy(), R.q[n:])
         err_m = float(np.linalg.norm(info.tip - target))
-        err_p = float(np.linalg.norm(R.plant.tip - target))
+        err_p = float(np.linalg.norm(tip_phys - target))
         values = dict(
             time=t,
             target=target,
@@ -317,7 +362,8 @@ class ControlLoop:
             alpha=info.alpha,
             beta=beta,
             tip_model=info.tip,
-            tip_physical=R.plant.tip,
+            tip_physical=tip_phys,
+            tip_force=R.load,
             error_model=err_m,
             error_physical=err_p,
             stability=info.S,

@@ -29,6 +29,8 @@ MARKS_EVERY = 3  # frames between updates of the stripes (10 Hz: new line geomet
 MARK_LENGTH = 12e-3  # m: the rotation stripe at each tube's distal end
 TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
 TARGET_OUT = (250, 180, 0)
+ARROW_M_PER_N = 0.02  # the load arrow: 20 mm per newton (50 g ≈ 0.49 N ≈ 10 mm)
+ARROW_COLOUR = (200, 40, 160)
 
 
 class RobotScene:
@@ -107,6 +109,46 @@ class RobotScene:
                 if not self._drag_noticed:  # one drag, at most one notice
                     self._drag_noticed = True
                     self._notify(event.client, "Target refused", str(exc), "red")
+
+        # the tip load: an arrow from the tip along the force, and a handle at its head to drag it (viewer.py's
+        # "Drag a force arrow" shows the handle)
+        self._arrow = sc.add_line_segments(
+            "/load/arrow",
+            points=np.zeros((3, 2, 3), np.float32),
+            colors=ARROW_COLOUR,
+            thickness=5.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        self.load_handle = sc.add_transform_controls(
+            "/load/handle",
+            scale=0.5 * self.gizmo_scale(snap),
+            line_width=2.0,
+            disable_rotations=True,
+            depth_test=False,
+            opacity=0.8,
+            visible=False,
+        )
+        self.load_dragging = False
+        self._load_anchor = None  # the tip where the drag started: the force is (handle − anchor) / ARROW_M_PER_N
+
+        @self.load_handle.on_update
+        def _(event: viser.TransformControlsEvent) -> None:
+            phase = getattr(event, "phase", "update")
+            snap = self.session.snapshot()
+            if phase == "start" or self._load_anchor is None:
+                self._load_anchor = np.asarray(snap.tip_physical, dtype=np.float64).copy()
+            self.load_dragging = phase != "end"
+            p = np.asarray(event.target.position, dtype=np.float64)
+            f = (p - self._load_anchor) / ARROW_M_PER_N
+            self.events.append((time.perf_counter(), f"load-{phase}", f.copy()))
+            try:
+                self.session.set_load(force=f, wait=False)
+            except ValueError as exc:
+                if phase != "update":
+                    self._notify(event.client, "Load refused", str(exc), "red")
+            if not self.load_dragging:
+                self._load_anchor = None
 
         self._target_ball_colour = TARGET_OK
         self._reach_marker = sc.add_icosphere(
@@ -262,6 +304,7 @@ class RobotScene:
                 self.gizmo.position = tuple(snap.target)
             self._draw_reach(snap)
             self._draw_cues(snap, radii)
+            self._draw_load(snap)
             self._target_trail.append(snap.target.astype(np.float32))
             self._target_line.points = np.array(self._target_trail, dtype=np.float32)
             self._draw_snaps(snap)
@@ -279,7 +322,7 @@ class RobotScene:
                 snap.backbone_physical,
                 snap.backbone_physical_s,
                 snap.frames_physical,
-                snap.q_physical[: snap.n],
+                snap.psi_drawn if snap.psi_drawn is not None else snap.q_physical[: snap.n],
                 snap.tube_ends,
                 radii,
             )
@@ -306,6 +349,20 @@ class RobotScene:
                 self._ellipsoid.vertices = verts
         if self._ellipsoid is not None and self._ellipsoid.visible != show:
             self._ellipsoid.visible = show
+
+    def _draw_load(self, snap) -> None:
+        """The arrow of the tip load (from the loaded tip along the force, ARROW_M_PER_N to scale) and, when not
+        being dragged, the handle at its head."""
+        f = snap.tip_force
+        show = f is not None
+        if show:
+            self._arrow.points = load_arrow(snap.tip_physical, f)
+        if self._arrow.visible != show:
+            self._arrow.visible = show
+        if not self.load_dragging and self.load_handle.visible:
+            head = np.asarray(snap.tip_physical) + (np.zeros(3) if f is None else f * ARROW_M_PER_N)
+            if np.linalg.norm(np.asarray(self.load_handle.position) - head) > 1e-6:
+                self.load_handle.position = tuple(head)
 
     def _draw_reach(self, snap) -> None:
         """Target amber and a marker at the closest reach while the target is out of reach; one notice each time."""
@@ -424,3 +481,20 @@ def ellipsoid_vertices(tip, compliance_f, force: float):
     """The tip displacements C_f·f for every force f of magnitude ``force`` [N] (an ellipsoid around the tip,
     to scale: its semi-axes are force·σ_k of C_f), on the vertices of :func:`unit_sphere`."""
     return (np.asarray(tip)[None, :] + force * unit_sphere()[0] @ np.asarray(compliance_f).T).astype(np.float32)
+
+
+def load_arrow(tip, force) -> np.ndarray:
+    """(3, 2, 3) float32 line segments [m]: the shaft from ``tip`` to tip + ARROW_M_PER_N · force, and two barbs at
+    its head."""
+    tip = np.asarray(tip, dtype=np.float64)
+    v = np.asarray(force, dtype=np.float64) * ARROW_M_PER_N
+    head = tip + v
+    length = float(np.linalg.norm(v))
+    if length == 0.0:
+        return np.repeat(tip[None, None, :], 2, axis=1).repeat(3, axis=0).astype(np.float32)
+    d = v / length
+    side = np.cross(d, [0.0, 0.0, 1.0] if abs(d[2]) < 0.9 else [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    barb = 0.25 * length
+    segs = [(tip, head), (head, head - barb * (d + 0.5 * side)), (head, head - barb * (d - 0.5 * side))]
+    return np.array(segs, dtype=np.float32)

@@ -213,6 +213,17 @@ class Session:
         self._submit(C.NudgeTarget.make(d), wait)
 
     @_recorded
+    def set_load(self, force=None, mass_g=None, gravity: str = "-y", wait: bool = True) -> None:
+        """Put a load on the physical robot's tip: a force (3,) [N, base frame], or a mass [g] hung under gravity
+        along one of the base axes ("-y" by default: the paper's §4.2 set-up has the base y axis vertical).  A zero
+        force (or 0 g) removes it.  The physical robot takes the exact loaded equilibrium with its actuators held
+        where the controller puts them; the controller keeps using the unloaded model (paper §4.2)."""
+        cmd = C.SetLoad.make(force, mass_g, gravity)
+        if np.any(cmd.force) and self.running and self.kernels.status != "ready":
+            raise ValueError(f"the loaded model is still compiling ({COMPILING_NOTICE}); try again in a few seconds")
+        self._submit(cmd, wait)
+
+    @_recorded
     def resync(self, wait: bool = True) -> None:
         """Make the model take the physical robot's measured state (as a robot with tip sensing would): after a
         snap the controller then tracks from where the robot really is.  Refused while a snap is in transit."""

@@ -69,6 +69,11 @@ class Snapshot:
     held: bool = False  # after Reset: held at home until the next target, trajectory or Home
     frames_physical: np.ndarray | None = None  # (k, 3, 3) Bishop frames along backbone_physical (base frame)
     compliance_f: np.ndarray | None = None  # (3, 3) C_f of the physical robot: tip displacement per tip force [m/N]
+    tip_force: np.ndarray | None = None  # (3,) [N] the load on the physical robot's tip (None: no load)
+    load_ok: bool = True  # False: no equilibrium under the load near the robot (it would snap); drawn unloaded
+    load_deflection: np.ndarray | None = None  # (3,) [m] loaded tip − unloaded tip of the physical robot
+    load_linear: np.ndarray | None = None  # (3,) [m] the linear prediction C_f·f of the unloaded physical robot
+    psi_drawn: np.ndarray | None = None  # (N,) tip angles of the robot drawn (the loaded ones under a load)
 
 
 class SnapshotBuilder:
@@ -82,6 +87,9 @@ class SnapshotBuilder:
         self.frames_physical = None
         self.compliance_f = None
         self.diameters = None
+        self.load = None  # the load's numbers for the snapshot (None: no load)
+        self.psi_drawn = None
+        self._unloaded = None  # the physical robot's unloaded backbone: the ghost while a load bends it
 
     def describe(self, R) -> None:
         """A robot before its first step (start, reset, preset, re-sync): solve it where it stands."""
@@ -91,6 +99,8 @@ class SnapshotBuilder:
         self.frames_physical = sol.node_R.copy()
         self.compliance_f = sol.C[:3, :3].copy()
         self.bb_model = None
+        self.load = None
+        self.psi_drawn = None
         self.diameters = np.array([t.outer_diameter for t in R.tubes.tubes])
         self.last = dict(
             tip_model=sol.tip_position.copy(),
@@ -112,7 +122,8 @@ class SnapshotBuilder:
             return
         target = R.target_now()
         self.last["error_model"] = float(np.linalg.norm(self.last["tip_model"] - target))
-        self.last["error_physical"] = float(np.linalg.norm(R.plant.tip - target))
+        tip = self.load["tip"] if self.load is not None and self.load["ok"] else R.plant.tip
+        self.last["error_physical"] = float(np.linalg.norm(tip - target))
 
     def physical(self, R, display: bool):
         """Solve the physical robot (σ_C, and its backbone when ``display``); the model's backbone too if the two
@@ -123,6 +134,7 @@ class SnapshotBuilder:
             self.bb_physical = (sol.node_p.copy(), sol.node_s.copy())
             self.frames_physical = sol.node_R.copy()
             self.compliance_f = sol.C[:3, :3].copy()
+            self.psi_drawn = None
             if R.plant.coincident:
                 self.bb_model = None
             else:
@@ -130,9 +142,32 @@ class SnapshotBuilder:
                 self.bb_model = (m.node_p.copy(), m.node_s.copy())
         return sol
 
+    def loaded(self, R, load: dict | None, sol, display: bool) -> None:
+        """The physical robot under its tip load (loop._load_step's result; None: no load): drawn bent, with the
+        unloaded model as the ghost; ``sol`` is the unloaded physical robot's Solution (its C_f)."""
+        if load is None:
+            self.load = None
+            return
+        f = R.load.copy()
+        self.load = {"ok": load["ok"], "force": f, "linear": sol.C[:3, :3] @ f}
+        if not load["ok"]:
+            return
+        self.load.update(tip=load["tip"].copy(), deflection=load["tip"] - load["unloaded_tip"])
+        if display:
+            if self.bb_model is None:  # the model coincides with the unloaded physical robot: that is the ghost
+                self.bb_model = self.bb_physical
+            self.bb_physical = (load["nodes"][0].copy(), load["nodes"][1].copy())
+            self.frames_physical = load["frames"].copy()
+            self.psi_drawn = load["psi"].copy()
+
     def build(self, R, stats: dict, log) -> Snapshot:
         last, bb_p, bb_m = self.last, self.bb_physical, self.bb_model
         lens = R.tubes.params[:, LEN]
+        force = R.load.copy() if np.any(R.load) else None  # the load in force (a command applied shows at once)
+        load = self.load if force is not None and self.load is not None else None
+        if load is not None and not np.array_equal(load["force"], force):
+            load = None  # its equilibrium comes with the next step
+        loaded = load is not None and load["ok"]
         return Snapshot(
             time_s=R.time,
             step=R.step,
@@ -144,7 +179,7 @@ class SnapshotBuilder:
             beta=last["beta"],
             target=R.target_now(),
             tip_model=last["tip_model"],
-            tip_physical=R.plant.tip.copy(),
+            tip_physical=load["tip"] if loaded else R.plant.tip.copy(),
             error_model=last["error_model"],
             error_physical=last["error_physical"],
             stability=last["stability"],
@@ -181,4 +216,9 @@ class SnapshotBuilder:
             held=R.held,
             frames_physical=self.frames_physical,
             compliance_f=self.compliance_f,
+            tip_force=force,
+            load_ok=True if load is None else load["ok"],
+            load_deflection=load["deflection"] if loaded else None,
+            load_linear=None if load is None else load["linear"],
+            psi_drawn=self.psi_drawn if self.psi_drawn is not None else R.plant.q[: R.tubes.n].copy(),
         )

@@ -22,9 +22,10 @@ from ctr_core.maps import wrap
 from .access import Access
 from .client_guard import ClientGuard
 from .client_page import serving_extras
+from .commands import GRAVITY_AXES
 from .heatmaps import FIG_PX, Heatmaps, axis_angles
 from .plots import WINDOWS, PlotHistory, length_unit
-from .scene import CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
+from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
 from .session import COMPILING_NOTICE, GAIN_NAMES, Session
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
@@ -66,7 +67,7 @@ class Viewer:
         self.frames_rendered = 0
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
-        self.guard = ClientGuard(self.server, self.access, {self.gizmo.name}).install()
+        self.guard = ClientGuard(self.server, self.access, {self.gizmo.name, self.scene.load_handle.name}).install()
         self.guard.on_refused = self._refused
         self._build_gui()
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
@@ -130,6 +131,24 @@ class Viewer:
                     hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
                 )
                 self.num_force = g.add_number("Ellipsoid force (N)", 0.5, min=0.01, max=10.0, step=0.05)
+            with g.add_folder("Tip load", expand_by_default=False):
+                self.num_mass = g.add_number("Mass (g)", 50.0, min=0.0, max=500.0, step=1.0)
+                self.dd_gravity = g.add_dropdown(
+                    "Gravity along", tuple(GRAVITY_AXES), initial_value="-y", hint="a base-frame axis"
+                )
+                self.btn_hang = g.add_button(
+                    "Hang the mass",
+                    icon=viser.Icon.WEIGHT,
+                    hint="the physical robot takes its exact loaded shape, actuators held; the ghost is the "
+                    "unloaded model the controller uses (paper §4.2)",
+                )
+                self.cb_arrow = g.add_checkbox(
+                    "Drag a force arrow",
+                    False,
+                    hint=f"a handle at the arrow's head: the force is its offset from the tip, "
+                    f"{ARROW_M_PER_N * 1e3:.0f} mm per N",
+                )
+                self.btn_unload = g.add_button("Remove the load", icon=viser.Icon.X)
             with g.add_folder("Trajectory"):
                 self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
                 self.vec_point = g.add_vector3("Regulation point (mm)", (1.0, 1.0, 55.0), step=0.5)
@@ -276,6 +295,15 @@ class Viewer:
             self.scene.ellipsoid_force = float(self.num_force.value) if self.cb_ellipsoid.value else 0.0
 
         self.cb_ellipsoid.on_update(guarded(ellipsoid))
+        self.btn_hang.on_click(
+            guarded(lambda e: s.set_load(mass_g=float(self.num_mass.value), gravity=self.dd_gravity.value, wait=False))
+        )
+        self.btn_unload.on_click(guarded(lambda e: s.set_load(force=(0.0, 0.0, 0.0), wait=False)))
+
+        def arrow(e):
+            self.scene.load_handle.visible = bool(self.cb_arrow.value)
+
+        self.cb_arrow.on_update(guarded(arrow))
         self.num_force.on_update(guarded(ellipsoid))
 
     # ------------------------------------------------------------------ static parts
@@ -497,6 +525,18 @@ class Viewer:
             lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
         if snap.snapping:
             lines.append("<b>snapping</b> (the robot is in transit)")
+        if snap.tip_force is not None:
+            f = snap.tip_force
+            what = f"tip load {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
+            if not snap.load_ok:
+                lines.append(
+                    f"{what}: <b>no equilibrium near the robot under this load</b> (it would snap); drawn unloaded"
+                )
+            elif snap.load_deflection is not None:
+                lines.append(
+                    f"{what}: deflection {np.linalg.norm(snap.load_deflection) * 1e3:.2f} mm · linear C_f·f "
+                    f"{np.linalg.norm(snap.load_linear) * 1e3:.2f} mm (ghost: the unloaded model)"
+                )
         return '<div style="font-size:0.85em;line-height:1.5">' + "<br>".join(lines) + "</div>"
 
     @staticmethod

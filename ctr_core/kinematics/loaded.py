@@ -34,10 +34,11 @@ from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
 from .rhs import breakpoints, tube_flags
 
-__all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER"]
+__all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
 
 LOAD_TOL = 1e-12  # Newton stops when |α − α₀| [rad] and the wrench residual (relative) are below this
 LOAD_MAX_ITER = 20  # Newton iterations per load step
+LOAD_BUDGET = 100_000  # Newton iterations in all, for callers without a deadline
 RAMP_JUMP = 0.25  # rad: a load step may move no tip angle further than this (else it is halved)
 RAMP_MIN = 1.0 / 4096  # the smallest load step, as a fraction of the load
 _FD_PSI = 1e-7  # rad: finite-difference steps of the Newton Jacobian
@@ -323,7 +324,7 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
 
 
 @njit(cache=True)
-def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter):
+def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter, budget):
     """The robot under a tip wrench (f_base [N], tau_base [N·m] about the tip, base frame) with its actuators
     where the unloaded robot at tip angles psi0 (N,) [rad] and exposed lengths r (N,) [m] has them.
 
@@ -332,7 +333,8 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     fails or a tip angle would move by more than RAMP_JUMP at once, doubled after a success), each step starting
     from the last.  If the ramp cannot go on (a fold: the robot would snap under the load) the result is not
     converged.  ``guess`` (N+6,) is the solution for a nearby load (a live loop's last period), tried first at
-    the full load; an empty array skips it.
+    the full load; an empty array skips it.  ``budget`` caps the Newton iterations in all (a real-time caller's
+    time limit); running out of it is not converged.
 
     Returns (converged, iterations, x (N+6,) = (ψ_L, f_t, τ_t), alpha0 (N,), tip0 (3,), R_tip (3,3),
     p_tip (3,), node_s (k,), node_p (k,3), node_R (k,3,3)): alpha0/tip0 of the unloaded robot (the same pass at
@@ -355,7 +357,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     converged = False
     if guess.shape[0] == m:
         xt = guess.copy()
-        converged, it = _newton(P, xt, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter)
+        converged, it = _newton(P, xt, beta, alpha0, f_base, tau_base, bps, steps, tol, min(max_iter, budget))
         its += it
         for i in range(n):
             converged = converged and abs(xt[i] - guess[i]) <= RAMP_JUMP
@@ -376,7 +378,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
             for a in range(3):
                 xt[n + a] = R0[a, 0] * fl[0] + R0[a, 1] * fl[1] + R0[a, 2] * fl[2]
                 xt[n + 3 + a] = R0[a, 0] * tl[0] + R0[a, 1] * tl[1] + R0[a, 2] * tl[2]
-            ok, it = _newton(P, xt, beta, alpha0, fl, tl, bps, steps, tol, max_iter)
+            ok, it = _newton(P, xt, beta, alpha0, fl, tl, bps, steps, tol, min(max_iter, max(budget - its, 1)))
             its += it
             for i in range(n):
                 ok = ok and abs(xt[i] - x[i]) <= RAMP_JUMP
@@ -389,6 +391,8 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
                 dlam *= 0.5
                 if dlam < RAMP_MIN:
                     break
+            if its >= budget:
+                break
         converged = lam >= 1.0
     _alpha, R0, p0, node_s, node_y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, True)
     R_tip = R0.T.copy()

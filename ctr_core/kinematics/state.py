@@ -10,7 +10,7 @@ import numpy as np
 from ..joints import BAD_SHAPE, OK, pose_error
 from ..tubes import as_tube_set
 from .kernel import _HEADER, WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel_packed
-from .loaded import LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
+from .loaded import LOAD_BUDGET, LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
 
 DEFAULT_STEP = 2e-3  # [m] largest RK4 step; tests/test_kinematics.py bounds its error against a fine-step solve
 MAX_TIP_FORCE = 100.0  # N: far beyond what any CTR carries (1 N bends the Table 3 robot by millimetres)
@@ -298,7 +298,7 @@ def _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian
     ts, n = un.tubes, un.tubes.n
     qa = un.q
     conv, it, x, alpha0, tip0, R_tip, p_tip, node_s, node_p, node_R = loaded_equilibrium(
-        ts.params, qa[:n].copy(), qa[n:].copy(), f, tau, max_step, np.empty(0), LOAD_TOL, LOAD_MAX_ITER
+        ts.params, qa[:n].copy(), qa[n:].copy(), f, tau, max_step, np.empty(0), LOAD_TOL, LOAD_MAX_ITER, LOAD_BUDGET
     )
     if not conv:
         raise ValueError(
