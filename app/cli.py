@@ -63,6 +63,56 @@ def _parse_point(text: str) -> tuple[float, float, float]:
     return tuple(v * 1e-3 for v in vals)
 
 
+def _triple(text: str) -> tuple[float, float, float]:
+    """'a,b,c' → three finite floats (as given: mm or degrees)."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers a,b,c, got {text!r}") from None
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers a,b,c, got {text!r}")
+    return tuple(vals)
+
+
+def _scene_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("scene mesh (anatomy, obstacles)")
+    g.add_argument(
+        "--scene", default=None, metavar="FILE", help="a mesh (STL, OBJ, PLY, OFF, glTF) placed in the base frame"
+    )
+    g.add_argument("--scene-units", choices=("mm", "m"), default="mm", help="the mesh file's units (default mm)")
+    g.add_argument("--scene-offset", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,Z", help="translation [mm]")
+    g.add_argument(
+        "--scene-rotate", type=_triple, default=(0.0, 0.0, 0.0), metavar="RX,RY,RZ", help="XYZ Euler angles [deg]"
+    )
+
+
+def _scene_of(args):
+    """The SceneMesh the flags describe, or None (a bad file: SceneError, one line)."""
+    if getattr(args, "scene", None) is None:
+        return None
+    from .obstacles import SceneMesh
+
+    return SceneMesh.load(args.scene, args.scene_units, args.scene_offset, args.scene_rotate)
+
+
+def scene_clearance(res, tubes, scene) -> None:
+    """Fill a simulate() result's ``clearance`` column (the physical robot at every step) and its summary."""
+    from ctr_core import solve
+
+    lens = np.array([t.length for t in tubes])
+    dia = np.array([t.outer_diameter for t in tubes])
+    col = res.log["clearance"]
+    for k, q in enumerate(res.log["q_physical"]):
+        st = solve(tubes, q, jacobian=False, compliance=False, stability=False)
+        col[k] = scene.clearance(st.backbone, st.backbone_s, np.asarray(st.beta) + lens, dia).clearance_m
+    contact = col <= 0.0
+    res.summary["scene"] = scene.name
+    res.summary["min_clearance_mm"] = float(np.min(col) * 1e3) if len(col) else None
+    res.summary["contact_steps"] = int(contact.sum())
+    starts = np.flatnonzero(contact & ~np.r_[False, contact[:-1]])
+    res.summary["contacts"] = [float(res.log["time"][i]) for i in starts]
+
+
 def write_log_csv(res, path, trajectory: str) -> None:
     """One row per control step in the session log's schema (ctr_core/logschema.py), with the run's
     configuration as metadata."""
@@ -86,6 +136,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ctr_core.trajectories import Regulation, Torus
 
     tubes = presets.get(args.preset)
+    scene = _scene_of(args)  # a bad mesh is refused before the run
     gains = Gains(threshold=args.threshold)  # range-checked there (the API's [-1, 10])
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -116,6 +167,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         resync=args.resync,
         paper_limits=args.paper_limits,
     )
+    if scene is not None:
+        scene_clearance(res, tubes, scene)
     write_log_csv(res, out / "log.csv", args.trajectory)
     summary = {**res.summary, "config": res.config, "snap_events": [e.to_dict() for e in res.snaps]}
     from ctr_core.logschema import strict_json
@@ -134,6 +187,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     if not s["reachable"]:
         print(f"the target is out of reach: the robot settled {s['out_of_reach_mm']:.3f} mm from it")
+    if scene is not None:
+        print(
+            f"scene {scene.name}: min clearance {s['min_clearance_mm']:.3f} mm, {len(s['contacts'])} contact(s), "
+            f"{s['contact_steps']} steps in contact"
+        )
     print(f"wrote {out / 'log.csv'}, {out / 'summary.json'}, {out / 'overview.png'}")
     if s["failed"]:
         print(f"ctr-teleop: run stopped early: {s['failed']}", file=sys.stderr)
@@ -147,8 +205,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .live.server import StartError, serve
 
     presets.get(args.preset)
+    scene = _scene_of(args)
     try:
-        return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token)
+        return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token, scene=scene)
     except StartError as exc:  # a busy port, an unusable sessions folder: one line, exit code 2
         raise ValueError(str(exc)) from None
 
@@ -293,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="closed-loop simulation: controller + snapping physical robot, dt = 5 ms")
     _simulate_options(s)
     s.add_argument("--out", required=True, help="output folder (log.csv, summary.json, overview.png)")
+    _scene_options(s)
     s.set_defaults(func=cmd_simulate)
 
     w = sub.add_parser(
@@ -347,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="the token the API and the viewer ask for (default: none on loopback, a new random one otherwise)",
     )
+    _scene_options(v)
     v.set_defaults(func=cmd_serve)
 
     r = sub.add_parser("reproduce", help="rerun the paper's simulations (Figs 4-9, §4.2) into figures and a report")

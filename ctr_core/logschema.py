@@ -94,6 +94,12 @@ COLUMNS = (
     ),
     Column("reachable", "1", "bool", "the target is judged reachable (controller/reach.py)"),
     Column("out_of_reach", "1", "m", "remaining error when out of reach, else 0"),
+    Column(
+        "clearance",
+        "1",
+        "m",
+        "tubes-to-scene-mesh clearance (negative: penetration; NaN: no scene), the newest off-thread value",
+    ),
     Column("step_time", "1", "s", "wall time of the control step"),
 )
 

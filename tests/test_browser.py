@@ -368,3 +368,39 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_role("button", name="Remove the load").click()
     assert wait_until(lambda: app.session.snapshot().tip_force is None, 10)
     page.get_by_label("Drag a force arrow").click()
+
+
+def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_path):
+    """The Scene folder's upload button, with a real file chooser: the mesh is placed (mm, the offset typed),
+    drawn, and the readout and /api/state give the clearance; a file that is not a mesh is refused in one line."""
+    import trimesh
+
+    app, page, _ = live
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    tip = app.session.snapshot().tip_physical * 1e3
+    trimesh.creation.box(extents=(10.0, 10.0, 4.0)).export(tmp_path / "wall.stl")
+    (tmp_path / "junk.stl").write_bytes(b"not a mesh at all, just words" * 4)
+    page.get_by_role("tab", name="Control").click()
+    page.get_by_text("Scene (anatomy, obstacles)").click()
+    page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").wait_for(timeout=10000)
+    with page.expect_file_chooser() as fc:
+        page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
+    fc.value.set_files(str(tmp_path / "junk.stl"))
+    assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1, 15)
+    assert app.session.clearance.scene is None
+    assert any(e["kind"] == "refused" and e["what"] == "scene upload" for e in app.session.log.events())
+    app.viewer.vec_scene_offset.value = (tip[0] + 8.0, tip[1], tip[2])  # the wall's −x face 3 mm beside the tip
+    with page.expect_file_chooser() as fc:
+        page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
+    fc.value.set_files(str(tmp_path / "wall.stl"))
+    assert wait_until(lambda: app.session.clearance.latest is not None, 15)
+    assert app.session.clearance.scene.name == "wall.stl"
+    assert 2.0 < app.session.clearance.latest.clearance_m * 1e3 < 3.0
+    with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
+        assert 2.0 < c.get("/api/state").json()["clearance_mm"] < 3.0
+    assert wait_until(lambda: page.get_by_text("clearance to wall.stl").count() >= 1, 10)
+    time.sleep(1.0)
+    page.screenshot(path=str(tmp_path / "scene.png"))
+    page.get_by_role("button", name="Remove the scene").click()
+    assert wait_until(lambda: app.session.clearance.scene is None, 10)

@@ -257,7 +257,13 @@ def state_json(session: Session) -> dict:
         "recent_errors": [{"time_s": t, "message": m} for t, m in list(session.errors)[-5:]],
         "log": {"path": s.log_path, "rows": s.log_rows},
         "load": _load_json(s),
+        **_clearance_json(session),
     }
+
+
+def _clearance_json(session) -> dict:
+    c = session.clearance.state()
+    return {"clearance_mm": c["clearance_mm"], "contact": c["contact"], "scene": c}
 
 
 def _load_json(s) -> dict | None:

@@ -12,7 +12,8 @@ and the handshake takes any Origin.  The guard:
   type, finite and within its range (a refused value is never clamped into range: the client is sent the value in
   force again); gizmo drag start / update / end
   of our gizmo, with finite coordinates within ``POSITION_LIMIT`` [m] and updates only inside a drag that client
-  started; the camera pose (finite); render responses;
+  started; the camera pose (finite); render responses; a file upload to one of our upload buttons, at most
+  ``UPLOAD_LIMIT`` bytes, whose parts come from the client that started it and add up to what it announced;
 - drops everything else and counts it (``refused``, by message type and reason).
 
 It wraps two viser internals (``WebsockServer._handle_incoming_message`` and the connect callbacks) in
@@ -30,6 +31,7 @@ from viser import _messages as M
 from .access import Access
 
 POSITION_LIMIT = 10.0  # m: no gizmo or camera coordinate a page sends is anywhere near this
+UPLOAD_LIMIT = 64 * 2**20  # bytes: the largest file a page may upload (a scene mesh)
 
 
 def _finite(values, n: int | None = None, limit: float | None = None) -> bool:
@@ -54,10 +56,12 @@ def _number(v) -> bool:
 class ClientGuard:
     """Validates what viewer clients send (see the module docstring)."""
 
-    def __init__(self, server: viser.ViserServer, access: Access, gizmos: set[str]):
+    def __init__(self, server: viser.ViserServer, access: Access, gizmos: set[str], uploads: set[str] = frozenset()):
         self.server = server
         self.access = access
         self.gizmos = set(gizmos)
+        self.uploads = set(uploads)  # uuids of the upload buttons
+        self._transfers: dict[str, list] = {}  # transfer uuid → [client id, bytes announced, bytes so far, parts]
         self.refused: collections.Counter = collections.Counter()  # (message type, reason) → count
         self.rejected_clients: set[int] = set()
         self.restored = 0  # refused values answered with the value in force
@@ -101,6 +105,7 @@ class ClientGuard:
     async def _on_disconnect(self, conn) -> None:
         cid = conn.client_id
         self._dragging = {d for d in self._dragging if d[0] != cid}
+        self._transfers = {k: v for k, v in self._transfers.items() if v[0] != cid}
 
     # ------------------------------------------------------------------ messages
     async def _dispatch(self, client_id, message) -> None:
@@ -157,7 +162,37 @@ class ClientGuard:
             return self._camera(message)
         if isinstance(message, M.GetRenderResponseMessage):
             return None
+        if isinstance(message, M.FileTransferStartUpload):
+            return self._upload_start(client_id, message)
+        if isinstance(message, M.FileTransferPart):
+            return self._upload_part(client_id, message)
         return "not a message this page sends"
+
+    def _upload_start(self, client_id, m) -> str | None:
+        if m.source_component_uuid not in self.uploads:
+            return "not an upload button"
+        if not (isinstance(m.size_bytes, int) and isinstance(m.part_count, int)) or m.size_bytes < 0:
+            return "malformed upload"
+        if m.size_bytes > UPLOAD_LIMIT:
+            return f"file larger than {UPLOAD_LIMIT // 2**20} MB"
+        if not 0 <= m.part_count <= m.size_bytes // 1 + 1 or len(self._transfers) >= 8:
+            return "malformed upload, or too many at once"
+        self._transfers[m.transfer_uuid] = [client_id, m.size_bytes, 0, m.part_count]
+        return None
+
+    def _upload_part(self, client_id, m) -> str | None:
+        t = self._transfers.get(m.transfer_uuid)
+        if t is None or t[0] != client_id or m.source_component_uuid not in self.uploads:
+            return "upload part without its upload"
+        if not isinstance(m.content, bytes | bytearray) or not isinstance(m.part_index, int):
+            return "malformed upload part"
+        t[2] += len(m.content)
+        if t[2] > t[1] or not 0 <= m.part_index < t[3]:
+            self._transfers.pop(m.transfer_uuid, None)
+            return "upload larger than announced"
+        if t[2] == t[1]:
+            self._transfers.pop(m.transfer_uuid, None)
+        return None
 
     @staticmethod
     def _camera(message) -> str | None:

@@ -63,6 +63,7 @@ class ControlLoop:
         self.failures = 0
         self.crashed: str | None = None  # why the control thread stopped, if it did on its own
         self._log_retry = 0.0
+        self.clearance = None  # the session's ClearanceMonitor (its newest value goes into the log)
         self.log: SessionLog | None = None
         self.snapshot: Snapshot | None = None
         self._builder = SnapshotBuilder(max_step)
@@ -387,6 +388,7 @@ class ControlLoop:
             guard=int(flags),
             reachable=R.monitor.reachable,
             out_of_reach=R.monitor.out_of_reach,
+            clearance=self.clearance.value_m if self.clearance is not None else float("nan"),
             step_time=0.0,
         )
         self._builder.last = dict(

@@ -31,6 +31,9 @@ TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach 
 TARGET_OUT = (250, 180, 0)
 ARROW_M_PER_N = 0.02  # the load arrow: 20 mm per newton (50 g ≈ 0.49 N ≈ 10 mm)
 ARROW_COLOUR = (200, 40, 160)
+SCENE_COLOUR = (190, 175, 160)
+CONTACT_COLOUR = (225, 60, 60)
+CLOSEST_COLOUR = (250, 160, 0)
 
 
 class RobotScene:
@@ -149,6 +152,14 @@ class RobotScene:
                     self._notify(event.client, "Load refused", str(exc), "red")
             if not self.load_dragging:
                 self._load_anchor = None
+
+        self._scene_mesh = None  # the scene mesh (anatomy, obstacles) and its drawn version
+        self._scene_version = 0
+        self._scene_contact = False
+        self._closest = sc.add_line_segments(
+            "/scene_closest", points=np.zeros((1, 2, 3), np.float32), colors=CLOSEST_COLOUR, thickness=3.0,
+            thickness_units="screen", visible=False,
+        )  # fmt: skip
 
         self._target_ball_colour = TARGET_OK
         self._reach_marker = sc.add_icosphere(
@@ -305,6 +316,7 @@ class RobotScene:
             self._draw_reach(snap)
             self._draw_cues(snap, radii)
             self._draw_load(snap)
+            self._draw_scene()
             self._target_trail.append(snap.target.astype(np.float32))
             self._target_line.points = np.array(self._target_trail, dtype=np.float32)
             self._draw_snaps(snap)
@@ -349,6 +361,30 @@ class RobotScene:
                 self._ellipsoid.vertices = verts
         if self._ellipsoid is not None and self._ellipsoid.visible != show:
             self._ellipsoid.visible = show
+
+    def _draw_scene(self) -> None:
+        """The scene mesh (redrawn when it changes), red while in contact, and the closest points' segment."""
+        mon = self.session.clearance
+        if mon.version != self._scene_version:
+            self._scene_version = mon.version
+            if self._scene_mesh is not None:
+                self._scene_mesh.remove()
+                self._scene_mesh = None
+            if mon.scene is not None:
+                self._scene_mesh = self.server.scene.add_mesh_simple(
+                    "/scene", vertices=mon.scene.vertices, faces=mon.scene.faces, color=SCENE_COLOUR, opacity=0.55,
+                    cast_shadow=False, receive_shadow=False,
+                )  # fmt: skip
+                self._scene_contact = False
+        c = mon.latest if mon.scene is not None else None
+        show = c is not None
+        if show:
+            self._closest.points = np.array([[c.robot_point, c.mesh_point]], dtype=np.float32)
+            if self._scene_mesh is not None and c.contact != self._scene_contact:
+                self._scene_contact = c.contact
+                self._scene_mesh.color = CONTACT_COLOUR if c.contact else SCENE_COLOUR
+        if self._closest.visible != show:
+            self._closest.visible = show
 
     def _draw_load(self, snap) -> None:
         """The arrow of the tip load (from the loaded tip along the force, ARROW_M_PER_N to scale) and, when not

@@ -53,6 +53,7 @@ class App:
         sessions_dir="sessions",
         light: bool = True,
         token: str | None = None,
+        scene=None,
     ):
         self.host = host
         self.nice = _raise_process_priority()
@@ -71,6 +72,8 @@ class App:
             raise StartError(str(exc)) from None
         self.access = Access.for_host(host, [port, api_port], token)
         self.session = Session(preset, sessions_dir)
+        if scene is not None:  # an app/obstacles.SceneMesh (--scene)
+            self.session.set_scene(scene)
         self.viewer = Viewer(self.session, host, port, light=light, access=self.access, api_port=api_port)
         if self.viewer.port != port:  # taken between the check and the bind: viser moved on to another port
             self.viewer.stop()
@@ -152,11 +155,13 @@ def port_free(host: str, port: int) -> bool:
     return True
 
 
-def serve(preset: str, host: str, port: int, api_port: int, sessions_dir: str, token: str | None = None) -> int:
+def serve(
+    preset: str, host: str, port: int, api_port: int, sessions_dir: str, token: str | None = None, scene=None
+) -> int:
     quit_ = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
-    app = App(preset, host, port, api_port, sessions_dir, token=token).start()
+    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene).start()
     if not is_loopback(host):
         print(
             f"ctr-teleop: WARNING: listening on {host}, beyond this machine: anyone who can reach it and has the "
@@ -172,6 +177,8 @@ def serve(preset: str, host: str, port: int, api_port: int, sessions_dir: str, t
     if app.access.token is not None:
         print(f"  token   : {app.access.token}  (API: Authorization: Bearer <token>)", flush=True)
     print(f"  log     : {app.session.log.path}", flush=True)
+    if scene is not None:
+        print(f"  scene   : {scene.name}, {len(scene.mesh.faces)} faces (clearance in /api/state)", flush=True)
     try:
         quit_.wait()
     finally:

@@ -24,6 +24,7 @@ from ctr_core.kinematics import DEFAULT_STEP
 from ctr_core.simulate import home
 
 from . import commands as C
+from .clearance import ClearanceMonitor
 from .loop import ControlLoop
 from .snapshot import Snapshot
 
@@ -110,6 +111,8 @@ class Session:
         self.kernels.prepare("loop", "control loop")
         robot = C.Robot.at_home(preset_key(preset), gains or Gains(), stability_aware, "off", max_step)
         self._loop = ControlLoop(robot, sessions_dir, max_step)
+        self.clearance = ClearanceMonitor(self)  # the scene mesh, if any, and the clearance to it (clearance.py)
+        self._loop.clearance = self.clearance
 
     # ------------------------------------------------------------------ reading
     def snapshot(self) -> Snapshot:
@@ -287,6 +290,7 @@ class Session:
         if self.running:
             return
         self._loop.start()
+        self.clearance.start()
         if self.kernels.status != "ready":
             threading.Thread(target=self._prepare_rest, name="ctr-compile", daemon=True).start()
 
@@ -296,8 +300,13 @@ class Session:
         finally:
             self.kernels.status = "ready"
 
+    def set_scene(self, scene) -> None:
+        """Place a scene mesh (app/obstacles.SceneMesh, in the base frame), or remove it (None)."""
+        self.clearance.set_scene(scene)
+
     def stop(self) -> None:
         """Stop the loop and close the log (every recorded step is on disk afterwards)."""
+        self.clearance.stop()
         self._loop.stop()
 
     def step_once(self) -> None:

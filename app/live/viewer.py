@@ -19,6 +19,7 @@ from ctr_core import presets
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 from ctr_core.maps import wrap
 
+from ..obstacles import SceneError, SceneMesh
 from .access import Access
 from .client_guard import ClientGuard
 from .client_page import serving_extras
@@ -67,9 +68,11 @@ class Viewer:
         self.frames_rendered = 0
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
-        self.guard = ClientGuard(self.server, self.access, {self.gizmo.name, self.scene.load_handle.name}).install()
-        self.guard.on_refused = self._refused
         self._build_gui()
+        self.guard = ClientGuard(
+            self.server, self.access, {self.gizmo.name, self.scene.load_handle.name}, {self.up_scene._impl.uuid}
+        ).install()
+        self.guard.on_refused = self._refused
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
 
     # ------------------------------------------------------------------ GUI
@@ -149,6 +152,17 @@ class Viewer:
                     f"{ARROW_M_PER_N * 1e3:.0f} mm per N",
                 )
                 self.btn_unload = g.add_button("Remove the load", icon=viser.Icon.X)
+            with g.add_folder("Scene (anatomy, obstacles)", expand_by_default=False):
+                self.dd_scene_units = g.add_dropdown("Mesh units", ("mm", "m"), initial_value="mm")
+                self.vec_scene_offset = g.add_vector3("Offset (mm)", (0.0, 0.0, 0.0), step=1.0)
+                self.vec_scene_rotate = g.add_vector3("Rotation XYZ (deg)", (0.0, 0.0, 0.0), step=5.0)
+                self.up_scene = g.add_upload_button(
+                    "Load a mesh (STL, OBJ, PLY)",
+                    icon=viser.Icon.UPLOAD,
+                    hint="placed with the units, offset and rotation above; the clearance to the tubes is computed "
+                    "as the robot moves",
+                )
+                self.btn_scene_off = g.add_button("Remove the scene", icon=viser.Icon.X)
             with g.add_folder("Trajectory"):
                 self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
                 self.vec_point = g.add_vector3("Regulation point (mm)", (1.0, 1.0, 55.0), step=0.5)
@@ -304,6 +318,24 @@ class Viewer:
             self.scene.load_handle.visible = bool(self.cb_arrow.value)
 
         self.cb_arrow.on_update(guarded(arrow))
+
+        def upload(e):
+            f = self.up_scene.value
+            try:
+                scene = SceneMesh.load(
+                    (f.content, f.name),
+                    self.dd_scene_units.value,
+                    tuple(self.vec_scene_offset.value),
+                    tuple(self.vec_scene_rotate.value),
+                )
+            except SceneError as exc:
+                s.refused("scene upload", str(exc), file=f.name)
+                raise
+            s.set_scene(scene)
+            self._notify(e.client, "Scene placed", f"{scene.name}: {len(scene.mesh.faces)} faces", "green")
+
+        self.up_scene.on_upload(guarded(upload))
+        self.btn_scene_off.on_click(guarded(lambda e: s.set_scene(None)))
         self.num_force.on_update(guarded(ellipsoid))
 
     # ------------------------------------------------------------------ static parts
@@ -525,6 +557,13 @@ class Viewer:
             lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
         if snap.snapping:
             lines.append("<b>snapping</b> (the robot is in transit)")
+        c = self.session.clearance.latest
+        if self.session.clearance.scene is not None and c is not None:
+            name = esc(self.session.clearance.scene.name)
+            if c.contact:
+                lines.append(f'<b style="color:#dc1e1e">contact with {name}</b>: {-c.clearance_m * 1e3:.2f} mm deep')
+            else:
+                lines.append(f"clearance to {name}: {c.clearance_m * 1e3:.2f} mm")
         if snap.tip_force is not None:
             f = snap.tip_force
             what = f"tip load {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
