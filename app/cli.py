@@ -212,6 +212,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise ValueError(str(exc)) from None
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .live.replay import serve_replay
+    from .live.server import StartError
+
+    try:
+        return serve_replay(args.file, args.host, args.port, args.api_port, token=args.token)
+    except StartError as exc:
+        raise ValueError(str(exc)) from None
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .paper import reproduce
 
@@ -409,6 +419,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _scene_options(v)
     v.set_defaults(func=cmd_serve)
+
+    rp = sub.add_parser("replay", help="open a saved session log in the viewer: a timeline, play/pause, speed")
+    rp.add_argument("file", help="a session folder, or an exported log.parquet / log.csv / log.json / log.mcap")
+    rp.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    rp.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
+    rp.add_argument("--api-port", type=int, default=8000, help="replay API port (default 8000)")
+    rp.add_argument("--token", default=None, help="as for serve")
+    rp.set_defaults(func=cmd_replay)
 
     r = sub.add_parser("reproduce", help="rerun the paper's simulations (Figs 4-9, §4.2) into figures and a report")
     r.add_argument("--out", required=True, help="output folder")

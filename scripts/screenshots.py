@@ -8,7 +8,9 @@
 - ``screenshot-maps.png``: the Maps tab (colour bars, degrees, S* contour, the robot and its trail);
 - ``screenshot-table4.png``: the first view of the Table 4 robot;
 - ``screenshot-load.png``: the Table 4 robot at §4.2's (50, 0, 100) mm with 50 g hung on its tip (the bent
-  physical robot, the unloaded model as the ghost, the load arrow, the deflection beside C_f·f in the readout).
+  physical robot, the unloaded model as the ghost, the load arrow, the deflection beside C_f·f in the readout);
+- ``screenshot-scene.png``: a scene mesh beside the Table 3 robot's tip, in contact (red), with the clearance;
+- ``screenshot-replay.png``: the replay of the session above: the timeline, and the plots' replay-time markers.
 """
 
 from __future__ import annotations
@@ -24,11 +26,13 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
 from browser import browser_page, open_viewer, wait_until  # noqa: E402
 
 from app.live.server import App  # noqa: E402
+from app.obstacles import SceneMesh  # noqa: E402
 
-SHOTS = ("view", "plots", "maps", "table4", "load")
+SHOTS = ("view", "plots", "maps", "table4", "load", "scene", "replay")
 
 
 def main(argv=None) -> int:
@@ -87,8 +91,37 @@ def main(argv=None) -> int:
             page.mouse.move(300, 900)
             time.sleep(4.0)
             page.screenshot(path=os.path.join(args.out, "screenshot-load.png"))
+
+            s.set_load(force=(0.0, 0.0, 0.0))
+            s.set_preset("table3")
+            s.set_target(np.array([0.0, -30.0, 45.0]) * 1e-3)
+            wait_until(lambda: s.snapshot().error_physical < 1e-4, 30)
+            tip = s.snapshot().tip_physical
+            wall = trimesh.creation.icosphere(subdivisions=4, radius=8e-3)  # a "vessel wall" beside the tip
+            wall.apply_translation(tip + np.array([9.5e-3, 0.0, 0.0]))
+            s.set_scene(SceneMesh(wall, "sphere beside the tip"))
+            s.set_target(tip + np.array([3e-3, 0.0, 0.0]))  # the robot moves into it: contact
+            wait_until(lambda: s.clearance.latest is not None and s.clearance.latest.contact, 20)
+            page.get_by_role("button", name="Reset view").click()
+            page.mouse.move(300, 900)
+            time.sleep(3.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-scene.png"))
+            folder = s.log.path
     finally:
         app.stop()
+    from app.live.replay import ReplayApp
+
+    rep = ReplayApp(folder, port=0, api_port=0).start()
+    try:
+        with browser_page(f"http://127.0.0.1:{rep.port}/?hideViserLogo", (1600, 1000)) as cm:
+            _, page = cm
+            open_viewer(rep, cm)
+            rep.session.seek(rep.session.t0 + 0.55 * rep.session.duration)
+            page.get_by_role("tab", name="Plots").click()
+            time.sleep(4.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-replay.png"))
+    finally:
+        rep.stop()
     from PIL import Image
 
     for k in SHOTS:  # 256 colours: a quarter of the bytes, the same picture

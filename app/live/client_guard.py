@@ -216,7 +216,7 @@ class ClientGuard:
             return None if isinstance(v, bool) else "not a boolean"
         if isinstance(handle, viser.GuiDropdownHandle):
             return None if isinstance(v, str) and v in handle.options else "not one of the options"
-        if isinstance(handle, viser.GuiNumberHandle):
+        if isinstance(handle, viser.GuiNumberHandle | viser.GuiSliderHandle):
             if not _number(v):
                 return "not a finite number"
             lo, hi = handle.min, handle.max

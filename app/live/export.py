@@ -83,6 +83,8 @@ def _json_values(col: pa.ChunkedArray) -> bytes:
         return json.dumps(col.to_pylist()).encode()
     if col.num_chunks == 0 or len(col) == 0:
         return b"[]"
+    if col.null_count and pa.types.is_floating(col.type):  # a null would be an empty CSV field: JSON needs null
+        col = pc.fill_null(col, float("nan"))
     out = io.BytesIO()
     out.write(b"[")
     # one value per "line", the lines ending in commas: a JSON array's body straight from Arrow's writer

@@ -3,7 +3,7 @@
 Channels (one message per control step on each, log time = simulation time in ns):
 
 - ``/joint_states`` (``ctr_teleop/msg/JointStates``): ψ_L and r of the model and of the physical robot, α, β;
-- ``/tip`` (``ctr_teleop/msg/Tip``): target, model and physical tips, both errors;
+- ``/tip`` (``ctr_teleop/msg/Tip``): target, model and physical tips, both errors, the tip load;
 - ``/stability`` (``ctr_teleop/msg/Stability``): S and σ_C of model and physical robot, S*, the mode and snap flags;
 - ``/events`` (JSON): every event of the events log (app/live/log.py).
 
@@ -71,6 +71,7 @@ def channels(n: int) -> list[dict]:
         ("tip_physical_m", names("tip_physical")),
         ("error_model_m", ["error_model"]),
         ("error_physical_m", ["error_physical"]),
+        ("tip_force_n", names("tip_force")),
     ]
     stab = [
         ("s_model", ["stability"]),

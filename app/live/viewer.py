@@ -26,6 +26,7 @@ from .client_page import serving_extras
 from .commands import GRAVITY_AXES
 from .heatmaps import FIG_PX, Heatmaps, axis_angles
 from .plots import WINDOWS, PlotHistory, length_unit
+from .replay import SPEEDS as REPLAY_SPEEDS
 from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
 from .session import COMPILING_NOTICE, GAIN_NAMES, Session
 
@@ -51,6 +52,7 @@ class Viewer:
         api_port: int | None = None,
     ):
         self.session = session
+        self.replay = getattr(session, "replay", False)  # a ReplaySession (replay.py): a timeline, no live plots
         self.api_port = api_port
         with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):  # static/viewer-extras.js
             self.server = viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
@@ -73,6 +75,13 @@ class Viewer:
             self.server, self.access, {self.gizmo.name, self.scene.load_handle.name}, {self.up_scene._impl.uuid}
         ).install()
         self.guard.on_refused = self._refused
+        if self.replay:  # the plots hold the whole recording from the start; a marker follows the replay time
+            from .replay import history_rows
+
+            for row in history_rows(session):
+                self.history.add(*row)
+            for ev in session.snaps:
+                self.history.add_snap(ev.time, ev.time, ev.stability_after, float("nan"), float("nan"))
         self._thread = threading.Thread(target=self._render_loop, name="ctr-render", daemon=True)
 
     # ------------------------------------------------------------------ GUI
@@ -89,6 +98,17 @@ class Viewer:
         self.legend = g.add_html(self._legend_html(snap))
         self.md_kernels = g.add_markdown(self._kernels_text(), visible=s.kernels.status != "ready")
         self.md_problems = g.add_markdown("", visible=False)  # what /api/health calls "degraded", and why
+        if self.replay:
+            with g.add_folder("Replay"):
+                self.md_replay = g.add_markdown(
+                    f"replaying `{html.escape(s.name)}`: {len(s.rlog)} steps, {s.duration:.2f} s (commands are "
+                    "refused: a replay changes nothing)"
+                )
+                self.sl_time = g.add_slider(
+                    "Time (s)", min=s.t0, max=s.t0 + max(s.duration, 1e-3), step=0.005, initial_value=s.t0
+                )
+                self.btn_play_replay = g.add_button("Play the replay", icon=viser.Icon.PLAYER_PLAY)
+                self.dd_speed = g.add_dropdown("Speed", tuple(f"{v:g}×" for v in REPLAY_SPEEDS), initial_value="1×")
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
             self.readout = g.add_html("…")
@@ -174,7 +194,9 @@ class Viewer:
                     k: g.add_number(GAIN_LABELS[k], getattr(snap.gains, k), min=0.0, step=None) for k in GAIN_NAMES
                 }
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
-            self.dd_window = g.add_dropdown("Window", tuple(WINDOWS), initial_value="last 60 s")
+            self.dd_window = g.add_dropdown(
+                "Window", tuple(WINDOWS), initial_value="whole session" if self.replay else "last 60 s"
+            )
             self.cb_freeze = g.add_checkbox(
                 "Freeze", False, hint="stop updating the plots, to zoom (drag across a plot; double-click: back)"
             )
@@ -185,13 +207,17 @@ class Viewer:
             def snaps(fill):
                 return snap_series(fill)
 
+            cursor = (snap_series("black", "replay time"),) if self.replay else ()
+            xs = (x,) if self.replay else ()
+
             self.plot_s = g.add_uplot(
-                (x, x, x, x),
+                (x, x, x, x, *xs),
                 (
                     viser.uplot.Series(label="t (s)"),
                     viser.uplot.Series(label="S (physical)", stroke="green", width=2),
                     viser.uplot.Series(label="S*", stroke="gray", width=1, dash=(6, 4)),
                     snaps("magenta"),
+                    *cursor,
                 ),
                 title="Stability S (dashed: S*; dots: snaps)",
                 aspect=2.0,
@@ -199,7 +225,7 @@ class Viewer:
                 axes=ax,
             )
             self.plot_e = g.add_uplot(
-                (x, x, x, x),
+                (x, x, x, x, *xs),
                 self._error_series("mm"),
                 title="Tip error (mm)",
                 aspect=2.0,
@@ -208,11 +234,12 @@ class Viewer:
             )
             self._error_unit = "mm"
             self.plot_c = g.add_uplot(
-                (x, x, x),
+                (x, x, x, *xs),
                 (
                     viser.uplot.Series(label="t (s)"),
                     viser.uplot.Series(label="σ_C (mm/N)", stroke="purple", width=2),
                     snaps("magenta"),
+                    *cursor,
                 ),
                 title="Compliance σ_C (mm/N, log scale: it diverges at a snap)",
                 aspect=2.0,
@@ -304,6 +331,10 @@ class Viewer:
             h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
 
         self.btn_view.on_click(lambda e: self.scene.frame(e.client))
+        if self.replay:
+            self.sl_time.on_update(guarded(lambda e: s.seek(float(self.sl_time.value))))
+            self.btn_play_replay.on_click(guarded(lambda e: s.set_playing(not s.playing)))
+            self.dd_speed.on_update(guarded(lambda e: s.set_speed(float(self.dd_speed.value.rstrip("×")))))
 
         def ellipsoid(e):
             self.scene.ellipsoid_force = float(self.num_force.value) if self.cb_ellipsoid.value else 0.0
@@ -375,14 +406,13 @@ class Viewer:
         )
         return f'<ul style="padding-left:1.2em;line-height:1.8">{items}</ul>'
 
-    @staticmethod
-    def _error_series(unit: str):
+    def _error_series(self, unit: str):
         return (
             viser.uplot.Series(label="t (s)"),
             viser.uplot.Series(label=f"model ({unit})", stroke="blue", width=2),
             viser.uplot.Series(label=f"physical ({unit})", stroke="red", width=2),
             snap_series("magenta"),
-        )
+        ) + ((snap_series("black", "replay time"),) if self.replay else ())
 
     def _refused(self, client_id, label: str, why: str, value) -> None:
         """A value the guard refused: tell the client who typed it, and record it in the events log."""
@@ -433,6 +463,15 @@ class Viewer:
             self._trail.clear()
             self.legend.content = self._legend_html(snap)
         self._sync_gui(snap)
+        if self.replay:
+            self._sync_replay()
+        else:
+            self._add_history(snap)
+        if self.frames_rendered % PLOT_EVERY == 0 and not self.cb_freeze.value:
+            self._draw_plots()
+        self._render_readouts(snap)
+
+    def _add_history(self, snap) -> None:
         self.history.add(
             snap.time_s,
             snap.stability_physical,
@@ -445,8 +484,22 @@ class Viewer:
             self.history.add_snap(
                 (snap.preset, ev.time), ev.time, ev.stability_after, snap.error_physical, snap.sigma_c
             )
-        if self.frames_rendered % PLOT_EVERY == 0 and not self.cb_freeze.value:
-            self._draw_plots()
+
+    def _sync_replay(self) -> None:
+        """The timeline follows the replay time; the play button says what a click does."""
+        s = self.session
+        self._syncing = True
+        try:
+            t = round(s.time_now(), 3)
+            if abs(self.sl_time.value - t) > 1e-3:
+                self.sl_time.value = t
+            label = "Pause the replay" if s.playing else "Play the replay"
+            if self.btn_play_replay.label != label:
+                self.btn_play_replay.label = label
+        finally:
+            self._syncing = False
+
+    def _render_readouts(self, snap) -> None:
         if self.frames_rendered % 3 == 0:
             if self.md_kernels.visible:
                 self.md_kernels.content = self._kernels_text()
@@ -473,11 +526,26 @@ class Viewer:
             self.plot_e.series = self._error_series(unit)
             self.plot_e.title = f"Tip error ({unit})"
         f4 = np.float32  # display precision, half the bytes to every tab
+
+        def cursor(values, ok):  # replay: a marker on the curve at the replay time (NaN elsewhere)
+            if not self.replay:
+                return ()
+            out = np.full(len(values), np.nan)
+            idx = np.flatnonzero(ok)
+            if len(idx):
+                j = idx[int(np.argmin(np.abs(t[idx] - self.session.time_now())))]
+                out[j] = values[j]
+            return (out,)
+
         ok = np.isfinite(v["S"]) & np.isfinite(v["e_model"]) & np.isfinite(v["e_physical"])
-        self.plot_s.data = tuple(a[ok].astype(f4) for a in (t, v["S"], v["S*"], v["snap_S"]))
-        self.plot_e.data = tuple(a[ok].astype(f4) for a in (t, v["e_model"] * k, v["e_physical"] * k, v["snap_e"] * k))
+        self.plot_s.data = tuple(a[ok].astype(f4) for a in (t, v["S"], v["S*"], v["snap_S"], *cursor(v["S"], ok)))
+        e_p = v["e_physical"] * k
+        self.plot_e.data = tuple(
+            a[ok].astype(f4) for a in (t, v["e_model"] * k, e_p, v["snap_e"] * k, *cursor(e_p, ok))
+        )
         ok = np.isfinite(v["sigma_c"]) & (v["sigma_c"] > 0)  # a log scale: inf at a snap is left out
-        self.plot_c.data = tuple(a[ok].astype(f4) for a in (t, v["sigma_c"] * 1e3, v["snap_sigma"] * 1e3))
+        sig = v["sigma_c"] * 1e3
+        self.plot_c.data = tuple(a[ok].astype(f4) for a in (t, sig, v["snap_sigma"] * 1e3, *cursor(sig, ok)))
         span = f"{t[0]:.1f}–{t[-1]:.1f} s" if len(t) else "—"
         self.md_plots.content = (
             f"simulation time {span} · {self.history.n} samples kept (the whole session) · "
@@ -548,6 +616,7 @@ class Viewer:
             f'<span style="color:{rgb}">● S = {snap.stability:.3f} (S* = {thr:g}) · physical S = {S:.3f}{cue}</span>',
             f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N",
             f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm",
+            "tip: " + ", ".join(f"{v * 1e3:.3f}" for v in snap.tip_physical) + " mm",
             f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
             f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f})",
         ]
@@ -639,10 +708,10 @@ class Viewer:
         )
 
 
-def snap_series(fill: str):
-    """Markers only (NaN between snaps); left out of the autoscale, which NaN would break."""
+def snap_series(fill: str, label: str = "snap"):
+    """Markers only (NaN between them); left out of the autoscale, which NaN would break."""
     return viser.uplot.Series(
-        label="snap", stroke=fill, width=0, auto=False, points={"show": True, "size": 9, "fill": fill, "space": 0}
+        label=label, stroke=fill, width=0, auto=False, points={"show": True, "size": 9, "fill": fill, "space": 0}
     )
 
 
