@@ -467,3 +467,42 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
             assert min(np.abs(c - tip).max() for c in cands) <= 0.0015, (t, tip)
     finally:
         app.stop()
+
+
+def test_the_tube_set_editor_checks_applies_and_downloads(live):
+    """The Tubes tab: a bad edit is refused naming the tube and the field; a good one is checked (valid, can it
+    snap) and applied (the robot restarts at home with it, in a new session log); the download link carries the
+    text."""
+    import base64
+
+    app, page, _ = live
+    page.get_by_role("tab", name="Tubes").click()
+    box = page.locator("textarea").first  # the Tube file field
+    box.wait_for(timeout=10000)
+    text = box.input_value()
+    assert "[[tube]]" in text and "outer_diameter_mm" in text
+    bad = text.replace("outer_diameter_mm = 1.1", "outer_diameter_mm = -1.1", 1)
+    box.fill(bad)
+    box.press("Tab")
+    page.get_by_role("button", name="Check").click()
+    assert wait_until(lambda: page.get_by_text("tube 1").filter(has_text="outer_diameter_mm").count() >= 1, 15)
+    lines = text.splitlines()
+    lines[0] = 'name = "editor robot"'
+    good = "\n".join(lines)
+    box.fill(good)
+    box.press("Tab")
+    page.get_by_role("button", name="Check").click()
+    assert wait_until(lambda: page.get_by_text("valid, 3 tubes").count() >= 1, 120)  # the check searches r too
+    assert page.get_by_text("It can snap").count() >= 1  # the Table 3 tubes do snap
+    href = page.get_by_text("Download this tube file").get_attribute("href")
+    assert base64.b64decode(href.split(",", 1)[1]).decode() == good
+    old_log = app.session.log.path
+    page.get_by_role("button", name="Apply (restart at home, new log)").click()
+    assert wait_until(lambda: app.session.snapshot().preset == "editor robot", 15)
+    assert app.session.log.path != old_log
+    assert wait_until(lambda: app.session.log.rows > 0, 10)
+    first = app.session.log.table().slice(0, 1)  # the new log starts with the robot at home
+    r0 = [first.column(f"q_model_r{i}").to_numpy()[0] for i in (1, 2, 3)]
+    np.testing.assert_allclose(r0, [0.02, 0.02, 0.02], atol=1e-7)
+    app.session.set_preset("table3")
+    page.get_by_role("tab", name="Control").click()

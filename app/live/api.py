@@ -20,6 +20,7 @@ from starlette.concurrency import run_in_threadpool
 
 from ctr_core import __version__, presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
+from ctr_core.snapcheck import snap_check
 
 from . import export
 from .access import COOKIE, MAX_BODY, Access
@@ -462,6 +463,53 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
             raise
         await run_in_threadpool(session.set_preset, name)
         return state_json(session)
+
+    @api.post(
+        "/api/robot/check",
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": tube_file_schema},
+                    "application/toml": {"schema": {"type": "string"}},
+                },
+            }
+        },
+    )
+    async def check_robot(request: Request):
+        """Check a tube file without applying it: valid or not (422 naming the tube and the field), and whether
+        the set can snap in its joint range (ctr_core/snapcheck.py: min S over relative angles and exposed
+        lengths; for two tubes the closed-form critical length), lengths in mm."""
+        body = (await request.body()).decode("utf-8", "replace")
+        fmt = "toml" if "toml" in request.headers.get("content-type", "") else "json"
+        tubes, limits = tubefile.parse(body, fmt, "the tube file")
+        if tubes.n < 2:
+            return {"valid": True, "tubes": tubes.n, "can_snap": False, "summary": "one tube cannot snap"}
+        c = await run_in_threadpool(snap_check, tubes, limits)
+
+        def at(a):
+            return {
+                "r_mm": (a.r * 1e3).tolist(),
+                "min_stability": a.min_stability,
+                "angles_deg": np.degrees(a.angles_at_min).tolist(),
+                "unstable_fraction": a.unstable_fraction,
+                "two_tube": None
+                if a.two_tube is None
+                else {
+                    (k[:-2] + "_mm" if k.endswith("_m") else k): (v * 1e3 if k.endswith("_m") else v)
+                    for k, v in a.two_tube.items()
+                },  # fmt: skip
+            }
+
+        return {
+            "valid": True,
+            "tubes": tubes.n,
+            "can_snap": c.can_snap,
+            "exposed_lengths_checked": c.r_checked,
+            "lowest": at(c.worst),
+            "longest": at(c.longest),
+            "summary": c.summary(),
+        }
 
     @api.post("/api/pause")
     def post_pause(paused: Literal["true", "false"] = Query("true")):

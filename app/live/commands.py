@@ -285,25 +285,27 @@ class SetGains(Command):
 @dataclass(frozen=True)
 class SetPreset(Command):
     """Switch the tube set: the robot restarts at home; the session log goes on (the preset is an event and a
-    column)."""
+    column), unless ``new_log`` (the tube-set editor's Apply) or the tube count changes."""
 
     preset: str
+    new_log: bool = False
     event_kind = "preset"
 
     @classmethod
-    def make(cls, name: str) -> SetPreset:
-        return cls(presets.get(name).name)  # raises ValueError for unknown names
+    def make(cls, name: str, new_log: bool = False) -> SetPreset:
+        return cls(presets.get(name).name, bool(new_log))  # raises ValueError for unknown names
 
     def apply(self, world) -> None:
         R = world.robot
         new = Robot.at_home(self.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
         new.time, new.step, new.auto_resync = R.time, R.step, R.auto_resync
-        world.replace_robot(new)
+        world.replace_robot(new, self.new_log)
 
     def as_dict(self) -> dict:
         return {
             "command": "SetPreset",
             "preset": self.preset,
+            "new_log": self.new_log,
             "tubes": [asdict(t) for t in presets.get(self.preset).tubes],
         }
 

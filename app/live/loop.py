@@ -98,12 +98,12 @@ class ControlLoop:
         self._builder.describe(self.robot)
         self._described = self.robot
 
-    def replace_robot(self, robot: Robot) -> None:
-        """A new robot (Reset, preset change) in the same session log; a different tube count starts a new log
-        (its columns differ)."""
+    def replace_robot(self, robot: Robot, new_log: bool = False) -> None:
+        """A new robot (Reset, preset change) in the same session log, or a new log if ``new_log`` or a different
+        tube count (its columns differ)."""
         old_n = self.robot.tubes.n
         self.robot = robot
-        if robot.tubes.n != old_n:
+        if new_log or robot.tubes.n != old_n:
             self._open_log()
 
     # ------------------------------------------------------------------ thread

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from ctr_core import presets, solve, warm_up
+from ctr_core import presets, solve, tubefile, warm_up
 from ctr_core.controller import OPERATOR_GAINS, Gains
 from ctr_core.kinematics import DEFAULT_STEP
 from ctr_core.simulate import home
@@ -252,9 +252,23 @@ class Session:
         return new
 
     @_recorded
-    def set_preset(self, name: str, wait: bool = True) -> None:
-        """Switch the tube set: the robot restarts at home; the session log goes on (a `preset` event)."""
-        self._submit(C.SetPreset.make(name), wait)
+    def set_preset(self, name: str, wait: bool = True, new_log: bool = False) -> None:
+        """Switch the tube set: the robot restarts at home; the session log goes on (a `preset` event), or a new
+        one starts (``new_log``)."""
+        self._submit(C.SetPreset.make(name, new_log), wait)
+
+    def apply_robot(self, text: str, fmt: str = "toml", wait: bool = True) -> str:
+        """Drive the robot a tube file's text describes (ctr_core/tubefile.py): registered under its name, the
+        robot restarts at home with a new session log.  Returns the name; ValueError (the tube and the field)
+        for a bad file, recorded as a refusal."""
+        try:
+            tubes, limits = tubefile.parse(text, fmt, "the tube set")
+            name = presets.register(tubes, limits)
+        except ValueError as exc:
+            self.refused("apply_robot", str(exc))
+            raise
+        self.set_preset(name, wait=wait, new_log=True)
+        return name
 
     @_recorded
     def play(self, kind: str, wait: bool = True, **params) -> None:

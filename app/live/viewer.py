@@ -7,6 +7,7 @@ angles in degrees; everything passed to the Session is SI.
 
 from __future__ import annotations
 
+import base64
 import collections
 import html
 import threading
@@ -15,9 +16,10 @@ import time
 import numpy as np
 import viser
 
-from ctr_core import presets
+from ctr_core import presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 from ctr_core.maps import wrap
+from ctr_core.snapcheck import snap_check
 
 from ..obstacles import SceneError, SceneMesh
 from .access import Access
@@ -285,6 +287,17 @@ class Viewer:
             self.img_s = g.add_image(blank, label="S (truncated to 0…1)", format="jpeg")
             self.img_c = g.add_image(blank, label="σ_C (log scale, stable region)", format="jpeg")
             self.md_maps = g.add_markdown("computing…")
+        with tabs.add_tab("Tubes", viser.Icon.TOOLS):
+            g.add_markdown(
+                "The robot as a tube file (TOML, innermost tube first, units in the keys; `--tubes` and "
+                "`PUT /api/robot` take the same). **Check** validates it and tells whether the set can snap in its "
+                "joint range; **Apply** restarts the robot at home with it, in a new session log."
+            )
+            self.txt_tubes = g.add_text("Tube file", self._tube_text(snap.preset), multiline=True)
+            self.btn_check = g.add_button("Check", icon=viser.Icon.CHECKLIST)
+            self.btn_apply = g.add_button("Apply (restart at home, new log)", icon=viser.Icon.PLAYER_PLAY)
+            self.md_tubes = g.add_markdown("")
+            self.html_tubes = g.add_html(self._tube_download(self.txt_tubes.value))
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
             self.md_log = g.add_markdown("")
             self.html_export = g.add_html(self._export_html())
@@ -331,6 +344,36 @@ class Viewer:
             h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
 
         self.btn_view.on_click(lambda e: self.scene.frame(e.client))
+
+        def check(e):
+            self.md_tubes.content = "checking …"
+            text = self.txt_tubes.value
+            self.html_tubes.content = self._tube_download(text)
+            try:
+                tubes, limits = tubefile.parse(text, "toml", "the tube file")
+            except ValueError as exc:
+                self.md_tubes.content = f"❌ {html.escape(str(exc))}"
+                raise
+            if tubes.n < 2:
+                self.md_tubes.content = f"✅ {tubes.n} tube: valid; one tube cannot snap."
+                return
+            self.md_tubes.content = f"✅ valid, {tubes.n} tubes. " + snap_check(tubes, limits).summary()
+
+        def apply(e):
+            text = self.txt_tubes.value
+            self.html_tubes.content = self._tube_download(text)
+            try:
+                name = s.apply_robot(text, wait=False)
+            except ValueError as exc:
+                self.md_tubes.content = f"❌ {html.escape(str(exc))}"
+                raise
+            self.md_tubes.content = f"applied: **{html.escape(name)}**, at home, in a new session log"
+
+        self.btn_check.on_click(guarded(check))
+        self.btn_apply.on_click(guarded(apply))
+        self.txt_tubes.on_update(
+            lambda e: setattr(self.html_tubes, "content", self._tube_download(self.txt_tubes.value))
+        )
         if self.replay:
             self.sl_time.on_update(guarded(lambda e: s.seek(float(self.sl_time.value))))
             self.btn_play_replay.on_click(guarded(lambda e: s.set_playing(not s.playing)))
@@ -388,6 +431,19 @@ class Viewer:
             "dark stripe: the side each tube's precurvature bends it toward (its rotation)<br>"
             + "<br>".join(rows)
             + "</div>"
+        )
+
+    @staticmethod
+    def _tube_text(preset: str) -> str:
+        return tubefile.dumps(presets.get(preset), presets.limits(preset))
+
+    @staticmethod
+    def _tube_download(text: str) -> str:
+        """A link that downloads the text in the editor as a .toml file (no server round trip)."""
+        data = base64.b64encode(text.encode("utf-8")).decode()
+        return (
+            f'<a download="tubes.toml" href="data:application/toml;base64,{data}" style="color:#228be6">'
+            "Download this tube file (tubes.toml)</a>"
         )
 
     def _export_html(self) -> str:
@@ -462,6 +518,7 @@ class Viewer:
         if self.scene.draw(snap):
             self._trail.clear()
             self.legend.content = self._legend_html(snap)
+            self.txt_tubes.value = self._tube_text(snap.preset)  # a new robot: the editor shows it
         self._sync_gui(snap)
         if self.replay:
             self._sync_replay()
