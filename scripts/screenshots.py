@@ -10,6 +10,7 @@
 - ``screenshot-load.png``: the Table 4 robot at §4.2's (50, 0, 100) mm with 50 g hung on its tip (the bent
   physical robot, the unloaded model as the ghost, the load arrow, the deflection beside C_f·f in the readout);
 - ``screenshot-scene.png``: a scene mesh beside the Table 3 robot's tip, in contact (red), with the clearance;
+- ``screenshot-editor.png``: the Tubes tab after Check (valid; the Table 3 set can snap, where and how low S goes);
 - ``screenshot-replay.png``: the replay of the session above: the timeline, and the plots' replay-time markers.
 """
 
@@ -32,7 +33,7 @@ from browser import browser_page, open_viewer, wait_until  # noqa: E402
 from app.live.server import App  # noqa: E402
 from app.obstacles import SceneMesh  # noqa: E402
 
-SHOTS = ("view", "plots", "maps", "table4", "load", "scene", "replay")
+SHOTS = ("view", "plots", "maps", "table4", "load", "scene", "editor", "replay")
 
 
 def main(argv=None) -> int:
@@ -106,6 +107,14 @@ def main(argv=None) -> int:
             page.mouse.move(300, 900)
             time.sleep(3.0)
             page.screenshot(path=os.path.join(args.out, "screenshot-scene.png"))
+            s.set_scene(None)
+
+            page.get_by_role("tab", name="Tubes").click()
+            page.get_by_role("button", name="Check").click()
+            wait_until(lambda: page.get_by_text("Valid, 3 tubes").count() >= 1, 120)
+            time.sleep(1.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-editor.png"))
+            page.get_by_role("tab", name="Control").click()
             folder = s.log.path
     finally:
         app.stop()

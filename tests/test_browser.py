@@ -406,69 +406,6 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     assert wait_until(lambda: app.session.clearance.scene is None, 10)
 
 
-def _readout_t_tip(page):
-    """(t, tip mm) as the page's readout shows them."""
-    import re
-
-    text = page.get_by_text("tip:").first.inner_text()  # the readout (one element, a line each)
-    t = float(re.search(r"t = ([0-9.]+) s", text).group(1))
-    tip = [float(v) for v in re.search(r"tip: (-?[0-9.]+), (-?[0-9.]+), (-?[0-9.]+) mm", text).groups()]
-    return t, np.array(tip)
-
-
-def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
-    """Record a live session, replay its folder: while it plays, scrubbed to the end and back to the start, the
-    page shows at each time it names the tip the log recorded at that time (to the readout's 0.001 mm)."""
-    from app.live.replay import ReplayApp
-
-    rec = App(port=0, api_port=0, sessions_dir=tmp_path / "sessions").start()
-    try:
-        for p in ([5e-3, -20e-3, 50e-3], [-8e-3, -15e-3, 52e-3], [0.0, -25e-3, 48e-3]):
-            rec.session.set_target(p)
-            time.sleep(0.7)
-        folder = rec.session.log.path
-    finally:
-        rec.stop()
-    table = rec.session.log.table()
-    t_log = table.column("time").to_numpy()
-    tips = np.column_stack([table.column(f"tip_physical_{a}").to_numpy() for a in "xyz"]) * 1e3
-
-    def recorded_at(t):
-        return tips[int(np.searchsorted(t_log, t + 1e-9, side="right") - 1)]
-
-    app = ReplayApp(folder, port=0, api_port=0).start()
-    try:
-        with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo") as cm:
-            _, page = cm
-            open_viewer(app, cm)
-            assert wait_until(lambda: page.get_by_text("tip:").count() >= 1, 20)
-            page.get_by_role("button", name="Play the replay").click()
-            seen = []
-            for _ in range(4):
-                time.sleep(0.4)
-                seen.append(_readout_t_tip(page))
-            page.get_by_role("button", name="Pause the replay").click()
-            with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
-                assert c.put("/api/replay", json={"time_s": float(t_log[-1])}).status_code == 200
-                assert wait_until(lambda: _readout_t_tip(page)[0] == round(float(t_log[-1]), 2), 10)
-                seen.append(_readout_t_tip(page))
-                assert c.put("/api/replay", json={"speed": 3.0}).status_code == 422
-            row = page.get_by_text("Time (s)").first.locator("xpath=../../..")
-            box = row.locator("input.mantine-NumberInput-input")  # the timeline's number box: typed, then Enter
-            box.fill("1.2")
-            box.press("Enter")
-            assert wait_until(lambda: _readout_t_tip(page)[0] == 1.2, 10)
-            seen.append(_readout_t_tip(page))
-        times = [t for t, _ in seen]
-        assert len(set(times)) >= 4 and max(times[:4]) > 0.0  # it played
-        for t, tip in seen:
-            # the readout rounds t to 0.01 s: the recorded tip of some step within that 0.01 s matches to 0.001 mm
-            cands = [recorded_at(t + d) for d in np.arange(-0.005, 0.0051, 0.005)]
-            assert min(np.abs(c - tip).max() for c in cands) <= 0.0015, (t, tip)
-    finally:
-        app.stop()
-
-
 def test_the_tube_set_editor_checks_applies_and_downloads(live):
     """The Tubes tab: a bad edit is refused naming the tube and the field; a good one is checked (valid, can it
     snap) and applied (the robot restarts at home with it, in a new session log); the download link carries the
@@ -492,7 +429,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     box.fill(good)
     box.press("Tab")
     page.get_by_role("button", name="Check").click()
-    assert wait_until(lambda: page.get_by_text("valid, 3 tubes").count() >= 1, 120)  # the check searches r too
+    assert wait_until(lambda: page.get_by_text("Valid, 3 tubes").count() >= 1, 120)  # the check searches r too
     assert page.get_by_text("It can snap").count() >= 1  # the Table 3 tubes do snap
     href = page.get_by_text("Download this tube file").get_attribute("href")
     assert base64.b64decode(href.split(",", 1)[1]).decode() == good

@@ -29,6 +29,9 @@ def test_log_and_summary_layout(table3):
     assert res.summary["steps"] == 50 and res.summary["failed"] is None
     for name, w in LOG_COLUMNS(3):
         assert res.log[name].shape == ((50, w) if w > 1 else (50,)), name
+        if name == "clearance":  # no scene mesh: NaN by definition (simulate --scene fills it; tests/test_obstacles.py)
+            assert np.all(np.isnan(res.log[name]))
+            continue
         assert np.all(np.isfinite(res.log[name])), name
     np.testing.assert_allclose(np.diff(res.log["time"]), 0.005)
     np.testing.assert_array_equal(res.log["q_model"][0], home())

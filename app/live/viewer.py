@@ -352,12 +352,12 @@ class Viewer:
             try:
                 tubes, limits = tubefile.parse(text, "toml", "the tube file")
             except ValueError as exc:
-                self.md_tubes.content = f"❌ {html.escape(str(exc))}"
+                self.md_tubes.content = f"**Refused:** {html.escape(str(exc))}"
                 raise
             if tubes.n < 2:
-                self.md_tubes.content = f"✅ {tubes.n} tube: valid; one tube cannot snap."
+                self.md_tubes.content = f"**Valid**, {tubes.n} tube: one tube cannot snap."
                 return
-            self.md_tubes.content = f"✅ valid, {tubes.n} tubes. " + snap_check(tubes, limits).summary()
+            self.md_tubes.content = f"**Valid**, {tubes.n} tubes. " + snap_check(tubes, limits).summary()
 
         def apply(e):
             text = self.txt_tubes.value
@@ -365,7 +365,7 @@ class Viewer:
             try:
                 name = s.apply_robot(text, wait=False)
             except ValueError as exc:
-                self.md_tubes.content = f"❌ {html.escape(str(exc))}"
+                self.md_tubes.content = f"**Refused:** {html.escape(str(exc))}"
                 raise
             self.md_tubes.content = f"applied: **{html.escape(name)}**, at home, in a new session log"
 
