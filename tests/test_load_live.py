@@ -54,6 +54,20 @@ def test_a_hung_mass_bends_the_physical_robot_and_not_the_model(tmp_path):
         loaded.stop()
 
 
+def test_the_state_of_a_load_just_set_says_its_equilibrium_is_pending(sess):
+    """Between the command and the next control period the load is in force but not yet solved: the state says
+    so (CI caught /api/state failing in that window)."""
+    from app.live.api import state_json
+
+    run(sess, 2)
+    sess.set_load(mass_g=50)
+    load = state_json(sess)["load"]
+    assert load == {"force_n": pytest.approx([0.0, -0.4905, 0.0]), "equilibrium": None}
+    run(sess, 1)
+    load = state_json(sess)["load"]
+    assert load["equilibrium"] is True and load["deflection_norm_mm"] > 0.1
+
+
 def test_a_load_the_robot_cannot_carry_is_reported_and_nothing_breaks(sess):
     sess.set_target(TARGET)
     run(sess, 5)

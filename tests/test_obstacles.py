@@ -195,3 +195,15 @@ def test_simulate_with_a_scene_logs_the_clearance_of_every_step(tmp_path, capsys
     assert main(args + ["--scene", str(tmp_path / "missing.stl"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "missing.stl: cannot be read" in err and "Traceback" not in err
+
+
+def test_a_mesh_over_the_face_limit_is_refused(tmp_path, monkeypatch):
+    import app.obstacles as ob
+
+    trimesh.creation.icosphere(subdivisions=2, radius=5.0).export(tmp_path / "ball.stl")  # 320 faces
+    monkeypatch.setattr(ob, "MAX_FACES", 100)
+    with pytest.raises(SceneError, match="320 faces, more than 100"):
+        SceneMesh.load(tmp_path / "ball.stl")
+    monkeypatch.setattr(ob, "MAX_BYTES", 1000)
+    with pytest.raises(SceneError, match="more than 0 MB"):
+        SceneMesh.load(tmp_path / "ball.stl")

@@ -271,6 +271,8 @@ def _load_json(s) -> dict | None:
     """The tip load and what it does (mm): the exact deflection of the physical robot beside C_f·f."""
     if s.tip_force is None:
         return None
+    if s.load_linear is None:  # just set: the next control period solves its equilibrium
+        return {"force_n": s.tip_force.tolist(), "equilibrium": None}
     out = {"force_n": s.tip_force.tolist(), "equilibrium": s.load_ok}
     out["linear_deflection_mm"] = (s.load_linear * 1e3).tolist()
     if s.load_deflection is not None:
