@@ -208,6 +208,10 @@ def test_keyboard_moves_the_target_not_the_camera(live):
         "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
     )
     page.mouse.click(400, 450)  # a press in the 3D view takes the keyboard from any field
+    # the previous test's refused field gets its value back from the server a moment later; click once more
+    # after that, as a user whose first click landed while the page was still updating would
+    time.sleep(0.5)
+    page.mouse.click(400, 450)
     no_field = "() => !document.activeElement.matches('input, textarea, select, [contenteditable]')"
     assert wait_until(lambda: page.evaluate(no_field), 5), page.evaluate("() => document.activeElement.outerHTML")
     cam0 = np.asarray(client.camera.position).copy()
@@ -219,7 +223,9 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), 10)
     assert ok, (
         (app.session.snapshot().target - t0) * 1e3,
-        page.evaluate("() => [window.__ctrPresses, window.__kd, typeof window.__CTR_TELEOP__]"),
+        page.evaluate(
+            "() => [window.__ctrPresses, window.__kd, typeof window.__CTR_TELEOP__, document.activeElement.outerHTML]"
+        ),
     )
     time.sleep(0.5)
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
