@@ -9,6 +9,11 @@ Installs schemathesis into the running environment if it is missing (it is not a
 
 (positive and negative cases: every documented status code and schema must match what the server sends, no 5xx,
 malformed input refused).  Prints schemathesis's report (operations, cases, failures) and exits with its code.
+
+The tube-file operations (PUT /api/robot, POST /api/robot/check) run a second time without the
+``positive_data_acceptance`` check: their schema states each field's range, but a tube file has constraints JSON
+Schema cannot state (an inner diameter below the outer one, tubes that nest, L_s ≤ L, r_min ≤ r_max), so a
+schema-valid file can rightly be a 422 naming the tube and the field.  Every other check runs on them.
 """
 
 from __future__ import annotations
@@ -58,10 +63,18 @@ def main(argv=None) -> int:
                     break
                 except OSError:
                     time.sleep(0.5)
-            cmd = [exe, "--no-color", "run", f"http://127.0.0.1:{api}/openapi.json", "--checks", "all"]
-            cmd += ["--max-examples", str(args.max_examples), "--seed", str(args.seed)]
-            print("$ " + " ".join(cmd), flush=True)
-            rc = subprocess.run(cmd).returncode
+            base = [exe, "--no-color", "run", f"http://127.0.0.1:{api}/openapi.json", "--checks", "all"]
+            base += ["--max-examples", str(args.max_examples), "--seed", str(args.seed)]
+            tube_files = "^/api/robot(/check)?$"
+            rc = 0
+            for cmd in (
+                base + ["--exclude-path-regex", tube_files],
+                base
+                + ["--include-path-regex", tube_files, "--exclude-method", "GET"]
+                + ["--exclude-checks", "positive_data_acceptance"],
+            ):
+                print("$ " + " ".join(cmd), flush=True)
+                rc = max(rc, subprocess.run(cmd).returncode)
             alive = server.poll() is None
             print(f"server still running after the fuzzing: {alive}")
             return rc if alive else 1

@@ -17,10 +17,12 @@ from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Resp
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ctr_core import __version__, presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 from ctr_core.snapcheck import snap_check
+from ctr_core.tubes import TUBE_RANGES
 
 from . import export
 from .access import COOKIE, MAX_BODY, Access
@@ -61,11 +63,20 @@ class Nudge(BaseModel):
 
 class Load(BaseModel):
     """A load on the physical robot's tip: a force (N, base frame), or a mass (g) hung under gravity along a base
-    axis.  Zero removes it."""
+    axis, not both.  Zero removes it."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)
-    force_n: tuple[float, float, float] | None = Field(
-        default=None, description="force on the tip (N), base frame, each within ±5 N"
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={  # a force and a mass at once is refused (null counts as not given)
+            "not": {
+                "required": ["force_n", "mass_g"],
+                "properties": {"force_n": {"type": "array"}, "mass_g": {"type": "number"}},
+            }
+        },
+    )
+    force_n: list[Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False)]] | None = Field(
+        default=None, min_length=3, max_length=3, description="force on the tip (N), base frame, each within ±5 N"
     )
     mass_g: float | None = Field(default=None, allow_inf_nan=False, ge=0.0, le=500.0, description="mass (g)")
     gravity: Literal["-x", "+x", "-y", "+y", "-z", "+z"] = Field(
@@ -326,6 +337,20 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         session.refused(f"{request.method} {request.url.path}", "invalid request", errors=errors)
         return JSONResponse(status_code=422, content={"detail": errors})
 
+    @api.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        # Starlette answers a method a path does not take with the Allow of the first route of that path only;
+        # list every method the path takes (GET and PUT /api/robot are two routes)
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:
+            methods = set()
+            for route in api.routes:
+                if getattr(route, "path", None) == request.url.path:
+                    methods |= set(getattr(route, "methods", None) or ())
+            if methods:
+                headers["Allow"] = ", ".join(sorted(methods))
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
+
     @api.exception_handler(TimeoutError)
     async def _busy(request: Request, exc: TimeoutError):
         return JSONResponse(status_code=503, content={"detail": str(exc)})
@@ -419,16 +444,32 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         session.set_preset(p.preset)
         return state_json(session)
 
+    tube_props = {}
+    for key, (field, factor, _default) in tubefile.FIELDS.items():
+        lo, hi = (
+            TUBE_RANGES[field][:2]
+            if field in TUBE_RANGES
+            else (tubefile.R_RANGE_MM[0] * 1e-3, tubefile.R_RANGE_MM[1] * 1e-3)
+        )
+        tube_props[key] = {"type": "number", "minimum": lo / factor, "maximum": hi / factor}
+    # each field's own range is in the schema; what JSON Schema cannot say (ID < OD, the tubes nest, L_s ≤ L,
+    # r_min ≤ r_max, the tubes can give the exposed lengths) is checked by ctr_core/tubefile.py: a 422 naming it
     tube_file_schema = {
         "type": "object",
         "required": ["name", "tube"],
+        "additionalProperties": False,
         "properties": {
-            "name": {"type": "string"},
+            "name": {"type": "string", "minLength": 1, "maxLength": 80},
             "tube": {
                 "type": "array",
                 "minItems": tubefile.MIN_TUBES,
                 "maxItems": tubefile.MAX_TUBES,
-                "items": {"type": "object", "properties": {k: {"type": "number"} for k in tubefile.FIELDS}},
+                "items": {
+                    "type": "object",
+                    "additionalProperties": False,
+                    "required": [k for k, (_f, _x, d) in tubefile.FIELDS.items() if d is None],
+                    "properties": tube_props,
+                },
             },
         },
     }
