@@ -114,7 +114,13 @@ def test_the_api_hangs_and_removes_a_load(app):
         assert load["equilibrium"] and load["deflection_norm_mm"] > 0.1
         bad = '{"force_n": [NaN, 0, 0]}'
         assert client.put("/api/load", content=bad, headers={"content-type": "application/json"}).status_code == 422
-        assert client.put("/api/load", json={"force_n": [0, 0, 9]}).status_code == 422
+        r = client.put("/api/load", json={"force_n": [0.1, 0.0, -0.2]})  # a force in N, base frame
+        assert r.status_code == 200, r.text
+        assert r.json()["load"]["force_n"] == pytest.approx([0.1, 0.0, -0.2])
+        assert client.put("/api/load", json={"force_n": [0, 0, 9]}).status_code == 422  # beyond ±5 N
+        assert client.put("/api/load", json={"force_n": [0, 0]}).status_code == 422
+        assert client.put("/api/load", json={"force_n": [0, 0, 0.1], "mass_g": 5}).status_code == 422
+        assert client.put("/api/load", json={"mass_g": 50.0, "gravity": "-y"}).status_code == 200
         assert client.put("/api/load", json={"mass_g": 10, "gravity": "sideways"}).status_code == 422
         assert client.get("/api/state").json()["load"]["force_n"] == pytest.approx([0.0, -0.4905, 0.0])
         assert client.delete("/api/load").json()["load"] is None
