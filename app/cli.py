@@ -52,26 +52,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _triple(text: str, what: str = "value", form: str = "a,b,c") -> tuple[float, float, float]:
+    """'a,b,c' → three finite floats, as given (an argparse type; ``what`` and ``form`` word its errors)."""
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be {form}, got {text!r}") from None
+    if len(vals) != 3 or not all(np.isfinite(vals)):
+        raise argparse.ArgumentTypeError(f"{what} must be 3 finite numbers {form}, got {text!r}")
+    return tuple(vals)
+
+
 def _parse_point(text: str) -> tuple[float, float, float]:
     """'x,y,z' in mm → metres."""
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"point must be x,y,z in mm, got {text!r}") from None
-    if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise argparse.ArgumentTypeError(f"point must be 3 finite numbers x,y,z in mm, got {text!r}")
-    return tuple(v * 1e-3 for v in vals)
-
-
-def _triple(text: str) -> tuple[float, float, float]:
-    """'a,b,c' → three finite floats (as given: mm or degrees)."""
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected three numbers a,b,c, got {text!r}") from None
-    if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers a,b,c, got {text!r}")
-    return tuple(vals)
+    return tuple(v * 1e-3 for v in _triple(text, "point", "x,y,z in mm"))
 
 
 def _scene_options(p: argparse.ArgumentParser) -> None:

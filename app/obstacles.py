@@ -67,7 +67,6 @@ class SceneMesh:
         tri = mesh.triangles
         edges = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2)
         self._reach = float(edges.max()) if len(edges) else 0.0
-        self.proximity = trimesh.proximity.ProximityQuery(mesh)
 
     @property
     def vertices(self) -> np.ndarray:

@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 import numpy as np
 import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from kinematics import median_time  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
+
 from app.obstacles import SceneMesh, centreline_samples  # noqa: E402
 from ctr_core import presets, solve  # noqa: E402
 
@@ -26,13 +27,7 @@ Q = np.array([0.4, -0.6, 0.2, 24e-3, 18e-3, 16e-3])
 
 
 def median_ms(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3)
+    return 1e3 * median_time(fn, repeat, warm=1)
 
 
 def main(argv=None) -> None:

@@ -18,13 +18,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 
 import numpy as np
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
+from kinematics import median_time  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
 from reference import loaded_equilibrium as reference  # noqa: E402
 
 from ctr_core import presets, solve  # noqa: E402
@@ -35,13 +35,7 @@ F = np.array([0.0, -0.050 * 9.81, 0.0])
 
 
 def median_us(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e6)
+    return 1e6 * median_time(fn, repeat, warm=1)
 
 
 def main(argv=None) -> None:

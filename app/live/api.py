@@ -474,6 +474,21 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         },
     }
 
+    tube_file_body = {  # PUT /api/robot and POST /api/robot/check take a tube file as JSON or TOML
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": tube_file_schema},
+                "application/toml": {"schema": {"type": "string"}},
+            },
+        }
+    }
+
+    async def tube_file_text(request: Request) -> tuple[str, str]:
+        """(the body's text, "toml" or "json" by its Content-Type)."""
+        body = (await request.body()).decode("utf-8", "replace")
+        return body, "toml" if "toml" in request.headers.get("content-type", "") else "json"
+
     @api.get("/api/robot", responses={200: {"content": {"application/json": {"schema": tube_file_schema}}}})
     def get_robot() -> dict:
         """The robot being driven, as a tube file (JSON form; ctr_core/tubefile.py)."""
@@ -482,49 +497,28 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
 
     @api.put(
         "/api/robot",
-        openapi_extra={
-            "requestBody": {
-                "required": True,
-                "content": {
-                    "application/json": {"schema": tube_file_schema},
-                    "application/toml": {"schema": {"type": "string"}},
-                },
-            }
-        },
+        openapi_extra=tube_file_body,
     )
     async def put_robot(request: Request):
         """Drive your own robot: a tube file's content (JSON, or TOML with ``Content-Type: application/toml``).
         The robot restarts at home; the session log goes on (a ``preset`` event with the tube set).  A bad file is
         a 422 whose message names the tube and the field."""
-        body = (await request.body()).decode("utf-8", "replace")
-        fmt = "toml" if "toml" in request.headers.get("content-type", "") else "json"
-        try:
-            tubes, limits = tubefile.parse(body, fmt, "the tube file")
-            name = presets.register(tubes, limits)
-        except ValueError as exc:  # → 422 with the message (the _refused handler); recorded as an event
-            session.refused("PUT /api/robot", str(exc))
-            raise
-        await run_in_threadpool(session.set_preset, name)
+        body, fmt = await tube_file_text(request)
+        # a ValueError → 422 with the message (the _refused handler), recorded as an event by the Session
+        await run_in_threadpool(
+            lambda: session.apply_robot(body, fmt, new_log=False, source="PUT /api/robot", name="the tube file")
+        )
         return state_json(session)
 
     @api.post(
         "/api/robot/check",
-        openapi_extra={
-            "requestBody": {
-                "required": True,
-                "content": {
-                    "application/json": {"schema": tube_file_schema},
-                    "application/toml": {"schema": {"type": "string"}},
-                },
-            }
-        },
+        openapi_extra=tube_file_body,
     )
     async def check_robot(request: Request):
         """Check a tube file without applying it: valid or not (422 naming the tube and the field), and whether
         the set can snap in its joint range (ctr_core/snapcheck.py: min S over relative angles and exposed
         lengths; for two tubes the closed-form critical length), lengths in mm."""
-        body = (await request.body()).decode("utf-8", "replace")
-        fmt = "toml" if "toml" in request.headers.get("content-type", "") else "json"
+        body, fmt = await tube_file_text(request)
         tubes, limits = tubefile.parse(body, fmt, "the tube file")
         if tubes.n < 2:
             return {"valid": True, "tubes": tubes.n, "can_snap": False, "summary": "one tube cannot snap"}

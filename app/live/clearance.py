@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 from ..obstacles import Clearance, SceneMesh
 
@@ -53,8 +54,6 @@ class ClearanceMonitor:
 
     def update(self) -> Clearance | None:
         """One query on the newest snapshot (the thread calls this; tests may too)."""
-        import time
-
         with self._lock:
             scene = self.scene
         if scene is None:

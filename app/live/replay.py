@@ -161,7 +161,6 @@ def _read_mcap(p: Path) -> ReplayLog:
 
     with open(p, "rb") as f:
         reader = make_reader(f)
-        summary = reader.get_summary()
         meta = None
         for m in reader.iter_metadata():
             if m.name == "ctr_teleop":
@@ -179,7 +178,6 @@ def _read_mcap(p: Path) -> ReplayLog:
                 times[channel.topic].append(message.log_time)
             elif channel.topic == "/events":
                 events.append(json.loads(message.data))
-        del summary
     flat = {"time": np.asarray(times["/tip"], dtype=np.float64) * 1e-9}
     for topic, ch in chans.items():
         nf = len(ch["floats"])
@@ -525,10 +523,8 @@ class ReplayApp:
     """A replay served like the live app: the viewer on ``port``, the replay API on ``api_port`` (0: free)."""
 
     def __init__(self, path, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, token=None):
-        import uvicorn
-
         from .access import Access
-        from .server import StartError, free_port, port_free
+        from .server import ApiServer, StartError, free_port, port_free
         from .viewer import Viewer
 
         port = port or free_port(host)
@@ -542,25 +538,19 @@ class ReplayApp:
         self.port, self.api_port, self.host = self.viewer.port, api_port, host
         self.viewer_url = self.access.url(self.port)
         self.api_url = self.access.url(api_port)
-        config = uvicorn.Config(
-            replay_api(self.session, self.viewer_url, self.access), host=host, port=api_port, log_level="warning",
-            lifespan="off",
-        )  # fmt: skip
-        self._api = uvicorn.Server(config)
-        self._api_thread = threading.Thread(target=self._api.run, name="ctr-replay-api", daemon=True)
+        self._api = ApiServer(replay_api(self.session, self.viewer_url, self.access), host, api_port, "ctr-replay-api")
 
     def start(self) -> ReplayApp:
+        from .server import StartError
+
         self.viewer.start()
-        self._api_thread.start()
-        t0 = time.monotonic()
-        while not self._api.started and time.monotonic() - t0 < 15 and self._api_thread.is_alive():
-            time.sleep(0.01)
+        if not self._api.start():  # said, as the live app says it (it went on silently before)
+            self.stop()
+            raise StartError(f"the replay API could not start on {self.host}:{self.api_port} (port in use?)")
         return self
 
     def stop(self) -> None:
-        self._api.should_exit = True
-        if self._api_thread.is_alive():
-            self._api_thread.join(5.0)
+        self._api.stop()
         self.viewer.stop()
 
 

@@ -83,15 +83,7 @@ class App:
         self.api_port = api_port
         self.viewer_url = self.access.url(port)
         self.api_url = self.access.url(api_port)
-        config = uvicorn.Config(
-            make_api(self.session, self.viewer_url, self.access),
-            host=host,
-            port=self.api_port,
-            log_level="warning",
-            lifespan="off",
-        )
-        self._api = uvicorn.Server(config)
-        self._api_thread = threading.Thread(target=self._api.run, name="ctr-api", daemon=True)
+        self._api = ApiServer(make_api(self.session, self.viewer_url, self.access), host, self.api_port)
 
     @property
     def open_url(self) -> str:
@@ -108,21 +100,39 @@ class App:
         gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
         self.session.start()
         self.viewer.start()
-        self._api_thread.start()
-        t0 = time.monotonic()
-        while not self._api.started:
-            if not self._api_thread.is_alive() or time.monotonic() - t0 > 15:
-                self.stop()
-                raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
-            time.sleep(0.01)
+        if not self._api.start():
+            self.stop()
+            raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
         return self
 
     def stop(self) -> None:
-        self._api.should_exit = True
-        if self._api_thread.is_alive():
-            self._api_thread.join(5.0)
+        self._api.stop()
         self.viewer.stop()
         self.session.stop()
+
+
+class ApiServer:
+    """A FastAPI app served by uvicorn in a daemon thread (the live app's API and the replay's)."""
+
+    def __init__(self, api, host: str, port: int, name: str = "ctr-api"):
+        config = uvicorn.Config(api, host=host, port=port, log_level="warning", lifespan="off")
+        self._server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self._server.run, name=name, daemon=True)
+
+    def start(self, timeout: float = 15.0) -> bool:
+        """Start serving; True once it listens, False if it stopped or did not within ``timeout`` seconds."""
+        self._thread.start()
+        t0 = time.monotonic()
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() - t0 > timeout:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def stop(self) -> None:
+        self._server.should_exit = True
+        if self._thread.is_alive():
+            self._thread.join(5.0)
 
 
 def _raise_process_priority(nice: int = -5) -> int | None:

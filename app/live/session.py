@@ -257,18 +257,27 @@ class Session:
         one starts (``new_log``)."""
         self._submit(C.SetPreset.make(name, new_log), wait)
 
-    def apply_robot(self, text: str, fmt: str = "toml", wait: bool = True) -> str:
+    def apply_robot(
+        self,
+        text: str,
+        fmt: str = "toml",
+        wait: bool = True,
+        new_log: bool = True,
+        source: str = "apply_robot",
+        name: str = "the tube set",
+    ) -> str:
         """Drive the robot a tube file's text describes (ctr_core/tubefile.py): registered under its name, the
-        robot restarts at home with a new session log.  Returns the name; ValueError (the tube and the field)
-        for a bad file, recorded as a refusal."""
+        robot restarts at home, in a new session log unless not ``new_log`` (PUT /api/robot keeps the log).
+        Returns the name; ValueError (the tube and the field; ``name`` is what the message calls the text) for a
+        bad file, recorded as a refusal by ``source``."""
         try:
-            tubes, limits = tubefile.parse(text, fmt, "the tube set")
-            name = presets.register(tubes, limits)
+            tubes, limits = tubefile.parse(text, fmt, name)
+            preset = presets.register(tubes, limits)
         except ValueError as exc:
-            self.refused("apply_robot", str(exc))
+            self.refused(source, str(exc))
             raise
-        self.set_preset(name, wait=wait, new_log=True)
-        return name
+        self.set_preset(preset, wait=wait, new_log=new_log)
+        return preset
 
     @_recorded
     def play(self, kind: str, wait: bool = True, **params) -> None:

@@ -139,6 +139,31 @@ def tip_pose(y0, n):
 
 
 @njit(cache=True)
+def base_frame_nodes(node_s, node_y, R_tip, p0):
+    """A pass's backbone nodes (node_s (k,) [m], node_y (k, 12) [R row-major, p] in tip coordinates, ordered
+    tip → plate) in the base frame, ordered plate → tip: (s (k,), p (k,3), R (k,3,3)) with p_b = R₀ᵀ (p − p₀),
+    R_b = R₀ᵀ R, where R_tip = R₀ᵀ and p0 (3,) is the plate point in tip coordinates (§2.3)."""
+    k = node_s.shape[0]
+    out_s = np.empty(k)
+    out_p = np.empty((k, 3))
+    out_R = np.empty((k, 3, 3))
+    for t in range(k):
+        src = k - 1 - t
+        out_s[t] = node_s[src]
+        for a in range(3):
+            acc = 0.0
+            for b in range(3):
+                acc += R_tip[a, b] * (node_y[src, 9 + b] - p0[b])
+            out_p[t, a] = acc
+            for c in range(3):
+                acc = 0.0
+                for b in range(3):
+                    acc += R_tip[a, b] * node_y[src, 3 * b + c]
+                out_R[t, a, c] = acc
+    return out_s, out_p, out_R
+
+
+@njit(cache=True)
 def actuator_columns(y0, n, ncol, W, beta, P):
     """Each column's actuator-angle sensitivity (N, ncol), δα_i = δψ_i(0) + β_i δm_i(0)/k_it (§2.5)."""
     base = 4 * n + NOM
@@ -308,24 +333,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     if want_C:
         sigma_c = largest_singular_value_3x3(C[:3, :3].copy())
     if want_nodes:
-        k = ns.shape[0]
-        node_s = np.empty(k)
-        node_p = np.empty((k, 3))
-        node_R = np.empty((k, 3, 3))
-        p0 = y0[r0 + 9 : r0 + 12]
-        for t in range(k):  # base frame: p_b = R₀ᵀ (p − p₀), R_b = R₀ᵀ R; stored base→tip
-            src = k - 1 - t
-            node_s[t] = ns[src]
-            for a in range(3):
-                acc = 0.0
-                for b in range(3):
-                    acc += R_tip[a, b] * (ny[src, 9 + b] - p0[b])
-                node_p[t, a] = acc
-                for c2 in range(3):
-                    acc = 0.0
-                    for b in range(3):
-                        acc += R_tip[a, b] * ny[src, 3 * b + c2]
-                    node_R[t, a, c2] = acc
+        node_s, node_p, node_R = base_frame_nodes(ns, ny, R_tip, y0[r0 + 9 : r0 + 12])
     return Solution(
         code, bad, p_tip, R_tip, alpha, beta, S, min_det, A, dadb, J, C, Cm, sigma_c, node_s, node_p, node_R, steps
     )

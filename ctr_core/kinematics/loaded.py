@@ -32,6 +32,7 @@ from numba import njit
 from ..joints import beta_from_r
 from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
+from .kernel import base_frame_nodes
 from .rhs import breakpoints, tube_flags
 
 __all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
@@ -234,7 +235,11 @@ def _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, out):
 
 @njit(cache=True)
 def _gauss(A, b):
-    """x = A⁻¹ b for a small dense A (m, m) by Gaussian elimination with partial pivoting; NaN if singular."""
+    """x = A⁻¹ b for a small dense A (m, m) by Gaussian elimination with partial pivoting; NaN if singular.
+
+    Not linalg.solve_linear: that one divides by a zero pivot, which compiled code raises as ZeroDivisionError,
+    and an exactly singular Newton matrix (a wrench component with no effect, e.g. an axial force on a straight
+    robot) must end the Newton iteration, not the control step."""
     m = b.shape[0]
     M = A.copy()
     x = b.copy()
@@ -397,21 +402,5 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     _alpha, R0, p0, node_s, node_y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, True)
     R_tip = R0.T.copy()
     p_tip = -(R_tip @ p0)
-    k = node_s.shape[0]
-    out_s = np.empty(k)
-    out_p = np.empty((k, 3))
-    out_R = np.empty((k, 3, 3))
-    for j in range(k):  # to the base frame, plate → tip: p = R0ᵀ (p(s) − p0), R = R0ᵀ R(s)
-        src = k - 1 - j
-        out_s[j] = node_s[src]
-        for a in range(3):
-            acc = 0.0
-            for b in range(3):
-                acc += R0[b, a] * (node_y[src, 9 + b] - p0[b])
-            out_p[j, a] = acc
-            for c in range(3):
-                acc = 0.0
-                for b in range(3):
-                    acc += R0[b, a] * node_y[src, 3 * b + c]
-                out_R[j, a, c] = acc
+    out_s, out_p, out_R = base_frame_nodes(node_s, node_y, R_tip, p0)
     return converged, its, x, alpha0, tip0, R_tip, p_tip, out_s, out_p, out_R
