@@ -54,6 +54,10 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
             _, page = cm
             open_viewer(app, cm)
             assert wait_until(lambda: page.get_by_text("tip:").count() >= 1, 20)
+            with httpx.Client(
+                base_url=app.api_url, timeout=10.0
+            ) as c:  # slow: under load it must not end while sampled
+                assert c.put("/api/replay", json={"speed": 0.5}).status_code == 200
             page.get_by_role("button", name="Play the replay").click()
             seen = []
             for _ in range(4):
@@ -67,9 +71,12 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
                 assert c.put("/api/replay", json={"speed": 3.0}).status_code == 422
             row = page.get_by_text("Time (s)").first.locator("xpath=../../..")
             box = row.locator("input.mantine-NumberInput-input")  # the timeline's number box: typed, then Enter
+            # the page's box has the end time first: typed before it arrived, the text would be replaced by it
+            assert wait_until(lambda: abs(float(box.input_value() or "nan") - float(t_log[-1])) < 1e-3, 10)
             box.fill("1.2")
             box.press("Enter")
-            assert wait_until(lambda: _readout_t_tip(page)[0] == 1.2, 10)
+            ok = wait_until(lambda: _readout_t_tip(page)[0] == 1.2, 10)
+            assert ok, (_readout_t_tip(page), box.input_value(), [e for e in app.viewer.events if e[1] == "Time (s)"])
             seen.append(_readout_t_tip(page))
         times = [t for t, _ in seen]
         assert len(set(times)) >= 4 and max(times[:4]) > 0.0  # it played

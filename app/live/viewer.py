@@ -375,7 +375,15 @@ class Viewer:
             lambda e: setattr(self.html_tubes, "content", self._tube_download(self.txt_tubes.value))
         )
         if self.replay:
-            self.sl_time.on_update(guarded(lambda e: s.seek(float(self.sl_time.value))))
+
+            async def seek(event: viser.GuiEvent) -> None:
+                # On the event loop, right after viser stored the client's value: a threaded callback could read the
+                # slider after the render thread had put the replay time back on it, and lose what was typed.
+                value = float(event.target.value)
+                self.events.append((time.perf_counter(), "Time (s)", value))
+                s.seek(value)  # a slider value is always a finite number in range
+
+            self.sl_time.on_update(seek)
             self.btn_play_replay.on_click(guarded(lambda e: s.set_playing(not s.playing)))
             self.dd_speed.on_update(guarded(lambda e: s.set_speed(float(self.dd_speed.value.rstrip("×")))))
 
@@ -548,8 +556,10 @@ class Viewer:
         self._syncing = True
         try:
             t = round(s.time_now(), 3)
-            if abs(self.sl_time.value - t) > 1e-3:
+            # only when the replay time moved: a slider the user has just moved is theirs until its seek lands
+            if t != self._synced.get("replay_t") and abs(self.sl_time.value - t) > 1e-3:
                 self.sl_time.value = t
+            self._synced["replay_t"] = t
             label = "Pause the replay" if s.playing else "Play the replay"
             if self.btn_play_replay.label != label:
                 self.btn_play_replay.label = label
