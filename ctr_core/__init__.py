@@ -53,8 +53,7 @@ def warm_up(part: str = "all") -> float:
         return 0.0
     ts = presets.get("table3")
     if part in ("loop", "all") and "loop" not in _WARMED:
-        for aware, comp in ((True, "off"), (False, "off"), (True, "max")):
-            simulate(ts, Regulation((0.0, -0.01, 0.06), 0.02), stability_aware=aware, compliance=comp)
+        _warm_loop(ts)
         q0 = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
         kernel(ts.params, q0, DEFAULT_STEP, 0.0, WANT_COMPLIANCE | WANT_BACKBONE, np.empty(0, np.int64), 1e-6)
         _WARMED.add("loop")
@@ -87,3 +86,40 @@ def warm_up(part: str = "all") -> float:
     solve(ts, q, tip_force=(0.0, 0.01, 0.0))  # the loaded model (a tip load in the live app)
     _WARMED.add("rest")
     return time.perf_counter() - t0
+
+
+def _warm_loop(ts) -> None:
+    """A few closed-loop periods in each mode through ``simulate.control_period``, the live loop's own body (not
+    ``simulate``, whose post-processing the live loop does not need before it starts)."""
+    import numpy as np
+
+    from .controller import Gains, JointLimits
+    from .controller.reach import Monitor
+    from .kinematics import DEFAULT_STEP
+    from .plant import Plant
+    from .simulate import ModelCache, control_period, home, reach_limit
+
+    gains, limits = Gains(), JointLimits.uniform(ts.n, 1e-3, 40e-3)
+    g, lim = gains.to_array(), limits.to_array()
+    target = np.array([0.0, -0.01, 0.06])
+    for aware, sign in ((True, 0.0), (False, 0.0), (True, 1.0)):
+        q = home(ts.n, limits)
+        plant = Plant(ts, q, max_step=DEFAULT_STEP)
+        monitor, cache = Monitor(reach_limit(limits)), ModelCache()
+        for k in range(4):
+            q = control_period(
+                ts.params,
+                plant,
+                q,
+                target,
+                g,
+                lim,
+                aware,
+                sign,
+                abs(gains.aC),
+                k * gains.dt,
+                DEFAULT_STEP,
+                monitor,
+                False,
+                cache,
+            )[0]

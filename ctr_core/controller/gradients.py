@@ -9,7 +9,7 @@ from ..kinematics import batch_solve
 from .gains import G_FDA, G_FDL
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fd_gradients(P, q, h_max, steps, g, want_S, want_C, S0, sigma0):
     """Centred differences of S and σ_C over q (2N,): 0.05° for ψ_L, 0.01 mm for r (Gains.fd_angle, fd_length),
     reusing the nominal RK4 step counts ``steps`` so that each difference is of one smooth map.  The 4N perturbed

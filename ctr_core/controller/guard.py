@@ -74,7 +74,7 @@ def _clamps(q, u, s, lim):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _safe(P, q, h_max, S_now, thr):
     """Is q stable (S > 0, no conjugate point) and above S* if the present S is?  From an unstable model
     (S_now ≤ 0, possible after switching from unaware mode) a step is safe if it raises S.  Returns (ok, S)."""
