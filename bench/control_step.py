@@ -1,6 +1,6 @@
 """Benchmark: the compiled solves and WDLS control steps against a numpy/scipy baseline step.
 
-    python bench/control_step.py [--repeat N] [--json]
+    python bench/control_step.py [--repeat N] [--json | --profile]
 
 Four medians on one core, at the pose q = [0.1, 0.5, −0.3 rad; 21, 19.5, 20 mm] of the Table 3 robot, timed in
 compiled code (a compiled loop of calls, as the control step and the sweeps make them; ``*_python_us`` adds the
@@ -15,7 +15,8 @@ cost of one call from Python, argument checks and the boxing of the result):
   (1 mm curvature smoothstep), its cost over the sharp one, and its tip against a 0.02 mm-step solve.
 
 The baseline does each step with the solve_ivp model of bench/kinematics.py and numpy's linear algebra, in the same
-run; the ratio is baseline / compiled.  ``--json`` prints one JSON line instead of the table.
+run; the ratio is baseline / compiled.  ``--json`` prints one JSON line instead of the table; ``--profile`` only
+where an aware step's time goes (the model solve, the perturbed solves of ∇S, eq 6).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from ctr_core.controller import (  # noqa: E402
     wdls_step,
 )
 from ctr_core.controller.gains import G_A0, G_AC, G_AS, G_KC  # noqa: E402
+from ctr_core.controller.wdls import evaluate_model, law  # noqa: E402
 from ctr_core.kinematics import WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel  # noqa: E402
 
 Q = np.array([0.1, 0.5, -0.3, 21e-3, 19.5e-3, 20e-3])
@@ -107,6 +109,39 @@ def _repeat_step(P, q, target, g, lim, mode, reps):
     return acc
 
 
+@njit
+def _repeat_parts(P, q, target, g, lim, reps, part):
+    """An aware step's parts in compiled loops, each through the step's own calls: 0 the model evaluation without
+    gradients (one J+S solve), 1 with ∇S (that solve and the 12 perturbed stability-only solves, 3 passes of 4
+    lanes), 2 eq 6 from a ready evaluation (law)."""
+    acc = 0.0
+    empty = np.empty(0, np.int64)
+    ev = evaluate_model(P, q, g, MODE_STABILITY, 2e-3, empty)
+    for _ in range(reps):
+        if part == 0:
+            acc += evaluate_model(P, q, g, 0, 2e-3, empty).S
+        elif part == 1:
+            acc += evaluate_model(P, q, g, MODE_STABILITY, 2e-3, empty).S
+        else:
+            acc += law(ev, q, target, g, lim, MODE_STABILITY)[0][0]
+    return acc
+
+
+def aware_profile(repeat: int) -> dict:
+    """Where an aware step's time goes (medians, one core, µs)."""
+    tubes = presets.get("table3")
+    P, g = tubes.params, Gains().to_array()
+    lim = JointLimits.uniform(3, 1e-3, 40e-3).to_array()
+    t = [1e6 * compiled_median(lambda r, k=k: _repeat_parts(P, Q, TARGET, g, lim, r, k), repeat) for k in range(3)]
+    whole = 1e6 * compiled_median(lambda r: _repeat_step(P, Q, TARGET, g, lim, MODE_STABILITY, r), repeat)
+    return {
+        "model solve (J, S)": t[0],
+        "12 perturbed solves of grad S": t[1] - t[0],
+        "eq 6 (law)": t[2],
+        "whole aware step": whole,
+    }
+
+
 def compiled_median(run, repeat: int, batch: int = 50) -> float:
     """Median seconds per call of ``run(reps)``, a compiled loop of reps calls, over batches of ``batch`` calls."""
     run(1)
@@ -162,9 +197,20 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=2000)
     ap.add_argument("--baseline-repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="print one JSON line")
+    ap.add_argument("--profile", action="store_true", help="only where an aware step's time goes")
     args = ap.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    if args.profile:
+        parts = aware_profile(args.repeat)
+        whole = parts.pop("whole aware step")
+        print(f"an aware step, {whole:.1f} us (medians, one core):")
+        for name, us in parts.items():
+            print(f"  {name:32s} {us:6.1f} us  {100 * us / whole:4.0f} %")
+        print(
+            f"  {'sum of the parts':32s} {sum(parts.values()):6.1f} us  (timed apart; the step's other work is small)"
+        )
+        return
     out = measure(args.repeat, args.baseline_repeat)
     if args.json:
         print(json.dumps({k: round(v, 4) if k.endswith(("_us", "_ratio", "_sharp")) else v for k, v in out.items()}))
