@@ -18,7 +18,7 @@ import numpy as np
 import trimesh
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from kinematics import median_time  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
+from kinematics import median_time, one_core  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
 
 from app.obstacles import SceneMesh, centreline_samples  # noqa: E402
 from ctr_core import presets, solve  # noqa: E402
@@ -34,10 +34,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=20)
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
+    one_core()
     ts = presets.get("table3")
     st = solve(ts, Q)
     ends = np.asarray(st.beta) + np.array([t.length for t in ts])

@@ -33,7 +33,7 @@ from numba import njit
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
-from kinematics import Baseline, median_time  # noqa: E402
+from kinematics import Baseline, median_time, one_core  # noqa: E402
 
 from ctr_core import presets, solve  # noqa: E402
 from ctr_core.controller import (  # noqa: E402
@@ -199,8 +199,7 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true", help="print one JSON line")
     ap.add_argument("--profile", action="store_true", help="only where an aware step's time goes")
     args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    one_core()
     if args.profile:
         parts = aware_profile(args.repeat)
         whole = parts.pop("whole aware step")

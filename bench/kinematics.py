@@ -144,6 +144,12 @@ class Baseline:
 
 
 # ------------------------------------------------------------------------------------------------- timing
+def one_core() -> None:
+    """Pin this process to its first allowed core (the benches' numbers are one-core medians)."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
 def median_time(fn, repeat, warm=3):
     for _ in range(warm):
         fn()
@@ -169,8 +175,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3000, help="timed repetitions of each kernel solve")
     ap.add_argument("--baseline-repeat", type=int, default=15, help="timed repetitions of each baseline solve")
     args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    one_core()
     tubes = presets.get("table3")
     q = np.array([0.4, -0.9, 1.7, 14e-3, 17e-3, 22e-3])  # a generic stable pose (no kink)
     base = Baseline(tubes)

@@ -24,7 +24,7 @@ import numpy as np
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
-from kinematics import median_time  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
+from kinematics import median_time, one_core  # noqa: E402  (bench/kinematics.py: the benches' one timing loop)
 from reference import loaded_equilibrium as reference  # noqa: E402
 
 from ctr_core import presets, solve  # noqa: E402
@@ -42,10 +42,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=50)
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
+    one_core()
     ts = presets.get("table3")
     P = ts.params
     ld = solve(ts, Q, tip_force=F)

@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.dirname(__file__))
 from control_step import baseline_step  # noqa: E402
-from kinematics import Baseline  # noqa: E402
+from kinematics import Baseline, one_core  # noqa: E402
 
 from ctr_core import presets  # noqa: E402
 from ctr_core.controller import Gains  # noqa: E402
@@ -50,8 +50,7 @@ def main(argv=None):
     ap.add_argument("--baseline-steps", type=int, default=10)
     ap.add_argument("--no-reproduce", action="store_true")
     args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    one_core()
     t3 = presets.get("table3")
     simulate(t3, Torus(), duration=0.5, stability_aware=False)  # warm the compile cache
     print("10 s torus on table3 (2000 steps of 5 ms), one core:")
