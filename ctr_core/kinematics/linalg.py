@@ -43,8 +43,10 @@ def det(A, n):
 
 
 @njit(cache=True)
-def solve_linear(A, B):
-    """X = A⁻¹ B for small square A (n,n) and B (n,m), Gaussian elimination with partial pivoting."""
+def eliminate(A, B):
+    """X = A⁻¹ B for small square A (n,n) and B (n,m), Gaussian elimination with partial pivoting.
+
+    Returns (X, ok); ok is False, and X unfinished, when a pivot is exactly zero (A singular)."""
     n = A.shape[0]
     M = A.copy()
     X = B.copy()
@@ -54,6 +56,8 @@ def solve_linear(A, B):
         for i in range(k + 1, n):
             if abs(M[i, k]) > abs(M[p, k]):
                 p = i
+        if M[p, k] == 0.0:
+            return X, False
         if p != k:
             for j in range(n):
                 M[k, j], M[p, j] = M[p, j], M[k, j]
@@ -72,6 +76,16 @@ def solve_linear(A, B):
             for i in range(k + 1, n):
                 acc -= M[k, i] * X[i, j]
             X[k, j] = acc / M[k, k]
+    return X, True
+
+
+@njit(cache=True)
+def solve_linear(A, B):
+    """X = A⁻¹ B for small square A (n,n) and B (n,m) (:func:`eliminate`); a singular A raises
+    ZeroDivisionError, as the division by its zero pivot did."""
+    X, ok = eliminate(A, B)
+    if not ok:
+        raise ZeroDivisionError("solve_linear: singular matrix (a zero pivot)")
     return X
 
 

@@ -33,6 +33,7 @@ from ..joints import beta_from_r
 from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
 from .kernel import base_frame_nodes
+from .linalg import eliminate
 from .rhs import breakpoints, tube_flags
 
 __all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
@@ -235,37 +236,15 @@ def _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, out):
 
 @njit(cache=True)
 def _gauss(A, b):
-    """x = A⁻¹ b for a small dense A (m, m) by Gaussian elimination with partial pivoting; NaN if singular.
+    """x = A⁻¹ b for a small dense A (m, m) (linalg.eliminate); NaN if singular.
 
-    Not linalg.solve_linear: that one divides by a zero pivot, which compiled code raises as ZeroDivisionError,
-    and an exactly singular Newton matrix (a wrench component with no effect, e.g. an axial force on a straight
-    robot) must end the Newton iteration, not the control step."""
-    m = b.shape[0]
-    M = A.copy()
-    x = b.copy()
-    for c in range(m):
-        p = c
-        for r in range(c + 1, m):
-            if abs(M[r, c]) > abs(M[p, c]):
-                p = r
-        if M[p, c] == 0.0:
-            x[:] = np.nan
-            return x
-        if p != c:
-            for k in range(m):
-                M[c, k], M[p, k] = M[p, k], M[c, k]
-            x[c], x[p] = x[p], x[c]
-        for r in range(c + 1, m):
-            f = M[r, c] / M[c, c]
-            for k in range(c, m):
-                M[r, k] -= f * M[c, k]
-            x[r] -= f * x[c]
-    for c in range(m - 1, -1, -1):
-        acc = x[c]
-        for k in range(c + 1, m):
-            acc -= M[c, k] * x[k]
-        x[c] = acc / M[c, c]
-    return x
+    Not linalg.solve_linear: that one raises ZeroDivisionError at a zero pivot, and an exactly singular Newton
+    matrix (a wrench component with no effect, e.g. an axial force on a straight robot) must end the Newton
+    iteration, not the control step."""
+    X, ok = eliminate(A, np.ascontiguousarray(b).reshape(b.shape[0], 1))
+    if not ok:
+        return np.full(b.shape[0], np.nan)
+    return X[:, 0]
 
 
 @njit(cache=True)
