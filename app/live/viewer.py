@@ -381,7 +381,7 @@ class Viewer:
                 # slider after the render thread had put the replay time back on it, and lose what was typed.
                 value = float(event.target.value)
                 self.events.append((time.perf_counter(), "Time (s)", value))
-                s.seek(value)  # a slider value is always a finite number in range
+                s.seek(value)  # finite and in range: client_guard.ClientGuard refuses any other slider value
 
             self.sl_time.on_update(seek)
             self.btn_play_replay.on_click(guarded(lambda e: s.set_playing(not s.playing)))
