@@ -6,13 +6,15 @@ Four medians on one core, at the pose q = [0.1, 0.5, −0.3 rad; 21, 19.5, 20 mm
 compiled code (a compiled loop of calls, as the control step and the sweeps make them; ``*_python_us`` adds the
 cost of one call from Python, argument checks and the boxing of the result):
 
-* stability_solve_us — one stability-only solve (tip, α, S) in the compiled kernel;
+* stability_solve_us — one stability-only solve (S, det Ψ, α; no tip pose: ``SKIP_TIP``) in the compiled kernel,
+  the solve the stability guard, the 12 perturbed solves of ∇S and the S maps make;
+  stability_tip_solve_us — the same solve with the tip pose (R, p integrated too), as the plant makes it;
 * full_solve_us — one solve with S, the hybrid Jacobian and the compliance (no backbone);
 * aware_step_us — a stability-aware WDLS step (ctr_core.controller.wdls.wdls_step: one J+S solve and the 12
   perturbed solves of ∇S, then eq 6);
 * stiffness_step_us — a stiffness-tuning step (one J+C+S solve and 12 perturbed C+S solves for ∇σ_C);
-* smoothed_solve_us, smoothed_over_sharp, smoothed_tip_error_mm — the stability-only solve of the smoothed model
-  (1 mm curvature smoothstep), its cost over the sharp one, and its tip against a 0.02 mm-step solve.
+* smoothed_solve_us, smoothed_over_sharp, smoothed_tip_error_mm — the stability solve with the tip of the smoothed
+  model (1 mm curvature smoothstep), its cost over the sharp one, and its tip against a 0.02 mm-step solve.
 
 The baseline does each step with the solve_ivp model of bench/kinematics.py and numpy's linear algebra, in the same
 run; the ratio is baseline / compiled.  ``--json`` prints one JSON line instead of the table; ``--profile`` only
@@ -49,7 +51,7 @@ from ctr_core.controller import (  # noqa: E402
 )
 from ctr_core.controller.gains import G_A0, G_AC, G_AS, G_KC  # noqa: E402
 from ctr_core.controller.wdls import evaluate_model, law  # noqa: E402
-from ctr_core.kinematics import WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel  # noqa: E402
+from ctr_core.kinematics import SKIP_TIP, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel  # noqa: E402
 
 Q = np.array([0.1, 0.5, -0.3, 21e-3, 19.5e-3, 20e-3])
 TARGET = np.array([0.01, 0.0, 0.05])
@@ -162,7 +164,12 @@ def measure(repeat: int, baseline_repeat: int) -> dict:
     base = Baseline(tubes)
     out = {}
     full = WANT_STABILITY | WANT_JACOBIAN | WANT_COMPLIANCE
-    for key, what in (("stability_solve_us", WANT_STABILITY), ("full_solve_us", full)):
+    solves = (
+        ("stability_solve_us", WANT_STABILITY | SKIP_TIP),
+        ("stability_tip_solve_us", WANT_STABILITY),
+        ("full_solve_us", full),
+    )
+    for key, what in solves:
         out[key] = 1e6 * compiled_median(lambda r, w=what: _repeat_kernel(P, Q, w, r), repeat)
         out[key.replace("_us", "_python_us")] = 1e6 * median_time(
             lambda w=what: kernel(P, Q, 2e-3, 0.0, w, empty, 1e-6), repeat
@@ -185,7 +192,7 @@ def measure(repeat: int, baseline_repeat: int) -> dict:
         out[key.replace("_us", "_ratio")] = out["baseline_" + key] / out[key]
     # the smoothed model (1 mm curvature smoothstep, the lab library's build) against the sharp one, same solve
     out["smoothed_solve_us"] = 1e6 * compiled_median(lambda r: _repeat_kernel_smooth(P, Q, r), repeat)
-    out["smoothed_over_sharp"] = out["smoothed_solve_us"] / out["stability_solve_us"]
+    out["smoothed_over_sharp"] = out["smoothed_solve_us"] / out["stability_tip_solve_us"]
     tip = solve(tubes, Q, smoothing=1e-3, jacobian=False, compliance=False, backbone=False).tip_position
     ref = solve(tubes, Q, smoothing=1e-3, max_step=2e-5, jacobian=False, compliance=False, backbone=False)
     out["smoothed_tip_error_mm"] = float(np.linalg.norm(tip - ref.tip_position) * 1e3)
@@ -225,6 +232,10 @@ def main(argv=None):
             f"{out['baseline_' + key] / 1e3:8.2f} ms   ratio {out[key.replace('_us', '_ratio')]:6.0f}x   "
             f"(target <= {target} us){extra}"
         )
+    print(
+        f"  {'with the tip pose':19s} {out['stability_tip_solve_us']:8.1f} us  (from Python "
+        f"{out['stability_tip_solve_python_us']:6.1f} us)   the stability solve the plant makes (no target)"
+    )
     print(
         f"  smoothed model (w = 1 mm): {out['smoothed_solve_us']:.1f} us = {out['smoothed_over_sharp']:.2f}x the sharp "
         f"solve (target <= 2.5x), tip {out['smoothed_tip_error_mm']:.1e} mm from converged (target <= 1e-5 mm)"

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from .joints import check_joints, pose_error
-from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, WANT_STABILITY, kernel
+from .kinematics import DEFAULT_STEP, SKIP_TIP, WANT_COMPLIANCE, WANT_STABILITY, kernel
 from .tubes import LEN, as_tube_set
 
 __all__ = ["relative_angle_map", "RelativeAngleMap", "wrap", "workspace_counts"]
@@ -27,8 +27,8 @@ def _grid(P, q0, ia, ib, th2, th3, want_c, h_max):
     stable = np.empty((th2.shape[0], th3.shape[0]), dtype=np.bool_)
     sig = np.full((th2.shape[0], th3.shape[0]), np.nan)
     q = q0.copy()
-    what = WANT_COMPLIANCE if want_c else WANT_STABILITY
-    steps = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).steps
+    what = WANT_COMPLIANCE if want_c else WANT_STABILITY | SKIP_TIP
+    steps = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY | SKIP_TIP), np.empty(0, np.int64), 1e-6).steps
     for a in range(th2.shape[0]):
         for b in range(th3.shape[0]):
             q[ia] = th2[a]

@@ -285,6 +285,34 @@ def test_lanes_do_not_change_the_numbers(table3):
             assert S[k] == sol.S and np.array_equal(tips[k], sol.tip_position)
 
 
+def test_skip_tip_changes_no_stability_number(table3):
+    """The stability guard's solve (SKIP_TIP: R and p not integrated) gives the same bits of S, det Ψ's minimum, α
+    and A as the solve with the tip, stable or not, sharp or smoothed; its tip pose is NaN, and the bit is ignored
+    when the Jacobian, the compliance or the backbone needs the frame."""
+    from ctr_core.kinematics import SKIP_TIP, WANT_BACKBONE, WANT_JACOBIAN, WANT_STABILITY, kernel
+
+    empty = np.empty(0, np.int64)
+    rng = np.random.default_rng(11)
+    qs = [np.concatenate([rng.uniform(-np.pi, np.pi, 3), rng.uniform(1e-3, 40e-3, 3)]) for _ in range(20)]
+    signs = set()
+    for q in qs:
+        for smooth in (0.0, 1e-3):
+            a = kernel(table3.params, q, 2e-3, smooth, WANT_STABILITY, empty, 1e-6)
+            b = kernel(table3.params, q, 2e-3, smooth, WANT_STABILITY | SKIP_TIP, empty, 1e-6)
+            assert a.code == b.code
+            if a.code != 0:
+                continue
+            signs.add(a.S > 0 and a.min_det > 0)
+            assert a.S == b.S and a.min_det == b.min_det
+            assert np.array_equal(a.alpha, b.alpha) and np.array_equal(a.A, b.A)
+            assert np.all(np.isfinite(a.tip_position)) and np.all(np.isnan(b.tip_position))
+        for what in (WANT_JACOBIAN, WANT_BACKBONE):
+            c = kernel(table3.params, q, 2e-3, 0.0, what, empty, 1e-6)
+            d = kernel(table3.params, q, 2e-3, 0.0, what | SKIP_TIP, empty, 1e-6)
+            assert np.array_equal(c.tip_position, d.tip_position) and np.array_equal(c.J, d.J)
+    assert signs == {True, False}  # both stable and unstable poses were compared
+
+
 # ---------------------------------------------------------------------------------------------------- TC8
 def test_tc8i_global_rotation_invariance(table3):
     q = np.array([0.3, -1.1, 2.0, 12 * MM, 17 * MM, 23 * MM])

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..kinematics import WANT_STABILITY, kernel
+from ..kinematics import SKIP_TIP, WANT_STABILITY, kernel
 from .gains import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR
 from .wdls import evaluate_model, law
 
@@ -78,7 +78,7 @@ def _clamps(q, u, s, lim):
 def _safe(P, q, h_max, S_now, thr):
     """Is q stable (S > 0, no conjugate point) and above S* if the present S is?  From an unstable model
     (S_now ≤ 0, possible after switching from unaware mode) a step is safe if it raises S.  Returns (ok, S)."""
-    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6)
+    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY | SKIP_TIP), np.empty(0, np.int64), 1e-6)
     S = sol.S
     if sol.code != 0 or not np.isfinite(S):
         return False, S
@@ -184,7 +184,7 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
 @njit(cache=True)
 def stability_at(P, q, h_max):
     """S at q (NaN for an invalid pose); a stability-only solve."""
-    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6)
+    sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY | SKIP_TIP), np.empty(0, np.int64), 1e-6)
     return sol.S if sol.code == 0 else np.nan
 
 

@@ -9,7 +9,16 @@ measure S, the hybrid Jacobian and the tip compliance together.
     state.py      :func:`solve` → :class:`State` (or :class:`LoadedState`), the Python API
 """
 
-from .kernel import WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, Solution, batch_solve, kernel
+from .kernel import (
+    SKIP_TIP,
+    WANT_BACKBONE,
+    WANT_COMPLIANCE,
+    WANT_JACOBIAN,
+    WANT_STABILITY,
+    Solution,
+    batch_solve,
+    kernel,
+)
 from .state import DEFAULT_STEP, LoadedState, State, solve
 
 __all__ = [
@@ -24,4 +33,5 @@ __all__ = [
     "WANT_COMPLIANCE",
     "WANT_BACKBONE",
     "WANT_STABILITY",
+    "SKIP_TIP",
 ]

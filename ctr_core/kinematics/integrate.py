@@ -212,7 +212,6 @@ def integrate(
     K = np.zeros((5 * size, LANES))
     present = np.zeros(n, dtype=np.bool_)
     curved = np.zeros(n, dtype=np.bool_)
-    JW = np.zeros((3 * base, LANES))  # beta_jumps' work array
     Psi = np.empty((n, n))
     psi_row = np.empty(n, dtype=np.int64)  # where det Ψ's column c lives: row offset and lane (no division per step)
     psi_lane = np.empty(n, dtype=np.int64)
@@ -221,11 +220,15 @@ def integrate(
         psi_lane[c] = c // max(ncl, 1)
     M3 = np.empty((3, 3))
     R9 = np.empty(9)
+    # the rows this pass integrates, as two ranges: rows 0:r0, and r1:size (without R and p, rows r0:r0+12, unless
+    # the frame is wanted)
+    r1 = r0 if frame else r0 + NOM
     inv_smooth = 1.0 / smooth if smooth > 0.0 else 0.0
     jumps = False
     for c in range(ncl):
         for b in range(LANES):
             jumps = jumps or jb[c, b] >= 0
+    JW = np.zeros((3 * base if jumps else 0, LANES))  # beta_jumps' work array
     min_det = np.inf
     inode = 0
     if want_nodes:
@@ -252,14 +255,16 @@ def integrate(
         for _ in range(ns):
             for stage in range(4):  # classic RK4, one call site so that the RHS is inlined once
                 if stage == 0:
-                    for i in range(size):
-                        st(K, i, ld(Y, i))
+                    for part in range(2):
+                        for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+                            st(K, i, ld(Y, i))
                     ss = s
                 else:
                     cst = hh if stage == 3 else half
                     prev = size * stage
-                    for i in range(size):
-                        st(K, i, add(ld(Y, i), mul(cst, ld(K, prev + i))))
+                    for part in range(2):
+                        for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+                            st(K, i, add(ld(Y, i), mul(cst, ld(K, prev + i))))
                     ss = add(s, cst)
                 rhs(
                     K,
@@ -279,18 +284,27 @@ def integrate(
                     Tdir,
                     F,
                 )
-            for i in range(size):
-                inc = add(
-                    add(ld(K, size + i), scale(add(ld(K, 2 * size + i), ld(K, 3 * size + i)), 2.0)), ld(K, 4 * size + i)
-                )
-                st(Y, i, add(ld(Y, i), mul(sixth, inc)))
+            for part in range(2):
+                for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+                    k1, k2, k3, k4 = ld(K, size + i), ld(K, 2 * size + i), ld(K, 3 * size + i), ld(K, 4 * size + i)
+                    st(Y, i, add(ld(Y, i), mul(sixth, add(add(k1, scale(add(k2, k3), 2.0)), k4))))
             s = add(s, hh)
             if want_det:  # conjugate-point check: det Ψ(s) at every node (§3.2 robustness note)
-                for c in range(n):
-                    rc, lc = psi_row[c], psi_lane[c]
-                    for a in range(n):
-                        Psi[a, c] = Y[rc + a, lc]
-                min_det = min(min_det, det(Psi, n))
+                if n == 3:  # the closed form on Y itself, without gathering Ψ
+                    r_0, r_1, r_2 = psi_row[0], psi_row[1], psi_row[2]
+                    l0, l1, l2 = psi_lane[0], psi_lane[1], psi_lane[2]
+                    d = (
+                        Y[r_0, l0] * (Y[r_1 + 1, l1] * Y[r_2 + 2, l2] - Y[r_2 + 1, l2] * Y[r_1 + 2, l1])
+                        - Y[r_1, l1] * (Y[r_0 + 1, l0] * Y[r_2 + 2, l2] - Y[r_2 + 1, l2] * Y[r_0 + 2, l0])
+                        + Y[r_2, l2] * (Y[r_0 + 1, l0] * Y[r_1 + 2, l1] - Y[r_1 + 1, l1] * Y[r_0 + 2, l0])
+                    )
+                else:
+                    for c in range(n):
+                        rc, lc = psi_row[c], psi_lane[c]
+                        for a in range(n):
+                            Psi[a, c] = Y[rc + a, lc]
+                    d = det(Psi, n)
+                min_det = min(min_det, d)
             if want_nodes:
                 node_s[inode] = s[0]
                 for i in range(12):

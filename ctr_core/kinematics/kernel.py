@@ -21,6 +21,7 @@ WANT_JACOBIAN = 1
 WANT_COMPLIANCE = 2
 WANT_BACKBONE = 4
 WANT_STABILITY = 8  # ψ_L columns (A, S); implied by the other two derivative requests
+SKIP_TIP = 16  # no tip pose (NaN): R and p are not integrated, about a third less work; ignored with J, C or nodes
 
 
 class Solution(NamedTuple):
@@ -211,7 +212,8 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     :func:`kernel_packed` (behind ``solve()``) adds with :func:`r_columns_fd`.  Compiled callers use the sharp model.
     """
     n = P.shape[0]
-    code, bad = check_joints(P[:, LEN].copy(), q)
+    lengths = P[:, LEN].copy()
+    code, bad = check_joints(lengths, q)
     beta = np.zeros(n)
     p_tip = np.zeros(3)
     R_tip = np.eye(3)
@@ -247,7 +249,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
             steps,
         )
     psi = q[:n].copy()
-    beta = beta_from_r(P[:, LEN].copy(), q[n:])
+    beta = beta_from_r(lengths, q[n:])
     want_J = (what & WANT_JACOBIAN) != 0
     want_C = (what & WANT_COMPLIANCE) != 0
     want_nodes = (what & WANT_BACKBONE) != 0
@@ -257,6 +259,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     nbeta = n if analytic_r else 0
     ncol = (n if want_S else 0) + nwr + nbeta
     geom = want_J or want_C
+    frame = geom or want_nodes or (what & SKIP_TIP) == 0
     npsi = n if want_S else 0
     ncl, Z0, Fdir, Tdir, jb = column_layout(n, npsi, nwr, nbeta, geom, True)
     psiL = np.empty((n, LANES))
@@ -266,11 +269,15 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
             psiL[i, b] = psi[i]
             betaL[i, b] = beta[i]
     Y, min_det, ns, ny, steps = integrate(
-        P, psiL, betaL, h_max, smooth, Z0, ncl, geom, True, nwr > 0, Fdir, Tdir, jb, want_nodes, want_S, steps_in
+        P, psiL, betaL, h_max, smooth, Z0, ncl, geom, frame, nwr > 0, Fdir, Tdir, jb, want_nodes, want_S, steps_in
     )
     W = 2 * n + (6 if geom else 0)  # column stride: (δψ, δm) plus (ω, δp) when geometry is carried
     y0 = gather_columns(Y, n, ncol, ncl, W)
-    R_tip, p_tip = tip_pose(y0, n)
+    if frame:
+        R_tip, p_tip = tip_pose(y0, n)
+    else:
+        R_tip[:] = np.nan
+        p_tip[:] = np.nan
     r0 = 2 * n
     # straight transmission: α_i = ψ_i(0) + β_i m_i(0)/k_it (§2.5)
     for i in range(n):
@@ -287,13 +294,17 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
         bmin = beta.min()
         if bmin < 0.0:
             Ps = np.empty((n, n))
+            Ms = np.empty((n, n))  # M_i(0)/k_it, the slope of row i
+            for i in range(n):
+                for c in range(n):
+                    o = base + c * W
+                    Ms[i, c] = y0[o + n + i] * P[i, INVKT]
             for t in range(1, 17):
                 s = bmin * t / 16.0
                 for i in range(n):
                     ss = max(s, beta[i])
                     for c in range(n):
-                        o = base + c * W
-                        Ps[i, c] = y0[o + i] + ss * y0[o + n + i] * P[i, INVKT]
+                        Ps[i, c] = y0[base + c * W + i] + ss * Ms[i, c]
                 min_det = min(min_det, det(Ps, n))
     if nbeta > 0:
         for j in range(n):  # direct term: ∂α_j/∂β_j includes m_j(0)/k_jt (the tube's own grip moves)
