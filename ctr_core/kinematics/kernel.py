@@ -214,9 +214,28 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     n = P.shape[0]
     lengths = P[:, LEN].copy()
     code, bad = check_joints(lengths, q)
-    beta = np.zeros(n)
-    p_tip = np.zeros(3)
-    R_tip = np.eye(3)
+    if code != OK:
+        z3, zn, znn = np.zeros(3), np.zeros(n), np.zeros((n, n))
+        return Solution(
+            code,
+            bad,
+            z3,
+            np.eye(3),
+            zn,
+            zn.copy(),
+            np.nan,
+            np.nan,
+            znn,
+            znn.copy(),
+            np.zeros((6, 2 * n)),
+            np.zeros((6, 6)),
+            np.zeros((6, 6)),
+            np.nan,
+            np.empty(0),
+            np.empty((0, 3)),
+            np.empty((0, 3, 3)),
+            np.empty(0, dtype=np.int64),
+        )
     alpha = np.zeros(n)
     A = np.zeros((n, n))
     dadb = np.zeros((n, n))
@@ -226,29 +245,6 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     node_s = np.empty(0)
     node_p = np.empty((0, 3))
     node_R = np.empty((0, 3, 3))
-    steps = np.empty(0, dtype=np.int64)
-    if code != OK:
-        return Solution(
-            code,
-            bad,
-            p_tip,
-            R_tip,
-            alpha,
-            beta,
-            np.nan,
-            np.nan,
-            A,
-            dadb,
-            J,
-            C,
-            Cm,
-            np.nan,
-            node_s,
-            node_p,
-            node_R,
-            steps,
-        )
-    psi = q[:n].copy()
     beta = beta_from_r(lengths, q[n:])
     want_J = (what & WANT_JACOBIAN) != 0
     want_C = (what & WANT_COMPLIANCE) != 0
@@ -266,7 +262,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     betaL = np.empty((n, LANES))
     for i in range(n):
         for b in range(LANES):
-            psiL[i, b] = psi[i]
+            psiL[i, b] = q[i]
             betaL[i, b] = beta[i]
     Y, min_det, ns, ny, steps = integrate(
         P, psiL, betaL, h_max, smooth, Z0, ncl, geom, frame, nwr > 0, Fdir, Tdir, jb, want_nodes, want_S, steps_in
@@ -276,8 +272,7 @@ def kernel(P, q, h_max, smooth, what, steps_in, fd_step):
     if frame:
         R_tip, p_tip = tip_pose(y0, n)
     else:
-        R_tip[:] = np.nan
-        p_tip[:] = np.nan
+        R_tip, p_tip = np.full((3, 3), np.nan), np.full(3, np.nan)
     r0 = 2 * n
     # straight transmission: α_i = ψ_i(0) + β_i m_i(0)/k_it (§2.5)
     for i in range(n):
