@@ -517,3 +517,24 @@ def test_asking_for_less_gives_the_same_numbers(table3):
 
 def test_kink_detection_helper_sees_the_home_kink(table3):
     assert not kink_free(table3, HOME)  # tube 2's curvature starts exactly at the plate (docs/model.md §4.3)
+
+
+# ---------------------------------------------------------------------------------------------- linear algebra
+def test_small_linear_algebra_against_numpy():
+    """linalg's solve and σ_max against numpy on random matrices; a singular A solves to NaN (Newton stops, a
+    compliance at a fold is NaN) instead of raising, and σ_max of a non-finite matrix is NaN."""
+    from ctr_core.kinematics.linalg import largest_singular_value_3x3, solve_linear
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 6):
+        for _ in range(20):
+            A = rng.normal(size=(n, n)) + 3 * np.eye(n)
+            B = rng.normal(size=(n, 2))
+            np.testing.assert_allclose(solve_linear(A, B), np.linalg.solve(A, B), rtol=1e-10, atol=1e-12)
+    for _ in range(50):
+        C = rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-4, 2)
+        assert largest_singular_value_3x3(C) == pytest.approx(np.linalg.svd(C, compute_uv=False)[0], rel=1e-10)
+    singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]])  # an exactly zero pivot
+    assert np.all(np.isnan(solve_linear(singular, np.ones((3, 1)))))
+    assert np.all(np.isnan(solve_linear(np.array([[0.0, 1.0], [0.0, 1.0]]), np.ones((2, 1)))))
+    assert math.isnan(largest_singular_value_3x3(np.full((3, 3), np.nan)))

@@ -81,17 +81,21 @@ def eliminate(A, B):
 
 @njit(cache=True)
 def solve_linear(A, B):
-    """X = A⁻¹ B for small square A (n,n) and B (n,m) (:func:`eliminate`); a singular A raises
-    ZeroDivisionError, as the division by its zero pivot did."""
+    """X = A⁻¹ B for small square A (n,n) and B (n,m) (:func:`eliminate`); all NaN for a singular A (an exactly
+    zero pivot), where no solution exists: a Newton iteration on it stops, and a compliance through A⁻¹ at a fold
+    (S = 0) is NaN, rather than the control step raising."""
     X, ok = eliminate(A, B)
     if not ok:
-        raise ZeroDivisionError("solve_linear: singular matrix (a zero pivot)")
+        X[:, :] = np.nan
     return X
 
 
 @njit(cache=True)
 def largest_singular_value_3x3(C):
-    """σ_max of a 3×3 matrix: sqrt of the largest eigenvalue of CᵀC by cyclic Jacobi rotations."""
+    """σ_max of a 3×3 matrix: sqrt of the largest eigenvalue of CᵀC by cyclic Jacobi rotations (NaN if C is not
+    finite)."""
+    if not np.all(np.isfinite(C)):
+        return np.nan
     A = np.zeros((3, 3))
     for a in range(3):
         for b in range(3):

@@ -33,7 +33,7 @@ from ..joints import beta_from_r
 from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
 from .kernel import base_frame_nodes
-from .linalg import eliminate
+from .linalg import solve_linear
 from .rhs import breakpoints, tube_flags
 
 __all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
@@ -236,15 +236,10 @@ def _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, out):
 
 @njit(cache=True)
 def _gauss(A, b):
-    """x = A⁻¹ b for a small dense A (m, m) (linalg.eliminate); NaN if singular.
-
-    Not linalg.solve_linear: that one raises ZeroDivisionError at a zero pivot, and an exactly singular Newton
-    matrix (a wrench component with no effect, e.g. an axial force on a straight robot) must end the Newton
-    iteration, not the control step."""
-    X, ok = eliminate(A, np.ascontiguousarray(b).reshape(b.shape[0], 1))
-    if not ok:
-        return np.full(b.shape[0], np.nan)
-    return X[:, 0]
+    """x = A⁻¹ b (m,) for a small dense A (m, m) (linalg.solve_linear); NaN if singular: an exactly singular Newton
+    matrix (a wrench component with no effect, e.g. an axial force on a straight robot) ends the Newton iteration,
+    not the control step."""
+    return solve_linear(A, np.ascontiguousarray(b).reshape(b.shape[0], 1))[:, 0]
 
 
 @njit(cache=True)
