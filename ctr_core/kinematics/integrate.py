@@ -36,7 +36,7 @@ from numba.extending import register_jitable
 
 from ..tubes import LEN, LS
 from .lanes import LANES, add, ld, mul, scale, st
-from .linalg import det, orthonormalise
+from .linalg import det, det3, orthonormalise
 from .rhs import MERGE_TOL, NOM, breakpoints, nominal_rhs, rhs, tube_flags
 
 SMOOTH_STEPS = 4  # RK4 steps per smoothing width on a curvature-smoothing ramp (docs/model.md §2.6)
@@ -220,9 +220,8 @@ def integrate(
         psi_lane[c] = c // max(ncl, 1)
     M3 = np.empty((3, 3))
     R9 = np.empty(9)
-    # the rows this pass integrates, as two ranges: rows 0:r0, and r1:size (without R and p, rows r0:r0+12, unless
-    # the frame is wanted)
-    r1 = r0 if frame else r0 + NOM
+    # the rows this pass integrates, as two ranges: all rows, or all but R and p (rows r0:r0+12) without the frame
+    spans = ((0, r0), (r0 if frame else r0 + NOM, size))
     inv_smooth = 1.0 / smooth if smooth > 0.0 else 0.0
     jumps = False
     for c in range(ncl):
@@ -255,15 +254,15 @@ def integrate(
         for _ in range(ns):
             for stage in range(4):  # classic RK4, one call site so that the RHS is inlined once
                 if stage == 0:
-                    for part in range(2):
-                        for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+                    for lo, hi in spans:
+                        for i in range(lo, hi):
                             st(K, i, ld(Y, i))
                     ss = s
                 else:
                     cst = hh if stage == 3 else half
                     prev = size * stage
-                    for part in range(2):
-                        for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+                    for lo, hi in spans:
+                        for i in range(lo, hi):
                             st(K, i, add(ld(Y, i), mul(cst, ld(K, prev + i))))
                     ss = add(s, cst)
                 rhs(
@@ -284,19 +283,25 @@ def integrate(
                     Tdir,
                     F,
                 )
-            for part in range(2):
-                for i in range(0 if part == 0 else r1, r0 if part == 0 else size):
+            for lo, hi in spans:
+                for i in range(lo, hi):
                     k1, k2, k3, k4 = ld(K, size + i), ld(K, 2 * size + i), ld(K, 3 * size + i), ld(K, 4 * size + i)
                     st(Y, i, add(ld(Y, i), mul(sixth, add(add(k1, scale(add(k2, k3), 2.0)), k4))))
             s = add(s, hh)
             if want_det:  # conjugate-point check: det Ψ(s) at every node (§3.2 robustness note)
-                if n == 3:  # the closed form on Y itself, without gathering Ψ
+                if n == 3:  # on Y itself, without gathering Ψ: Ψ[a, c] = Y[psi_row[c] + a, psi_lane[c]]
                     r_0, r_1, r_2 = psi_row[0], psi_row[1], psi_row[2]
                     l0, l1, l2 = psi_lane[0], psi_lane[1], psi_lane[2]
-                    d = (
-                        Y[r_0, l0] * (Y[r_1 + 1, l1] * Y[r_2 + 2, l2] - Y[r_2 + 1, l2] * Y[r_1 + 2, l1])
-                        - Y[r_1, l1] * (Y[r_0 + 1, l0] * Y[r_2 + 2, l2] - Y[r_2 + 1, l2] * Y[r_0 + 2, l0])
-                        + Y[r_2, l2] * (Y[r_0 + 1, l0] * Y[r_1 + 2, l1] - Y[r_1 + 1, l1] * Y[r_0 + 2, l0])
+                    d = det3(
+                        Y[r_0, l0],
+                        Y[r_1, l1],
+                        Y[r_2, l2],
+                        Y[r_0 + 1, l0],
+                        Y[r_1 + 1, l1],
+                        Y[r_2 + 1, l2],
+                        Y[r_0 + 2, l0],
+                        Y[r_1 + 2, l1],
+                        Y[r_2 + 2, l2],
                     )
                 else:
                     for c in range(n):

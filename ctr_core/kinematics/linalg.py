@@ -9,6 +9,12 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
+def det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
+    """Determinant of the 3×3 matrix [[a00, a01, a02], [a10, a11, a12], [a20, a21, a22]] (cofactors of row 0)."""
+    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
+
+
+@njit(cache=True, inline="always")
 def det(A, n):
     """Determinant of the leading n×n block of A (Gaussian elimination with partial pivoting)."""
     if n == 1:
@@ -16,11 +22,7 @@ def det(A, n):
     if n == 2:
         return A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
     if n == 3:
-        return (
-            A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
-            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
-            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
-        )
+        return det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
     M = A[:n, :n].copy()
     d = 1.0
     for k in range(n):
@@ -94,8 +96,10 @@ def solve_linear(A, B):
 def largest_singular_value_3x3(C):
     """σ_max of a 3×3 matrix: sqrt of the largest eigenvalue of CᵀC by cyclic Jacobi rotations (NaN if C is not
     finite)."""
-    if not np.all(np.isfinite(C)):
-        return np.nan
+    for a in range(3):
+        for b in range(3):
+            if not np.isfinite(C[a, b]):
+                return np.nan
     A = np.zeros((3, 3))
     for a in range(3):
         for b in range(3):
