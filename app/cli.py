@@ -201,7 +201,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     presets.get(args.preset)
     scene = _scene_of(args)
     try:
-        return serve(args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token, scene=scene)
+        return serve(
+            args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token, scene=scene,
+            dt=args.dt,
+        )  # fmt: skip
     except StartError as exc:  # a busy port, an unusable sessions folder: one line, exit code 2
         raise ValueError(str(exc)) from None
 
@@ -406,6 +409,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
     v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
     v.add_argument("--sessions-dir", default="sessions", help="where session logs go (default ./sessions)")
+    v.add_argument(
+        "--dt",
+        type=float,
+        default=None,
+        help="control period in s, 0.001 to 0.02 (default 0.005: 200 Hz; 0.001: 1 kHz, the haptic rate)",
+    )
     v.add_argument(
         "--token",
         default=None,

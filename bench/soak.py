@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     while time.monotonic() - t0 < 300:
         r = op.call("GET", "/api/health")
-        if r is not None and r.status_code == 200 and r.json()["kernels"] == "ready":
+        if r is not None and r.status_code == 200 and r.json()["running"]:
             break
         time.sleep(0.5)
     else:

@@ -57,6 +57,7 @@ class Column:
 
 COLUMNS = (
     Column("time", "1", "s", "simulation time t_k = k·dt"),
+    Column("wall_time", "1", "s", "wall-clock time the control step started, seconds since the Unix epoch (UTC)"),
     Column("target", "3", "m", "tip target, base frame"),
     Column("q_model", "2N", "rad|m", "model joints [ψ_1L … ψ_NL, r_1 … r_N] at t_k"),
     Column("q_physical", "2N", "rad|m", "physical robot's joints (its own ψ_L after a snap; same r)"),

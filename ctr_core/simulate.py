@@ -238,6 +238,7 @@ def simulate(
     for k in range(steps_total):
         t = k * dt
         t0 = _time.perf_counter()
+        wall_start = _time.time()
         target = np.asarray(trajectory(t), dtype=np.float64)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             failure = f"trajectory gave a non-finite or malformed target {target.tolist()} at t = {t:.3f} s"
@@ -269,6 +270,7 @@ def simulate(
             break
         tip = info.tip
         log["time"][k] = t
+        log["wall_time"][k] = wall_start
         log["target"][k] = target
         log["q_model"][k] = q
         log["q_physical"][k] = plant.q

@@ -1,7 +1,5 @@
 """The Session (app/live/session.py) without a browser: commands, the control step, failures, the session log."""
 
-import time
-
 import numpy as np
 import pytest
 from conftest import run_steps as run
@@ -145,55 +143,3 @@ def test_state_after_a_command_reports_errors_against_the_new_target(sess):
     assert s.error_physical == pytest.approx(np.linalg.norm(s.tip_physical - target), rel=1e-12)
     assert s.error_model == pytest.approx(np.linalg.norm(s.tip_model - target), rel=1e-12)
     assert s.error_physical > 0.02  # 22 mm from home
-
-
-def test_kernels_are_announced_on_a_first_start_and_reported_until_ready(monkeypatch):
-    """An empty numba cache makes the first start compile: the terminal says so once a part takes longer than
-    NOTICE_AFTER_S, the status names the part being compiled, and it reads "ready" when the background part is
-    done (the viewer and /api/health show the same status)."""
-    import io
-    import threading
-
-    import app.live.session as session_mod
-
-    release = threading.Event()
-
-    def slow_warm_up(part):  # stands in for a compile: the loop part takes 1.3 s, the rest waits for `release`
-        if part == "loop":
-            time.sleep(session_mod.NOTICE_AFTER_S + 0.3)
-        else:
-            release.wait(10)
-        return 0.0
-
-    monkeypatch.setattr(session_mod, "warm_up", slow_warm_up)
-    out = io.StringIO()
-    k = session_mod.Kernels(out)
-    k.prepare("loop", "control loop")
-    text = out.getvalue()
-    assert "compiling kernels, first start only: the control loop" in text
-    assert "ready after" in text
-    worker = threading.Thread(target=k.prepare, args=("rest", "maps"))
-    worker.start()
-    time.sleep(0.1)
-    assert k.status == "maps"
-    release.set()
-    worker.join(5)
-    monkeypatch.setattr(session_mod, "warm_up", lambda part: 0.0)
-    quiet = io.StringIO()
-    session_mod.Kernels(quiet).prepare("loop", "control loop")  # a warm start: quick, nothing said
-    assert quiet.getvalue() == ""
-
-
-def test_a_started_session_reports_its_kernels_ready(tmp_path):
-    from app.live.session import Session
-
-    s = Session("table3", tmp_path)
-    s.start()
-    try:
-        for _ in range(200):
-            if s.kernels.status == "ready":
-                break
-            time.sleep(0.05)
-        assert s.kernels.status == "ready"
-    finally:
-        s.stop()

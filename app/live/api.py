@@ -4,6 +4,7 @@ edge where the field name says so; the Session is SI.  OpenAPI docs at /docs.
 
 from __future__ import annotations
 
+import asyncio
 import math
 from pathlib import Path
 from typing import Annotated, Literal
@@ -21,15 +22,18 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ctr_core import __version__, presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
+from ctr_core.logschema import strict_json
 from ctr_core.snapcheck import snap_check
 from ctr_core.tubes import TUBE_RANGES
 
 from . import export
 from .access import COOKIE, MAX_BODY, Access
-from .commands import TARGET_LIMIT
+from .commands import LIVE_DT, TARGET_LIMIT
+from .pool import Busy
 from .session import GAIN_NAMES, Session
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+LATE_SHARE = 0.01  # health is "degraded" while more of the last 10 s's control periods than this were late
 
 
 _BOX_MM = TARGET_LIMIT * 1e3
@@ -118,6 +122,16 @@ GainsIn = create_model(
     __config__=ConfigDict(extra="forbid", strict=True),
     __doc__="Any subset of the Table 1 gains (SI), each within its valid range.",
     **{name: _gain_field(name) for name in GAIN_NAMES},
+    dt=(
+        float | None,
+        Field(
+            default=None,
+            allow_inf_nan=False,
+            ge=LIVE_DT[0],
+            le=LIVE_DT[1],
+            description=f"control period [s], in [{LIVE_DT[0]:g}, {LIVE_DT[1]:g}] (0.001: 1 kHz, the haptic rate)",
+        ),
+    ),
 )
 
 
@@ -252,6 +266,7 @@ def state_json(session: Session) -> dict:
         "compliance": s.compliance,
         "threshold": s.threshold,
         "gains": {k: getattr(s.gains, k) for k in GAIN_NAMES},
+        "dt_s": s.gains.dt,
         "paused": s.paused,
         "trajectory": s.trajectory,
         "coincident": s.coincident,
@@ -351,6 +366,12 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
                 headers["Allow"] = ", ".join(sorted(methods))
         return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
 
+    @api.exception_handler(Busy)
+    async def _full(request: Request, exc: Busy):
+        return JSONResponse(
+            status_code=429, content={"detail": str(exc)}, headers={"Retry-After": str(exc.retry_after)}
+        )
+
     @api.exception_handler(TimeoutError)
     async def _busy(request: Request, exc: TimeoutError):
         return JSONResponse(status_code=503, content={"detail": str(exc)})
@@ -363,17 +384,27 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     @api.get("/api/health")
     def health():
         """``status`` "ok", or "degraded" with the ``reasons`` (log not writable, control steps failing, control
-        thread stopped); ``kernels`` "ready" once every numba kernel is compiled."""
-        reasons = session.problems()
-        return {
-            "status": "degraded" if reasons else "ok",
-            "reasons": reasons,
-            "version": __version__,
-            "viewer_url": viewer_url,
-            "running": session.running,
-            "time_s": session.snapshot().time_s,
-            "kernels": session.kernels.status,
-        }
+        thread stopped, more than LATE_SHARE of the control periods of the last 10 s late); ``kernels``: the
+        compile's progress ("ready" once every kernel is compiled); ``loop``: the periods of the last 10 s."""
+        reasons = list(session.problems())
+        loop = session.loop_timing()
+        if loop.get("periods", 0) and loop["late_share"] > LATE_SHARE:
+            reasons.append(
+                f"{100 * loop['late_share']:.1f} % of the control periods in the last {loop['window_s']:g} s were "
+                f"late (longer than {loop['late_threshold_ms']:.1f} ms)"
+            )
+        return strict_json(
+            {
+                "status": "degraded" if reasons else "ok",
+                "reasons": reasons,
+                "version": __version__,
+                "viewer_url": viewer_url,
+                "running": session.running,
+                "time_s": session.snapshot().time_s,
+                "kernels": session.kernels.progress(),
+                "loop": loop,
+            }
+        )
 
     @api.get("/api/state")
     def get_state():
@@ -522,7 +553,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         tubes, limits = tubefile.parse(body, fmt, "the tube file")
         if tubes.n < 2:
             return {"valid": True, "tubes": tubes.n, "can_snap": False, "summary": "one tube cannot snap"}
-        c = await run_in_threadpool(snap_check, tubes, limits)
+        c = await asyncio.wrap_future(session.pool.submit("a tube-set check", snap_check, tubes, limits))
 
         def at(a):
             return {

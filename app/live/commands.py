@@ -52,9 +52,13 @@ class Robot:
     load_lost_at: int = -1  # the step the loaded equilibrium was lost at (-1: it was not)
 
     @classmethod
-    def at_home(cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float) -> Robot:
-        tubes = presets.get(preset)
-        limits = presets.limits(preset)
+    def at_home(
+        cls, preset: str, gains: Gains, aware: bool, compliance: str, max_step: float, tubes=None, limits=None
+    ) -> Robot:
+        """A robot at home; ``tubes`` and ``limits`` (a TubeSet and JointLimits) default to the preset's (a robot
+        is carried as a value: the control process does not share the server's table of registered robots)."""
+        tubes = presets.get(preset) if tubes is None else tubes
+        limits = presets.limits(preset) if limits is None else limits
         q = home(tubes.n, limits)
         plant = Plant(tubes, q, max_step=max_step, budget=LAND_BUDGET)
         return cls(
@@ -261,6 +265,9 @@ class SetMode(Command):
             R.auto_resync = self.auto_resync
 
 
+LIVE_DT = (1e-3, 2e-2)  # s: the control periods the real-time loop runs (1 kHz, the haptic rate, … 50 Hz)
+
+
 @dataclass(frozen=True)
 class SetGains(Command):
     """Any Gains fields (SI), as (name, value) pairs."""
@@ -274,7 +281,10 @@ class SetGains(Command):
         if bad:
             raise ValueError(f"unknown gain(s) {sorted(bad)}; known: {sorted(known)}")
         if "dt" in changes:
-            raise ValueError("dt is fixed by the real-time loop")
+            dt = changes["dt"]
+            lo, hi = LIVE_DT
+            if isinstance(dt, bool) or not isinstance(dt, int | float) or not lo <= dt <= hi:
+                raise ValueError(f"dt must be a control period in [{lo:g}, {hi:g}] s (1 kHz … 50 Hz), got {dt!r}")
         robot.gains.replace(**changes)  # validates (finite, in range)
         return cls(tuple(sorted(changes.items())))
 
@@ -289,15 +299,20 @@ class SetPreset(Command):
 
     preset: str
     new_log: bool = False
+    tubes: object = None  # the TubeSet and JointLimits themselves (the preset name is a label)
+    limits: object = None
     event_kind = "preset"
 
     @classmethod
     def make(cls, name: str, new_log: bool = False) -> SetPreset:
-        return cls(presets.get(name).name, bool(new_log))  # raises ValueError for unknown names
+        tubes = presets.get(name)  # raises ValueError for unknown names
+        return cls(tubes.name, bool(new_log), tubes, presets.limits(name))
 
     def apply(self, world) -> None:
         R = world.robot
-        new = Robot.at_home(self.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
+        new = Robot.at_home(
+            self.preset, R.gains, R.stability_aware, R.compliance, world.max_step, self.tubes, self.limits
+        )
         new.time, new.step, new.auto_resync = R.time, R.step, R.auto_resync
         world.replace_robot(new, self.new_log)
 
@@ -306,7 +321,7 @@ class SetPreset(Command):
             "command": "SetPreset",
             "preset": self.preset,
             "new_log": self.new_log,
-            "tubes": [asdict(t) for t in presets.get(self.preset).tubes],
+            "tubes": [asdict(t) for t in (self.tubes or presets.get(self.preset)).tubes],
         }
 
 
@@ -372,7 +387,7 @@ class Reset(Command):
 
     def apply(self, world) -> None:
         R = world.robot
-        new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step)
+        new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step, R.tubes, R.limits)
         new.time, new.step = R.time, R.step
         new.auto_resync, new.held = R.auto_resync, True
         world.replace_robot(new)

@@ -24,8 +24,12 @@ REL_TOL = np.radians(5.0)  # a tube held off the map's axes that turned this muc
 class Heatmaps:
     """Owns the latest maps and their base images (uint8 RGB, θ_2 up, θ_3 right, both −180° … 180°)."""
 
-    def __init__(self, resolution: int = RESOLUTION):
+    def __init__(self, resolution: int = RESOLUTION, pool=None, kernels=None):
+        """``pool``: the server's WorkPool (app/live/pool.py): the maps are computed there, off the control loop's
+        interpreter, once ``kernels`` (app/live/startup.py) has compiled them; without a pool, in this thread."""
         self.resolution = resolution
+        self._pool = pool
+        self._kernels = kernels
         self._lock = threading.Lock()
         self._want = None  # (tubes, r)
         self._have_r = None
@@ -86,16 +90,25 @@ class Heatmaps:
             if want is None or self._stop.is_set():
                 continue
             tubes, r, pair, rel = want
+            lims = self._sigma_lims if self._have_preset == tubes.name else None
+            args = (tubes, r, pair, rel, self.resolution, self.threshold, lims)
             try:
-                m = relative_angle_map(tubes, r, resolution=self.resolution, compliance=True, pair=pair, relative=rel)
+                if self._pool is None:
+                    m, base_s, base_c, box, lims = compute_maps(*args)
+                else:
+                    while self._kernels is not None and not self._kernels.compiled("maps"):
+                        if self._stop.wait(0.25):
+                            return
+                    m, base_s, base_c, box, lims = self._pool.run("a map", compute_maps, *args)
             except ValueError:
                 continue
-            if self._sigma_lims is None or self._have_preset != tubes.name:
-                self._sigma_lims = sigma_range(m)  # one colour scale per tube set: colours compare across maps
-            if len(pair) == 2:
-                base_s, base_c, box = _render(m, self.threshold, self._sigma_lims)
-            else:  # two tubes: a curve, drawn by the viewer as a plot
-                base_s = base_c = box = None
+            except Exception:  # the pool is busy or stopping: ask again later
+                with self._lock:
+                    self._want = self._want or want
+                self._stop.wait(MIN_PERIOD_S)
+                self._wake.set()
+                continue
+            self._sigma_lims = lims
             with self._lock:
                 self.map, self.base_s, self.base_c, self.box = m, base_s, base_c, box
                 self._drawn_threshold = self.threshold
@@ -119,6 +132,19 @@ class Heatmaps:
 
 
 FIG_PX = (420, 340)  # width, height of a map image
+
+
+def compute_maps(tubes, r, pair, rel, resolution: int, threshold: float, sigma_lims):
+    """The maps at r and their base images: (RelativeAngleMap, S image, σ_C image, axes box, σ_C colour range);
+    the images are None for two tubes (a curve, drawn by the viewer).  ``sigma_lims`` None: from this map (one
+    colour scale per tube set: colours compare across maps).  Runs in the work pool (app/live/pool.py)."""
+    m = relative_angle_map(tubes, r, resolution=resolution, compliance=True, pair=pair, relative=rel)
+    lims = sigma_range(m) if sigma_lims is None else sigma_lims
+    if len(pair) == 2:
+        base_s, base_c, box = _render(m, threshold, lims)
+    else:
+        base_s = base_c = box = None
+    return m, base_s, base_c, box, lims
 
 
 def axis_angles(q, pair) -> np.ndarray:

@@ -7,7 +7,8 @@ event and the ``preset`` column, not a new log):
   (ctr_core/logschema.py), the storage types.
 - ``part-NNNNNN.parquet``: the steps, ``PART_ROWS`` per part (one minute), compressed columns (zstd,
   byte-stream-split floats).  Every value is stored as float32 (7 significant digits: 4 nm at 50 mm, 1 µrad at
-  ψ = 10 rad) except ``time`` (float64), the flags (bool), ``guard`` (uint8) and the text columns (dictionary).
+  ψ = 10 rad) except ``time`` and ``wall_time`` (float64), the flags (bool), ``guard`` (uint8) and the text
+  columns (dictionary).
   Where the physical robot coincides with the model (no snap since the last re-sync or reset), its columns hold
   null in the part files: the same numbers are in the model's columns (``PHYSICAL_OF``); :func:`read_session` and
   every export fill them back in.
@@ -34,6 +35,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pcsv
@@ -66,6 +68,9 @@ def check_sessions_dir(directory) -> None:
         raise LogUnwritable(f"cannot write session logs to {str(d)!r}: permission denied (read-only?)")
 
 
+FLOAT64 = ("time", "wall_time")  # stored at full precision (a wall clock in float32 would step by 2 minutes)
+
+
 def arrow_schema(n: int) -> pa.Schema:
     """The stored type of every column (see the module docstring), with its unit in the field metadata."""
     fields = []
@@ -76,7 +81,7 @@ def arrow_schema(n: int) -> pa.Schema:
             t = pa.bool_()
         elif c.unit == "bits":
             t = pa.uint8()
-        elif c.key == "time":
+        elif c.key in FLOAT64:
             t = pa.float64()
         else:
             t = pa.float32()
@@ -176,7 +181,115 @@ def parquet_writer(where, schema: pa.Schema) -> pq.ParquetWriter:
     return pq.ParquetWriter(where, schema, **_parquet_options(schema))
 
 
-class SessionLog:
+class LogReading:
+    """Reading a session folder back (any thread): what SessionLog (the writer) and the server's view of a log
+    written in the control process (app/live/process.py) share.  ``_sync()`` writes what is buffered and returns
+    (the part being written, its size in whole lines); ``path``, ``schema`` and ``n`` say which session."""
+
+    def _sync(self) -> tuple[int, int]:  # pragma: no cover - each subclass has its own
+        raise NotImplementedError
+
+    def table(self) -> pa.Table:
+        """Every recorded step as one table of :func:`arrow_schema` (what the exports write)."""
+        current, size = self._sync()
+        return read_session(self.path, self.schema, current=current, current_size=size)
+
+    def iter_tables(self, parts_per_table: int = 10):
+        """The recorded steps as consecutive tables of at most ``parts_per_table`` parts (ten minutes each), so an
+        export that writes as it reads holds ten minutes of the session in memory, not all of it."""
+        current, size = self._sync()
+        parts = [k for k in session_parts(self.path) if k <= current]
+        for a in range(0, len(parts), parts_per_table):
+            yield read_session(self.path, self.schema, current, size, only=parts[a : a + parts_per_table])
+
+    def csv_bytes(self) -> bytes:
+        from .export import iter_csv
+
+        return b"".join(iter_csv(self))
+
+    def json_bytes(self) -> bytes:
+        from .export import iter_json
+
+        return b"".join(iter_json(self))
+
+
+def read_events(path) -> list[dict]:
+    """The events of a session folder's ``events.jsonl`` (a last line cut short by a crash is skipped)."""
+    out = []
+    try:
+        with open(Path(path) / "events.jsonl", encoding="utf-8") as f:
+            for line in f:
+                try:
+                    out.append(json.loads(line))
+                except json.JSONDecodeError:
+                    pass
+    except OSError:
+        pass
+    return out
+
+
+class RowBuffer:
+    """The rows not yet in the journal, column by column (numbers in one float64 array, texts in lists): what the
+    control thread fills with :meth:`put` and the writer turns into CSV lines with :meth:`csv`."""
+
+    def __init__(self, n: int, capacity: int):
+        self.layout = []  # (key, first column, width, text)
+        col = 0
+        for c in logschema.COLUMNS:
+            w = c.size(n)
+            self.layout.append((c.key, col, w, c.text))
+            col += 0 if c.text else w
+        self.names = logschema.csv_names(n)
+        self.numbers = np.empty((capacity, col))
+        self.texts = {key: [] for key, _, _, text in self.layout if text}
+        self.rows = 0
+        self._flags = {name for c in logschema.COLUMNS if c.unit in ("bool", "bits") for name in c.names(n)}
+
+    def put(self, values: dict) -> None:
+        row = self.numbers[self.rows]
+        for key, col, w, text in self.layout:
+            v = values[key]
+            if text:
+                self.texts[key].append(v)
+            elif w == 1:
+                row[col] = v
+            else:
+                row[col : col + w] = v
+        self.rows += 1
+
+    def drop(self, k: int) -> None:
+        """Forget the first k rows (written)."""
+        self.numbers[: self.rows - k] = self.numbers[k : self.rows]
+        for t in self.texts.values():
+            del t[:k]
+        self.rows -= k
+
+    def drop_oldest(self) -> None:
+        self.drop(1)
+
+    def csv(self, k: int) -> bytes:
+        """The first k rows as CSV lines (no header), in logschema column order, full precision."""
+        arrays, names = [], []
+        for key, first, w, text in self.layout:
+            if text:
+                arrays.append(pa.array(self.texts[key][:k], pa.string()))
+                names.append(key)
+                continue
+            for j in range(w):
+                v = self.numbers[:k, first + j]
+                name = self.names[len(names)]
+                arrays.append(pa.array(v.astype(np.uint8)) if name in self._flags else pa.array(v))
+                names.append(name)
+        out = pa.BufferOutputStream()
+        pcsv.write_csv(
+            pa.Table.from_arrays(arrays, names=names),
+            out,
+            pcsv.WriteOptions(include_header=False, quoting_style="needed"),
+        )
+        return out.getvalue().to_pybytes()
+
+
+class SessionLog(LogReading):
     """The log of one session (thread-safe: the control thread writes rows, anyone may record events or export)."""
 
     def __init__(self, directory, metadata: dict, n: int):
@@ -204,7 +317,7 @@ class SessionLog:
             "started_utc": stamp.isoformat(timespec="seconds"),
             **metadata,
             "units": logschema.units(n),
-            "storage": "float32 except time (float64), flags (bool), guard (uint8), text (dictionary)",
+            "storage": "float32 except time and wall_time (float64), flags (bool), guard (uint8), text (dictionary)",
         }
         self.columns = logschema.csv_names(n)
         self._header = (",".join(self.columns) + "\n").encode()
@@ -213,7 +326,7 @@ class SessionLog:
         self.compact_error: str | None = None
         self.dropped = 0  # rows lost because the disk refused them for longer than MAX_PENDING rows
         self._lock = threading.Lock()
-        self._pending: list[str] = []
+        self._buf = RowBuffer(n, MAX_PENDING)
         self._events: list[dict] = []
         self.events_recorded = 0
         self.journal_bytes = 0  # CSV text written to the journals (all parts, before compaction)
@@ -241,6 +354,9 @@ class SessionLog:
             ) from None
         self._last_flush = time.monotonic()
         self._closed = False
+        self._stop_writer = threading.Event()
+        self._writer = threading.Thread(target=self._writer_loop, name="ctr-log-writer", daemon=True)
+        self._writer.start()
 
     # ------------------------------------------------------------------ files
     def part_path(self, k: int, ext: str) -> Path:
@@ -274,35 +390,40 @@ class SessionLog:
         self.journal_bytes += done
 
     # ------------------------------------------------------------------ writing (control thread)
-    def append(self, values) -> None:
-        """One row (len(columns) numbers or short strings, logschema order)."""
-        line = logschema.format_row(values)
+    def append(self, values: dict) -> None:
+        """One row: ``values`` maps every logschema column key to its value (scalar, text or array, SI).
+
+        The control thread only copies the numbers into a buffer; the writer thread turns the buffer into CSV
+        text (pyarrow, off the interpreter lock) every FLUSH_S."""
         with self._lock:
             if self._closed:
                 return
-            if len(self._pending) >= MAX_PENDING:
-                self._pending.pop(0)
+            buf = self._buf
+            if buf.rows >= MAX_PENDING:
+                buf.drop_oldest()
                 self.dropped += 1
-            self._pending.append(line)
+            buf.put(values)
             self.rows += 1
-            now = time.monotonic()
-            if now - self._last_flush >= FLUSH_S or self._part_rows + len(self._pending) >= PART_ROWS:
-                self._flush_locked(now)
+
+    def _writer_loop(self) -> None:
+        while not self._stop_writer.wait(FLUSH_S):
+            self.flush()
 
     def _flush_locked(self, now: float) -> None:
         self._last_flush = now
-        while self._pending:
+        buf = self._buf
+        while buf.rows:
             room = PART_ROWS - self._part_rows
-            take = self._pending[:room]
+            take = min(room, buf.rows)
             try:
                 if self._fd < 0:
                     self._new_part()
-                self._write("".join(take).encode())
+                self._write(buf.csv(take))
             except OSError as exc:
                 self.error = f"the session log cannot be written ({exc.strerror or exc}): {self.path}"
                 return
-            del self._pending[: len(take)]
-            self._part_rows += len(take)
+            buf.drop(take)
+            self._part_rows += take
             if self._part_rows >= PART_ROWS:
                 try:
                     self._new_part()
@@ -313,6 +434,7 @@ class SessionLog:
         self.error = None
 
     def flush(self) -> None:
+        """Write every buffered row to the journal now (any thread)."""
         with self._lock:
             if not self._closed:
                 self._flush_locked(time.monotonic())
@@ -348,24 +470,19 @@ class SessionLog:
 
     def events(self) -> list[dict]:
         """Every event recorded (from disk: also those older than the last ``MAX_EVENTS_KEPT``)."""
-        out = []
-        try:
-            with open(self.path / "events.jsonl", encoding="utf-8") as f:
-                for line in f:
-                    try:
-                        out.append(json.loads(line))
-                    except json.JSONDecodeError:  # a line cut short by a crash
-                        pass
-        except OSError:
-            with self._lock:
-                return list(self._events)
-        return out
+        if (self.path / "events.jsonl").exists():
+            return read_events(self.path)
+        with self._lock:
+            return list(self._events)
 
     def recent_events(self, k: int = 20) -> list[dict]:
         with self._lock:
             return self._events[-k:]
 
     def close(self) -> None:
+        self._stop_writer.set()
+        if self._writer.is_alive() and threading.current_thread() is not self._writer:
+            self._writer.join(10.0)
         with self._lock:
             if self._closed:
                 return
@@ -405,32 +522,10 @@ class SessionLog:
             self.compact_error = f"part {k} stays as CSV ({exc.strerror or exc})"
 
     # ------------------------------------------------------------------ reading (any thread)
-    def table(self) -> pa.Table:
-        """Every recorded step as one table of :func:`arrow_schema` (what the exports write)."""
+    def _sync(self) -> tuple[int, int]:
         self.flush()
         with self._lock:
-            current, size = self._part, self._size
-        return read_session(self.path, self.schema, current=current, current_size=size)
-
-    def iter_tables(self, parts_per_table: int = 10):
-        """The recorded steps as consecutive tables of at most ``parts_per_table`` parts (ten minutes each), so an
-        export that writes as it reads holds ten minutes of the session in memory, not all of it."""
-        self.flush()
-        with self._lock:
-            current, size = self._part, self._size
-        parts = [k for k in session_parts(self.path) if k <= current]
-        for a in range(0, len(parts), parts_per_table):
-            yield read_session(self.path, self.schema, current, size, only=parts[a : a + parts_per_table])
-
-    def csv_bytes(self) -> bytes:
-        from .export import iter_csv
-
-        return b"".join(iter_csv(self))
-
-    def json_bytes(self) -> bytes:
-        from .export import iter_json
-
-        return b"".join(iter_json(self))
+            return self._part, self._size
 
 
 def session_parts(path) -> list[int]:

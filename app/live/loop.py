@@ -17,7 +17,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ctr_core import __version__, logschema
+from ctr_core import __version__
 from ctr_core.controller.guard import CLAMPED, HELD, NONFINITE_RATE
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import WANT_COMPLIANCE, kernel
@@ -33,12 +33,114 @@ from .snapshot import DISPLAY_EVERY, EMPTY, Snapshot, SnapshotBuilder
 CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronises rather than catching up
 COMMAND_TIMEOUT_S = 2.0  # a caller waiting for its command gives up after this
 STOP_TIMEOUT_S = 5.0
+SPIN_S = 3e-4  # the last 0.3 ms before a period's start are waited by spinning (wait_until)
+PUBLISH_S = 0.004  # a new Snapshot at most every 4 ms (every period at 200 Hz; at 1 kHz every 4th), or at once
+# when commands were applied or the robot snapped
 STEP_HISTORY = 2000  # step times kept for the percentiles
 LOAD_ITERATIONS = 30  # Newton iterations a period may spend following the loaded equilibrium from the last one
 LOAD_FIRST_ITERATIONS = 300  # … finding it afresh (the load ramped up from zero): one late period, now and then
 LOAD_RETRY_STEPS = 200  # a lost loaded equilibrium (the robot would snap under the load) is sought again every 1 s
 _ZERO3 = np.zeros(3)
 _NO_GUESS = np.empty(0)
+
+
+def wait_until(deadline: float) -> None:
+    """Return at perf_counter() = ``deadline``: sleep to SPIN_S before it, then spin the rest.
+
+    Measured on this project's 2-core VM, with nothing else running: a thread woken by Event.wait at 1 kHz was
+    late (period over 1.5 ms) in 9 % of the periods, by time.sleep in 2.4 %, by time.sleep to 300 µs before the
+    deadline and a spin after it in 0.3 % (the wake-up itself comes up to a millisecond late).  The spin holds the
+    interpreter lock for less than the switch interval (0.5 ms), so no other thread is kept waiting for longer."""
+    left = deadline - time.perf_counter()
+    if left > SPIN_S:
+        time.sleep(left - SPIN_S)
+    while time.perf_counter() < deadline:
+        pass
+
+
+class _Pending:
+    """A queued command and its fate: taken by the control thread (applied) or withdrawn by its caller, once.
+
+    ``done``: set once it is applied (a threading.Event by default); ``slot``: where the fate is kept, a lock and a
+    one-element state (a process-shared slot when the caller is another process, app/live/process.py)."""
+
+    __slots__ = ("command", "done", "slot")
+
+    def __init__(self, command: Command, done=None, slot=None):
+        self.command = command
+        self.done = threading.Event() if done is None else done
+        self.slot = _LocalSlot() if slot is None else slot
+
+    def take(self) -> bool:
+        return self.slot.move(QUEUED, TAKEN)
+
+    def withdraw(self) -> bool:
+        return self.slot.move(QUEUED, WITHDRAWN)
+
+
+QUEUED, TAKEN, WITHDRAWN = 1, 2, 3
+
+
+class _LocalSlot:
+    __slots__ = ("_lock", "state")
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.state = QUEUED
+
+    def move(self, old: int, new: int) -> bool:
+        with self._lock:
+            if self.state != old:
+                return False
+            self.state = new
+            return True
+
+
+class LoopTiming:
+    """When each control period started (perf_counter [s]), the last ``WINDOW_S`` of them in a ring, for the
+    period statistics of /api/health; written by the control thread only (one float a period), read by anyone."""
+
+    WINDOW_S = 10.0
+    LATE = 1.5  # a period (start to start) longer than this many dt is late
+
+    def __init__(self, capacity: int = 20_000):  # 10 s at 1 kHz, twice over
+        self._starts = np.full(capacity, np.nan)
+        self._dts = np.full(capacity, np.nan)
+        self._i = 0
+
+    def record(self, start: float, dt: float) -> None:
+        i = self._i % self._starts.size
+        self._starts[i] = start
+        self._dts[i] = dt
+        self._i += 1
+
+    def stats(self, now: float | None = None) -> dict:
+        """Periods [ms] over the last WINDOW_S: p50, p99, max, the share of late ones (> LATE·dt), and the steps
+        made against the steps real time asked for (``realtime``)."""
+        now = time.perf_counter() if now is None else now
+        i = self._i
+        k = min(i, self._starts.size)
+        idx = (np.arange(i - k, i) % self._starts.size) if k else np.empty(0, int)
+        starts, dts = self._starts[idx], self._dts[idx]  # in time order (a value written meanwhile is newer)
+        keep = np.isfinite(starts) & (starts >= now - self.WINDOW_S)
+        starts, dts = starts[keep], dts[keep]
+        if starts.size < 2:
+            return {"window_s": self.WINDOW_S, "periods": 0}
+        per = np.diff(starts)
+        asked = float(np.sum(dts[:-1]))
+        return {
+            "window_s": self.WINDOW_S,
+            "periods": int(per.size),
+            "dt_ms": float(dts[-1]) * 1e3,
+            "period_ms": {
+                "p50": float(np.percentile(per, 50)) * 1e3,
+                "p99": float(np.percentile(per, 99)) * 1e3,
+                "max": float(per.max()) * 1e3,
+            },
+            "late_threshold_ms": self.LATE * float(dts[-1]) * 1e3,
+            "late_share": float(np.mean(per > self.LATE * dts[:-1])),
+            "realtime": min(1.0, asked / float(starts[-1] - starts[0])) if starts[-1] > starts[0] else 1.0,
+        }
 
 
 class ControlLoop:
@@ -52,10 +154,12 @@ class ControlLoop:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.step_times = collections.deque(maxlen=STEP_HISTORY)
+        self.timing = LoopTiming()
         self.step_stamps = collections.deque(maxlen=1000)
         self._last_second = collections.deque()  # step stamps of the last second: the loop rate
         self.rate_hz = 0.0
         self.missed_deadlines = 0
+        self.withdrawn = 0  # commands whose callers gave up waiting: withdrawn, never applied
         self.resyncs = 0
         self.priority = "not started"
         self.last_error: str | None = None  # the failure going on now (None once a step succeeds again)
@@ -66,6 +170,9 @@ class ControlLoop:
         self.clearance = None  # the session's ClearanceMonitor (its newest value goes into the log)
         self.log: SessionLog | None = None
         self.snapshot: Snapshot | None = None
+        self._published = 0.0
+        self.on_publish = None  # called with each new Snapshot (the control process sends it to the server)
+        self._gains_of, self._gains_array = None, None
         self._builder = SnapshotBuilder(max_step)
         self._described = None
         self._open_log()
@@ -126,16 +233,25 @@ class ControlLoop:
             self.log.close()
 
     def submit(self, command: Command, wait: bool) -> None:
-        """Queue a validated command (or, with no control thread, apply it at once in the caller's thread)."""
+        """Queue a validated command (or, with no control thread, apply it at once in the caller's thread).
+
+        ``wait``: return once the control thread has applied it; if it has not within COMMAND_TIMEOUT_S it is
+        withdrawn (never applied later) and TimeoutError says so.  A command not waited for is always applied."""
         if not self.running:
             self._apply(command)
             self._builder.retarget(self.robot)
             self.publish()
             return
-        done = threading.Event()
-        self._commands.put((command, done))
-        if wait and not done.wait(COMMAND_TIMEOUT_S):
-            raise TimeoutError(f"the control loop did not apply the command within {COMMAND_TIMEOUT_S:g} s")
+        pending = _Pending(command)
+        self._commands.put(pending)
+        if wait and not pending.done.wait(COMMAND_TIMEOUT_S):
+            if pending.withdraw():
+                self.withdrawn += 1
+                raise TimeoutError(
+                    f"the control loop did not apply the command within {COMMAND_TIMEOUT_S:g} s; it was withdrawn "
+                    "and will not be applied"
+                )
+            pending.done.wait()  # taken by the loop just now: applied within the period
 
     def _raise_priority(self) -> str:
         """Ask the OS to schedule the control thread first (real-time FIFO, else a lower nice value).
@@ -165,18 +281,19 @@ class ControlLoop:
 
     def _periods(self) -> None:
         self.priority = self._raise_priority()
-        dt = self.robot.gains.dt
         next_t = time.perf_counter()
         while not self._stop.is_set():
-            self.tick()
-            next_t += dt
+            start = time.perf_counter()
+            self.timing.record(start, self.robot.gains.dt)
+            self.tick(time.time())
+            next_t += self.robot.gains.dt  # a command may have changed dt (PUT /api/gains): from this period on
             now = time.perf_counter()
             if now > next_t:  # late: the next step runs at once, so simulated time catches up with the wall
                 self.missed_deadlines += 1
                 if now - next_t > CATCH_UP_S:  # far behind (the machine stalled): resynchronise instead
                     self.resyncs += 1
                     next_t = now
-            self._stop.wait(max(0.0, next_t - time.perf_counter()))
+            wait_until(next_t)
 
     def _apply(self, command: Command) -> None:
         """Apply one command and record it in the events log."""
@@ -194,11 +311,13 @@ class ControlLoop:
         done = []
         while True:
             try:
-                command, ev = self._commands.get_nowait()
+                pending = self._commands.get_nowait()
             except queue.Empty:
                 break
-            self._apply(command)
-            done.append(ev)
+            if not pending.take():  # withdrawn by its caller at its deadline: never applied
+                continue
+            self._apply(pending.command)
+            done.append(pending.done)
         if done:
             self._builder.retarget(self.robot)
             self.publish()
@@ -206,8 +325,10 @@ class ControlLoop:
                 ev.set()
 
     # ------------------------------------------------------------------ one period
-    def tick(self) -> None:
+    def tick(self, wall: float | None = None) -> None:
+        """One control period; ``wall``: when it started (time.time(), the log's wall_time; now by default)."""
         t0 = time.perf_counter()
+        wall = time.time() if wall is None else wall
         self._drain()
         R = self.robot
         if self.log.error and t0 >= self._log_retry:  # the disk refused the last rows: try again twice a second
@@ -231,12 +352,14 @@ class ControlLoop:
             self.last_error = None  # the step went through: the failure is over (it stays in self.errors)
         dt_step = time.perf_counter() - t0
         values["step_time"] = dt_step
-        self.log.append(logschema.flatten(values, R.tubes.n))
+        values["wall_time"] = wall
+        self.log.append(values)
         self.step_times.append(dt_step)
         now = time.perf_counter()
         self.step_stamps.append(now)
         self._update_rate(now, stepped=True)
-        self.publish()
+        if not self.running or now - self._published >= PUBLISH_S or values["snap"]:
+            self.publish()
 
     def _load_step(self, R: Robot, t: float) -> dict | None:
         """The physical robot under its tip load (None: no load): the exact equilibrium at the plant's joints
@@ -318,12 +441,14 @@ class ControlLoop:
             target = R.target
         trajectory_name = R.trajectory_name or ""
         sign = COMPLIANCE_MODES[R.compliance]
+        if self._gains_of is not g:  # Gains are immutable: their array is made once per change
+            self._gains_of, self._gains_array = g, g.to_array()
         qn, info, ev, flags = control_period(
             P,
             R.plant,
             R.q,
             target,
-            g.to_array(),
+            self._gains_array,
             R.limits.to_array(),
             R.stability_aware,
             sign,
@@ -357,6 +482,7 @@ class ControlLoop:
         err_p = float(np.linalg.norm(tip_phys - target))
         values = dict(
             time=t,
+            wall_time=0.0,
             target=target,
             q_model=R.q,
             q_physical=R.plant.q,
@@ -433,6 +559,7 @@ class ControlLoop:
         self.log.event("start", R.time, preset=R.preset, tubes=meta["tubes"], gains=meta["gains"])
 
     def publish(self) -> None:
+        self._published = time.perf_counter()
         R = self.robot
         if self._described is not R:  # a new robot (start, reset, preset): describe it before its first step
             self.describe_robot()
@@ -445,3 +572,5 @@ class ControlLoop:
             "problems": self.problems(),
         }
         self.snapshot = self._builder.build(R, stats, self.log)
+        if self.on_publish is not None:
+            self.on_publish(self.snapshot)

@@ -86,3 +86,10 @@ def tube_vertices(
     out = np.empty((rings * sides, 3), dtype=np.float32)
     _vertices(points, s, s_end, float(radius), rings, sides, out)
     return out
+
+
+def warm() -> None:
+    """The compile family of the 3D view's meshes (app/live/startup.py): a tube along a straight backbone."""
+    s = np.linspace(0.0, 0.05, 11)
+    points = np.c_[np.zeros((11, 2)), s]
+    tube_vertices(points, s, 0.05, 1e-3)

@@ -12,11 +12,16 @@ import time
 
 import uvicorn
 
+from ctr_core import presets
+
 from .access import Access, is_loopback
 from .api import make_api
+from .client_guard import ClientGuard
+from .commands import LIVE_DT
 from .log import LogUnwritable, check_sessions_dir
 from .session import Session
-from .viewer import Viewer
+from .startup import Kernels, StartPanel, Switch, starting_api
+from .viewer import Viewer, make_server
 
 
 class StartError(RuntimeError):
@@ -42,7 +47,11 @@ class App:
     Both ports and the sessions folder are checked before anything is made (StartError names what is wrong), so
     a second server on the same ports leaves no file behind and a user never steers a robot on another port.
     ``token``: asked for by the API and the viewer (app/live/access.py); None on loopback means none, and any
-    other host gets a new random token (``app.access.token``)."""
+    other host gets a new random token (``app.access.token``).
+
+    :meth:`start` opens both ports at once: while the kernels compile (a first start, app/live/startup.py) the
+    view shows the compile panel and the API answers "starting"; the Session, its viewer and API follow once
+    every kernel the loop can reach is loaded.  ``session`` and ``viewer`` are None until then."""
 
     def __init__(
         self,
@@ -54,6 +63,8 @@ class App:
         light: bool = True,
         token: str | None = None,
         scene=None,
+        dt: float | None = None,
+        kernels: Kernels | None = None,
     ):
         self.host = host
         self.nice = _raise_process_priority()
@@ -70,20 +81,33 @@ class App:
             check_sessions_dir(sessions_dir)
         except LogUnwritable as exc:
             raise StartError(str(exc)) from None
+        try:
+            presets.get(preset)  # a bad name or tube file: refused now, not after the compile
+        except ValueError as exc:
+            raise StartError(str(exc)) from None
+        if dt is not None and not LIVE_DT[0] <= dt <= LIVE_DT[1]:
+            raise StartError(f"--dt must be a control period in [{LIVE_DT[0]:g}, {LIVE_DT[1]:g}] s, got {dt:g}")
+        self._args = dict(preset=preset, sessions_dir=sessions_dir, light=light, scene=scene, dt=dt)
         self.access = Access.for_host(host, [port, api_port], token)
-        self.session = Session(preset, sessions_dir)
-        if scene is not None:  # an app/obstacles.SceneMesh (--scene)
-            self.session.set_scene(scene)
-        self.viewer = Viewer(self.session, host, port, light=light, access=self.access, api_port=api_port)
-        if self.viewer.port != port:  # taken between the check and the bind: viser moved on to another port
-            self.viewer.stop()
-            self.session.stop()
+        self.kernels = kernels if kernels is not None else Kernels()
+        self.session: Session | None = None
+        self.viewer: Viewer | None = None
+        self.server = make_server(host, port, api_port)
+        if self.server.get_port() != port:  # taken between the check and the bind: viser moved on to another port
+            self.server.stop()
             raise StartError(f"port {port} on {host} (3D view) was taken while starting; choose another with --port")
+        self.guard = ClientGuard(self.server, self.access, set()).install()
         self.port = port
         self.api_port = api_port
         self.viewer_url = self.access.url(port)
         self.api_url = self.access.url(api_port)
-        self._api = ApiServer(make_api(self.session, self.viewer_url, self.access), host, self.api_port)
+        self._switch = Switch(starting_api(self.kernels, self.access, self.viewer_url))
+        self._api = ApiServer(self._switch, host, self.api_port)
+        self._panel: StartPanel | None = None
+        self._boot: threading.Thread | None = None
+        self.ready = threading.Event()  # the loop runs (or boot_error says why it cannot)
+        self.boot_error: str | None = None
+        self._stopping = threading.Event()
 
     @property
     def open_url(self) -> str:
@@ -93,22 +117,75 @@ class App:
             return self.viewer_url
         return f"{self.api_url}view?token={self.access.token}"
 
-    def start(self) -> App:
+    def start(self, wait: bool = True) -> App:
+        """Open both ports and compile the kernels; the loop runs once they are loaded.  ``wait``: return only
+        then (StartError if it cannot); else at once (``ready`` is set when the loop runs)."""
         _fixed_mmap_threshold()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
-        gc.collect()
-        gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
-        self.session.start()
-        self.viewer.start()
+        self._panel = StartPanel(self.server, self.kernels)
         if not self._api.start():
             self.stop()
             raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
+        self.kernels.start()
+        self._boot = threading.Thread(target=self._run_boot, name="ctr-boot", daemon=True)
+        self._boot.start()
+        if wait:
+            self.ready.wait()
+            if self.boot_error is not None:
+                self.stop()
+                raise StartError(self.boot_error)
         return self
 
+    def _run_boot(self) -> None:
+        try:
+            self._boot_session()
+        except Exception as exc:  # the robot cannot be made: say so on both ports instead of dying silently
+            self.boot_error = f"the server could not start: {exc}"
+        finally:
+            self.ready.set()
+
+    def _boot_session(self) -> None:
+        while not self.kernels.wait_loop(0.25):
+            if self._stopping.is_set():
+                return
+        if self.kernels.error:
+            raise RuntimeError(self.kernels.error)
+        a = self._args
+        session = Session(a["preset"], a["sessions_dir"], kernels=self.kernels)
+        if a["dt"] is not None:
+            session.set_gains(dt=a["dt"])
+        if a["scene"] is not None:  # an app/obstacles.SceneMesh (--scene)
+            session.set_scene(a["scene"])
+        if self._stopping.is_set():
+            session.stop()
+            return
+        self._panel.remove()
+        viewer = Viewer(
+            session, self.host, self.port, light=a["light"], access=self.access, api_port=self.api_port,
+            server=self.server, guard=self.guard,
+        )  # fmt: skip
+        self.session, self.viewer = session, viewer
+        self._switch.app = make_api(session, self.viewer_url, self.access)
+        gc.collect()
+        gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
+        session.start()
+        viewer.start()
+
     def stop(self) -> None:
+        """Stop everything, at any moment (a compile in progress goes on in its worker and is cached)."""
+        self._stopping.set()
+        self.kernels.stop()
+        if self._boot is not None and self._boot.is_alive():
+            self._boot.join(30.0)
         self._api.stop()
-        self.viewer.stop()
-        self.session.stop()
+        if self.viewer is not None:
+            self.viewer.stop()
+        else:
+            if self._panel is not None:
+                self._panel.remove()
+            self.server.stop()
+        if self.session is not None:
+            self.session.stop()
 
 
 class ApiServer:
@@ -166,33 +243,53 @@ def port_free(host: str, port: int) -> bool:
 
 
 def serve(
-    preset: str, host: str, port: int, api_port: int, sessions_dir: str, token: str | None = None, scene=None
+    preset: str,
+    host: str,
+    port: int,
+    api_port: int,
+    sessions_dir: str,
+    token: str | None = None,
+    scene=None,
+    dt: float | None = None,
 ) -> int:
     quit_ = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
-    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene).start()
+    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene, dt=dt).start(wait=False)
     if not is_loopback(host):
         print(
             f"ctr-teleop: WARNING: listening on {host}, beyond this machine: anyone who can reach it and has the "
             "token below can drive the robot and read its logs",
             flush=True,
         )
-    print(
-        f"ctr-teleop: {preset} robot at home, stability-aware, control at {1 / app.session.snapshot().gains.dt:.0f} Hz",
-        flush=True,
-    )
     print(f"  3D view : {app.open_url}", flush=True)
     print(f"  API     : {app.api_url}  (docs {app.api_url}docs)", flush=True)
     if app.access.token is not None:
         print(f"  token   : {app.access.token}  (API: Authorization: Bearer <token>)", flush=True)
-    print(f"  log     : {app.session.log.path}", flush=True)
-    if scene is not None:
-        print(f"  scene   : {scene.name}, {len(scene.mesh.faces)} faces (clearance in /api/state)", flush=True)
+    t0 = time.monotonic()
+    while not app.ready.wait(0.1) and not quit_.is_set():
+        pass
+    code = 0
     try:
-        quit_.wait()
+        if app.boot_error is not None:
+            print(f"ctr-teleop: {app.boot_error}", file=sys.stderr, flush=True)
+            code = 2
+        elif app.session is not None:
+            rate = 1 / app.session.snapshot().gains.dt
+            print(
+                f"ctr-teleop: {preset} robot at home, stability-aware, control at {rate:.0f} Hz "
+                f"(running {time.monotonic() - t0:.1f} s after the ports opened)",
+                flush=True,
+            )
+            print(f"  log     : {app.session.log.path}", flush=True)
+            if scene is not None:
+                print(f"  scene   : {scene.name}, {len(scene.mesh.faces)} faces (clearance in /api/state)", flush=True)
+            quit_.wait()
     finally:
         print("ctr-teleop: stopping", flush=True)
         app.stop()
-        print(f"ctr-teleop: stopped; {app.session.log.rows} steps in {app.session.log.path}", flush=True)
-    return 0
+        if app.session is not None:
+            print(f"ctr-teleop: stopped; {app.session.log.rows} steps in {app.session.log.path}", flush=True)
+        else:
+            print("ctr-teleop: stopped before the robot started (kernel compiles go on and are cached)", flush=True)
+    return code

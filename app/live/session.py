@@ -12,63 +12,23 @@ waits for that (``wait=True``) so a caller that reads the state afterwards sees 
 from __future__ import annotations
 
 import functools
-import sys
-import threading
-import time
 
 import numpy as np
 
-from ctr_core import presets, solve, tubefile, warm_up
+from ctr_core import presets, solve, tubefile
 from ctr_core.controller import OPERATOR_GAINS, Gains
 from ctr_core.kinematics import DEFAULT_STEP
 from ctr_core.simulate import home
+from ctr_core.snapcheck import snap_check
 
 from . import commands as C
 from .clearance import ClearanceMonitor
 from .loop import ControlLoop
+from .pool import WorkPool
 from .snapshot import Snapshot
+from .startup import Kernels
 
 GAIN_NAMES = OPERATOR_GAINS  # the Table 1 gains the GUI and API expose (ctr_core/controller/gains.py)
-NOTICE_AFTER_S = 1.0  # a compile that takes longer than this (an empty numba cache) is announced
-COMPILING_NOTICE = "compiling kernels, first start only"
-
-
-class Kernels:
-    """Which compiled kernels are still being prepared: ``status`` names the part being prepared, or is "ready".
-
-    With numba's cache filled, preparing takes well under a second and nothing is said.  On a first start (empty
-    cache) the terminal says "compiling kernels, first start only" once a part takes longer than NOTICE_AFTER_S,
-    and the viewer and /api/health show ``status`` until it reads "ready"."""
-
-    def __init__(self, out=None):
-        self.status = "control loop"
-        self.seconds: dict[str, float] = {}
-        self._out = out or sys.stdout
-        self._announced = False
-
-    def prepare(self, part: str, label: str) -> float:
-        """warm_up(part) with the notice; returns the seconds it took."""
-        self.status = label
-        done = threading.Event()
-        timer = threading.Thread(target=self._notice, args=(done, label), name="ctr-compile-notice", daemon=True)
-        timer.start()
-        t0 = time.perf_counter()
-        try:
-            warm_up(part)
-        finally:
-            done.set()
-        self.seconds[part] = time.perf_counter() - t0
-        if self._announced:
-            self._say(f"kernels for the {label} ready after {self.seconds[part]:.1f} s")
-        return self.seconds[part]
-
-    def _notice(self, done: threading.Event, label: str) -> None:
-        if not done.wait(NOTICE_AFTER_S):
-            self._announced = True
-            self._say(f"{COMPILING_NOTICE}: the {label} …")
-
-    def _say(self, text: str) -> None:
-        print(f"ctr-teleop: {text}", file=self._out, flush=True)
 
 
 def preset_key(preset: str) -> str:
@@ -104,11 +64,17 @@ class Session:
         stability_aware: bool = True,
         gains: Gains | None = None,
         max_step: float = DEFAULT_STEP,
+        kernels: Kernels | None = None,
     ):
+        """``kernels``: the server's (app/live/startup.py), loaded before the Session is made; by default every
+        kernel is compiled (or loaded from numba's cache) here, so no control step ever waits for numba."""
         self.sessions_dir = sessions_dir
         self.max_step = max_step
-        self.kernels = Kernels()
-        self.kernels.prepare("loop", "control loop")
+        if kernels is None:
+            kernels = Kernels()
+            kernels.run()
+        self.kernels = kernels
+        self.pool = WorkPool()  # tube checks and maps, in worker processes (app/live/pool.py)
         robot = C.Robot.at_home(preset_key(preset), gains or Gains(), stability_aware, "off", max_step)
         self._loop = ControlLoop(robot, sessions_dir, max_step)
         self.clearance = ClearanceMonitor(self)  # the scene mesh, if any, and the clearance to it (clearance.py)
@@ -187,6 +153,11 @@ class Session:
             "loop_rate_hz": L.rate_hz,
         }
 
+    def loop_timing(self) -> dict:
+        """The control periods of the last 10 s (app/live/loop.py LoopTiming.stats): p50/p99/max [ms], the
+        share of late ones, the steps made against those real time asked for."""
+        return {**self._loop.timing.stats(), "withdrawn_commands": self._loop.withdrawn}
+
     def target_box(self) -> float:
         """Half-width [m] of the box of accepted targets (commands.TARGET_LIMIT)."""
         return self._loop.robot.target_box()
@@ -221,10 +192,7 @@ class Session:
         along one of the base axes ("-y" by default: the paper's §4.2 set-up has the base y axis vertical).  A zero
         force (or 0 g) removes it.  The physical robot takes the exact loaded equilibrium with its actuators held
         where the controller puts them; the controller keeps using the unloaded model (paper §4.2)."""
-        cmd = C.SetLoad.make(force, mass_g, gravity)
-        if np.any(cmd.force) and self.running and self.kernels.status != "ready":
-            raise ValueError(f"the loaded model is still compiling ({COMPILING_NOTICE}); try again in a few seconds")
-        self._submit(cmd, wait)
+        self._submit(C.SetLoad.make(force, mass_g, gravity), wait)
 
     @_recorded
     def resync(self, wait: bool = True) -> None:
@@ -307,21 +275,15 @@ class Session:
 
     # ------------------------------------------------------------------ the loop
     def start(self) -> None:
-        """Start the real-time loop; the kernels it needs were prepared when the Session was made (so no step
-        waits for numba), and the others (the landing search after a snap, solve(), the maps) are prepared in
-        the background now."""
+        """Start the real-time loop (every kernel it can reach was loaded before the Session was made)."""
         if self.running:
             return
         self._loop.start()
         self.clearance.start()
-        if self.kernels.status != "ready":
-            threading.Thread(target=self._prepare_rest, name="ctr-compile", daemon=True).start()
 
-    def _prepare_rest(self) -> None:
-        try:
-            self.kernels.prepare("rest", "landing search, maps and scripting entry points (in the background)")
-        finally:
-            self.kernels.status = "ready"
+    def check_tubes(self, tubes, limits):
+        """ctr_core.snapcheck.snap_check in the work pool (a 6-tube set takes minutes; Busy when the pool is full)."""
+        return self.pool.run("a tube-set check", snap_check, tubes, limits)
 
     def set_scene(self, scene) -> None:
         """Place a scene mesh (app/obstacles.SceneMesh, in the base frame), or remove it (None)."""
@@ -330,6 +292,7 @@ class Session:
     def stop(self) -> None:
         """Stop the loop and close the log (every recorded step is on disk afterwards)."""
         self.clearance.stop()
+        self.pool.close()
         self._loop.stop()
 
     def step_once(self) -> None:

@@ -19,7 +19,6 @@ import viser
 from ctr_core import presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
 from ctr_core.maps import wrap
-from ctr_core.snapcheck import snap_check
 
 from ..obstacles import SceneError, SceneMesh
 from .access import Access
@@ -28,15 +27,27 @@ from .client_page import serving_extras
 from .commands import GRAVITY_AXES
 from .heatmaps import FIG_PX, Heatmaps, axis_angles
 from .plots import WINDOWS, PlotHistory, length_unit
+from .pool import Busy
 from .replay import SPEEDS as REPLAY_SPEEDS
 from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
-from .session import COMPILING_NOTICE, GAIN_NAMES, Session
+from .session import GAIN_NAMES, Session
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
 RENDER_HZ = 30.0
 PLOT_EVERY = 6  # frames between plot updates (5 Hz; each one goes to every open tab)
 HEATMAP_HZ = 4.0
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
+RATES = {"200 Hz": 0.005, "500 Hz": 0.002, "1 kHz": 0.001}  # the Control rate dropdown: label → dt [s]
+
+
+def rate_label(dt: float) -> str:
+    """The Control rate dropdown's label of the period ``dt`` [s]."""
+    for label, v in RATES.items():
+        if abs(v - dt) < 1e-12:
+            return label
+    return f"{1 / dt:g} Hz"
+
+
 TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
 
 
@@ -52,15 +63,18 @@ class Viewer:
         light: bool = True,
         access: Access | None = None,
         api_port: int | None = None,
+        server: viser.ViserServer | None = None,
+        guard: ClientGuard | None = None,
     ):
+        """``server`` and ``guard``: a viser server already serving (App shows its compile panel there) and the
+        ClientGuard already installed on it; by default both are made here."""
         self.session = session
         self.replay = getattr(session, "replay", False)  # a ReplaySession (replay.py): a timeline, no live plots
         self.api_port = api_port
-        with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):  # static/viewer-extras.js
-            self.server = viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
+        self.server = server if server is not None else make_server(host, port, api_port)
         self.port = self.server.get_port()
         self.access = access if access is not None else Access(host, [self.port])
-        self.heatmaps = Heatmaps()
+        self.heatmaps = Heatmaps(pool=getattr(session, "pool", None), kernels=getattr(session, "kernels", None))
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._syncing = False
         self._synced: dict = {}
@@ -73,9 +87,9 @@ class Viewer:
         self.scene = RobotScene(self.server, session, self._notify, self.events, light)
         self.gizmo = self.scene.gizmo
         self._build_gui()
-        self.guard = ClientGuard(
-            self.server, self.access, {self.gizmo.name, self.scene.load_handle.name}, {self.up_scene._impl.uuid}
-        ).install()
+        self.guard = guard if guard is not None else ClientGuard(self.server, self.access, set()).install()
+        self.guard.gizmos |= {self.gizmo.name, self.scene.load_handle.name}
+        self.guard.uploads |= {self.up_scene._impl.uuid}
         self.guard.on_refused = self._refused
         if self.replay:  # the plots hold the whole recording from the start; a marker follows the replay time
             from .replay import history_rows
@@ -135,6 +149,12 @@ class Viewer:
                 )
             with g.add_folder("Robot"):
                 self.dd_preset = g.add_dropdown("Preset", presets.names(), initial_value=snap.preset)
+                self.dd_rate = g.add_dropdown(
+                    "Control rate",
+                    tuple(RATES),
+                    initial_value=rate_label(snap.gains.dt),
+                    hint="the control period: 200 Hz as in the paper, 1 kHz for a haptic device",
+                )
                 self.btn_pause = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
                 self.btn_home = g.add_button("Home", icon=viser.Icon.HOME, hint="drive the tip back to home")
                 self.btn_reset = g.add_button(
@@ -325,6 +345,9 @@ class Viewer:
         self.dd_comp.on_update(guarded(lambda e: s.set_mode(compliance=rev[self.dd_comp.value], wait=False)))
         self.num_thr.on_update(guarded(lambda e: s.set_mode(threshold=float(self.num_thr.value), wait=False)))
         self.dd_preset.on_update(guarded(lambda e: s.set_preset(self.dd_preset.value, wait=False)))
+        self.dd_rate.on_update(
+            guarded(lambda e: self.dd_rate.value in RATES and s.set_gains(wait=False, dt=RATES[self.dd_rate.value]))
+        )
         self.btn_pause.on_click(guarded(lambda e: s.pause(not s.snapshot().paused, wait=False)))
         self.btn_home.on_click(guarded(lambda e: s.home(wait=False)))
         self.btn_reset.on_click(guarded(lambda e: s.reset(wait=False)))
@@ -357,7 +380,12 @@ class Viewer:
             if tubes.n < 2:
                 self.md_tubes.content = f"**Valid**, {tubes.n} tube: one tube cannot snap."
                 return
-            self.md_tubes.content = f"**Valid**, {tubes.n} tubes. " + snap_check(tubes, limits).summary()
+            try:
+                verdict = s.check_tubes(tubes, limits).summary()
+            except Busy as exc:
+                self.md_tubes.content = f"**Busy:** {html.escape(str(exc))}; try again in {exc.retry_after} s"
+                return
+            self.md_tubes.content = f"**Valid**, {tubes.n} tubes. " + verdict
 
         def apply(e):
             text = self.txt_tubes.value
@@ -621,7 +649,7 @@ class Viewer:
 
     def _kernels_text(self) -> str:
         status = self.session.kernels.status
-        return "" if status == "ready" else f"⏳ {COMPILING_NOTICE}: {status} …"
+        return "" if status == "ready" else f"⏳ {status}"
 
     def _sync_gui(self, snap) -> None:
         """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.
@@ -635,6 +663,7 @@ class Viewer:
             "comp": COMPLIANCE_LABELS[snap.compliance],
             "thr": snap.threshold,
             "preset": snap.preset,
+            "rate": rate_label(snap.gains.dt),
             **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
             "pause": "Resume" if snap.paused else "Pause",
         }
@@ -644,12 +673,15 @@ class Viewer:
             "comp": self.dd_comp,
             "thr": self.num_thr,
             "preset": self.dd_preset,
+            "rate": self.dd_rate,
             **{f"gain:{k}": h for k, h in self.num_gains.items()},
         }
         self._syncing = True
         try:
             if snap.preset not in self.dd_preset.options:  # a robot registered since (PUT /api/robot, --tubes)
                 self.dd_preset.options = presets.names()
+            if values["rate"] not in self.dd_rate.options:  # a period set through the API
+                self.dd_rate.options = (*RATES, values["rate"])
             for key, value in values.items():
                 if self._synced.get(key, value) == value and key in self._synced:
                     continue
@@ -773,6 +805,12 @@ class Viewer:
             f"map at r = {np.round(m.r * 1e3, 1).tolist()} mm · {m.stable.mean() * 100:.0f} % stable · robot at "
             f"{', '.join(f'θ_{k}' for k in pair)} = {where}°" + (f" · held: {', '.join(held)}" if held else "")
         )
+
+
+def make_server(host: str, port: int, api_port: int | None) -> viser.ViserServer:
+    """The viser server of the 3D view, serving our page (static/viewer-extras.js) on ``host:port``."""
+    with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):
+        return viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
 
 
 def snap_series(fill: str, label: str = "snap"):

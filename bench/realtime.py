@@ -1,0 +1,349 @@
+"""Benchmark: the real-time loop of `ctr-teleop serve` as an operator meets it, timed from the session log's own
+``wall_time`` column (when each control period started), so every figure can be checked against the log.
+
+    python bench/realtime.py cold            # first start on an empty numba cache, then a warm start
+    python bench/realtime.py first-minutes   # on an empty cache: ports, then the operator's first minutes
+    python bench/realtime.py tabs [--seconds 60] [--tabs 2]   # 200 Hz, headless Chromium tabs, random operator
+    python bench/realtime.py khz [--seconds 30] [--tabs 0]    # 1 kHz (dt = 1 ms)
+    python bench/realtime.py checks          # eight concurrent tube checks of a 6-tube robot
+
+Each starts a real ``python -m app.cli serve`` on free ports with a temporary sessions folder.  ``cold``: seconds
+from the process start to both ports answering HTTP, to the loop running (/api/health "ok"), to every kernel
+ready; the warm start in the same run is the baseline (a moving robot: the first step logged).  The others print
+the periods (start to start) from the log: p50, p99, max, the share over 1.5·dt (the health's "late") and over the
+issue's bounds, the steps made against those real time asked for, the slowest step's compute time, and the HTTP
+status counts (no 503 is the target); ``tabs`` and ``khz`` also run the same seconds with no tab as the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``serve`` in a process of its own; ``api``: its API's base URL."""
+
+    def __init__(self, cache: str | None = None, extra=()):
+        self.api_port, self.view_port = free_port(), free_port()
+        self.sessions = tempfile.mkdtemp(prefix="ctr-rt-")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if cache is not None:
+            env["NUMBA_CACHE_DIR"] = cache
+        self.out = tempfile.TemporaryFile("w+")
+        self.t0 = time.monotonic()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(self.view_port), "--api-port", str(self.api_port)]
+            + ["--sessions-dir", self.sessions, *extra],
+            cwd=ROOT,
+            env=env,
+            stdout=self.out,
+            stderr=subprocess.STDOUT,
+        )
+        self.api = f"http://127.0.0.1:{self.api_port}"
+        self.view = f"http://127.0.0.1:{self.view_port}/"
+        self.client = httpx.Client(base_url=self.api, timeout=30)
+
+    def health(self):
+        try:
+            return self.client.get("/api/health", timeout=2).json()
+        except (httpx.HTTPError, ValueError):
+            return None
+
+    def wait_running(self, timeout: float = 900.0) -> float:
+        while time.monotonic() - self.t0 < timeout:
+            h = self.health()
+            if h and h.get("running"):
+                return time.monotonic() - self.t0
+            if self.proc.poll() is not None:
+                raise RuntimeError("serve exited:\n" + self.output())
+            time.sleep(0.1)
+        raise RuntimeError("the loop did not start")
+
+    def output(self) -> str:
+        self.out.seek(0)
+        return self.out.read()
+
+    def periods(self, since_wall: float = 0.0) -> dict:
+        """The log's periods from ``wall_time`` (rows whose period started after ``since_wall``)."""
+        from app.live.log import arrow_schema, read_session
+
+        folder = next(Path(self.sessions).glob("session-*"))
+        n = len(json.loads((folder / "meta.json").read_text())["tubes"])
+        t = read_session(folder, arrow_schema(n))
+        wall = t.column("wall_time").to_numpy()
+        step = t.column("step_time").to_numpy()
+        keep = wall >= since_wall
+        return {"wall": wall[keep], "step": step[keep], "rows": int(keep.sum())}
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        shutil.rmtree(self.sessions, ignore_errors=True)
+
+
+def summarise(wall: np.ndarray, step: np.ndarray, dt: float, bounds=()) -> str:
+    per = np.diff(wall) * 1e3
+    if per.size == 0:
+        return "no periods"
+    asked = (wall[-1] - wall[0]) / dt
+    parts = [
+        f"{per.size} periods",
+        f"p50 {np.percentile(per, 50):.2f} ms",
+        f"p99 {np.percentile(per, 99):.2f} ms",
+        f"max {per.max():.1f} ms",
+        f"late (>{1.5 * dt * 1e3:g} ms) {100 * np.mean(per > 1.5 * dt * 1e3):.2f} %",
+    ]
+    parts += [f">{b:g} ms {100 * np.mean(per > b):.2f} %" for b in bounds]
+    parts += [f"steps/real-time {per.size / asked:.3f}", f"slowest step {step.max() * 1e3:.1f} ms"]
+    return ", ".join(parts)
+
+
+# ---------------------------------------------------------------------------------------------- cold start
+def ports_answer(s: Server, timeout: float = 120) -> float:
+    while time.monotonic() - s.t0 < timeout:
+        try:
+            httpx.get(s.view, timeout=1)
+            httpx.get(s.api + "/api/health", timeout=1)
+            return time.monotonic() - s.t0
+        except httpx.HTTPError:
+            time.sleep(0.05)
+    return float("nan")
+
+
+def cold(args) -> None:
+    cache = tempfile.mkdtemp(prefix="ctr-numba-")
+    try:
+        for label in ("cold (empty numba cache)", "warm (the same cache)"):
+            s = Server(cache)
+            try:
+                ports = ports_answer(s)
+                first = s.health()
+                running = s.wait_running()
+                ready = None
+                while time.monotonic() - s.t0 < 900:
+                    h = s.health()
+                    if h and h["kernels"]["status"] == "ready":
+                        ready = time.monotonic() - s.t0
+                        break
+                    time.sleep(0.2)
+                print(
+                    f"{label}: both ports answer after {ports:.1f} s (health then: {first and first['status']}), "
+                    f"loop running after {running:.1f} s, every kernel ready after {ready:.1f} s",
+                    flush=True,
+                )
+                if label.startswith("cold"):
+                    lines = [ln for ln in s.output().splitlines() if "kernel" in ln]
+                    print("  the server printed:\n    " + "\n    ".join(lines), flush=True)
+            finally:
+                s.stop()
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------- first minutes
+def first_minutes(args) -> None:
+    cache = tempfile.mkdtemp(prefix="ctr-numba-")
+    s = Server(cache)
+    codes: dict[int, int] = {}
+    try:
+        ports = ports_answer(s)
+        running = s.wait_running()
+        print(f"ports after {ports:.1f} s, loop running after {running:.1f} s (empty cache)", flush=True)
+        w0 = time.time()
+
+        def call(method, path, **kw):
+            r = s.client.request(method, path, **kw)
+            codes[r.status_code] = codes.get(r.status_code, 0) + 1
+            return r
+
+        call("POST", "/api/target", json={"x": 60, "y": 0, "z": 40})  # the workspace's edge
+        time.sleep(4)
+        call("POST", "/api/target", json={"x": 0, "y": 0, "z": 80})  # on the axis
+        time.sleep(3)
+        call("PUT", "/api/mode", json={"stability_aware": False})
+        call("POST", "/api/trajectory", json={"kind": "torus", "duration_s": 10})  # unaware: it snaps
+        time.sleep(11)
+        call("POST", "/api/reset")
+        call("PUT", "/api/mode", json={"stability_aware": True, "compliance": "max"})
+        call("POST", "/api/target", json={"x": 18, "y": 0, "z": 55})
+        time.sleep(4)
+        call("PUT", "/api/mode", json={"compliance": "min"})
+        time.sleep(4)
+        call("PUT", "/api/mode", json={"compliance": "off"})
+        call("PUT", "/api/load", json={"mass_g": 50, "gravity": "-y"})
+        time.sleep(4)
+        call("DELETE", "/api/load")
+        call("PUT", "/api/preset", json={"preset": "table4"})
+        time.sleep(3)
+        call("POST", "/api/target", json={"x": 40, "y": 0, "z": 110})
+        time.sleep(4)
+        snaps = s.client.get("/api/state").json()["snaps"]
+        p = s.periods(w0)
+        print("first minutes: " + summarise(p["wall"], p["step"], 0.005, (50.0,)), flush=True)
+        print(f"  snaps {snaps}, HTTP {dict(sorted(codes.items()))}", flush=True)
+    finally:
+        s.stop()
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------- tabs and 1 kHz
+def run_operator(s: Server, seconds: float, tabs: int, seed: int) -> dict:
+    from soak import Operator, browsers
+
+    op = Operator(s.api, seed)
+    stop = threading.Event()
+    status: dict = {}
+    th = None
+    if tabs:
+        th = threading.Thread(target=browsers, args=(s.view, tabs, stop, status), daemon=True)
+        th.start()
+        t_wait = time.monotonic()
+        while status.get("browsers") != tabs and time.monotonic() - t_wait < 60:
+            time.sleep(0.2)
+        time.sleep(5)  # the pages load and connect
+    w0 = time.time()
+    t_end = time.monotonic() + seconds
+    lat = []
+    rng = np.random.default_rng(seed)
+    while time.monotonic() < t_end:
+        t = time.perf_counter()
+        op.act()
+        lat.append(time.perf_counter() - t)
+        time.sleep(float(rng.uniform(0.1, 0.3)))
+    stop.set()
+    if th is not None:
+        th.join(30)
+    p = s.periods(w0)
+    p["codes"] = op.codes
+    p["api_ms"] = np.array(lat) * 1e3
+    return p
+
+
+def tabs_bench(args, dt: float, bounds) -> None:
+    extra = ["--dt", str(dt)] if dt != 0.005 else []
+    for tabs in dict.fromkeys((0, args.tabs)):
+        s = Server(None, extra)
+        try:
+            s.wait_running()
+            time.sleep(3)
+            p = run_operator(s, args.seconds, tabs, args.seed)
+            print(
+                f"dt {dt * 1e3:g} ms, {tabs} tab(s), {args.seconds:g} s: " + summarise(p["wall"], p["step"], dt, bounds)
+            )
+            print(
+                f"  API latency p50 {np.percentile(p['api_ms'], 50):.1f} ms, p99 {np.percentile(p['api_ms'], 99):.1f} "
+                f"ms; HTTP {dict(sorted(p['codes'].items()))}",
+                flush=True,
+            )
+        finally:
+            s.stop()
+
+
+# ---------------------------------------------------------------------------------------------- tube checks
+def six_tubes() -> dict:
+    """A 6-tube robot (tube file as a dict): 0.6 mm OD innermost, 0.3 mm steps, shorter and more curved outward."""
+    tubes = [
+        {
+            "outer_diameter_mm": 0.6 + 0.3 * i,
+            "inner_diameter_mm": (0.6 + 0.3 * (i - 1) + 0.05) if i else 0.4,
+            "length_mm": 200 - 25 * i,
+            "straight_length_mm": 130 - 18 * i,
+            "curvature_per_m": 12 + 2 * i,
+            "r_min_mm": 1,
+            "r_max_mm": 30,
+        }
+        for i in range(6)
+    ]
+    return {"name": "6 tubes", "tube": tubes}
+
+
+def checks(args) -> None:
+    six = "a 6-tube robot"
+    text = json.dumps(six_tubes())
+    s = Server(None)
+    try:
+        s.wait_running()
+        time.sleep(3)
+        w0 = time.time()
+        codes: dict = {}
+        times = []
+
+        def one():
+            t = time.monotonic()
+            try:
+                r = httpx.post(
+                    s.api + "/api/robot/check", content=text, headers={"content-type": "application/json"}, timeout=600
+                )
+                codes[r.status_code] = codes.get(r.status_code, 0) + 1
+            except httpx.HTTPError:
+                codes[-1] = codes.get(-1, 0) + 1
+            times.append(time.monotonic() - t)
+
+        ths = [threading.Thread(target=one) for _ in range(8)]
+        for t in ths:
+            t.start()
+        for t in ths:
+            t.join()
+        p = s.periods(w0)
+        per = np.diff(p["wall"]) * 1e3
+        print(
+            f"8 concurrent checks of {six}: HTTP {codes}, answered in {min(times):.1f}–{max(times):.1f} s; loop: "
+            + summarise(p["wall"], p["step"], 0.005)
+            + f"; latest period {per.max() - 5.0:.2f} ms late",
+            flush=True,
+        )
+    finally:
+        s.stop()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["cold", "first-minutes", "tabs", "khz", "checks"])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--tabs", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.what == "cold":
+        cold(args)
+    elif args.what == "first-minutes":
+        first_minutes(args)
+    elif args.what == "tabs":
+        tabs_bench(args, 0.005, (6.0, 7.5, 25.0))
+    elif args.what == "khz":
+        if args.tabs == 2 and "--tabs" not in (argv or sys.argv):
+            args.tabs = 1
+        tabs_bench(args, 0.001, (1.5, 2.0))
+    else:
+        checks(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""The loop an operator can trust: kernels compiled in parallel workers before anything runs, both ports answering
+while they compile, "ready" only when the loop runs, period statistics and a wall clock in the log, commands
+withdrawn at their deadline, a 1 kHz rate, expensive work bounded in a process pool (app/live/startup.py,
+ctr_core/warm.py, app/live/loop.py, app/live/pool.py)."""
+
+from __future__ import annotations
+
+import io
+import time
+import uuid
+
+import httpx
+import numpy as np
+import pytest
+from browser import wait_until
+from conftest import run_steps as run
+
+from ctr_core.warm import Compiler, Family
+
+FAMILY_CODE = """
+import os, time
+CALLS = []
+def slow():
+    while not os.path.exists(os.environ["CTR_TEST_RELEASE"]):
+        time.sleep(0.02)
+    CALLS.append("slow")
+def quick():
+    CALLS.append("quick")
+def fail():
+    raise RuntimeError("this family cannot compile")
+"""
+
+
+@pytest.fixture
+def fams(tmp_path, monkeypatch):
+    """A module of warming functions the compile workers import (a unique name: stamps are per target)."""
+    name = f"fam_{uuid.uuid4().hex[:8]}"
+    (tmp_path / f"{name}.py").write_text(FAMILY_CODE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    release = tmp_path / "release"
+    monkeypatch.setenv("CTR_TEST_RELEASE", str(release))
+    return name, release
+
+
+def test_compiler_runs_families_in_workers_in_order_and_stamps_them(fams):
+    name, release = fams
+    slow = Family("slow", f"{name}:slow", "a slow one")
+    after = Family("after", f"{name}:quick", "after the slow one", ("slow",))
+    free = Family("free", f"{name}:quick", "independent")
+    c = Compiler([slow, after, free], jobs=2, load=["slow", "after"]).start()
+    assert wait_until(lambda: c.compiled("free"), 30)  # ran beside the slow one, in the second worker
+    assert not c.compiled("slow") and not c.compiled("after")  # "after" waits for what it calls
+    assert c.progress()["compiling"] == ["a slow one"]
+    release.write_text("go")
+    assert c.wait(["slow", "after"], 60) and c.ready(["slow", "after", "free"])
+    assert c.error is None
+    import importlib
+
+    mod = importlib.import_module(name)
+    assert mod.CALLS.count("slow") == 1 and mod.CALLS.count("quick") == 1  # loaded here only if asked ("after")
+    again = Compiler([slow, after, free], jobs=2, load=["slow"])
+    t0 = time.monotonic()
+    again.run()  # stamped: no worker is started, "slow" is only loaded (already, in this process)
+    assert time.monotonic() - t0 < 1.0 and again.ready(["slow", "after", "free"])
+
+
+def test_a_family_that_cannot_compile_is_reported(fams):
+    name, _ = fams
+    c = Compiler([Family("bad", f"{name}:fail", "a broken one")], jobs=1)
+    with pytest.raises(RuntimeError, match="a broken one"):
+        c.run()
+
+
+def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):
+    from app.live.server import App
+    from app.live.startup import APP_FAMILIES, Kernels
+
+    name, release = fams
+    families = APP_FAMILIES + (Family("slow", f"{name}:slow", "a slow family"),)
+    out = io.StringIO()
+    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s", kernels=Kernels(out=out, families=families))
+    t0 = time.monotonic()
+    app.start(wait=False)
+    try:
+        api = f"http://127.0.0.1:{app.api_port}"
+        h = httpx.get(f"{api}/api/health", timeout=5).json()
+        assert time.monotonic() - t0 < 5
+        assert h["status"] == "starting" and not h["running"] and h["kernels"]["status"] == "compiling"
+        assert h["kernels"]["total"] == len(families) and "a slow family" in h["kernels"]["compiling"]
+        assert "compiling kernels" in h["reasons"][0]
+        r = httpx.post(f"{api}/api/target", json={"x": 0, "y": 0, "z": 50}, timeout=5)
+        assert r.status_code == 503 and r.headers["retry-after"] and "nothing was applied" in r.json()["detail"]
+        assert "starting" in httpx.get(f"{api}/", timeout=5).text
+        assert httpx.get(f"http://127.0.0.1:{app.port}/", timeout=5).status_code == 200  # the view's page
+        assert app.session is None
+        time.sleep(0.5)
+        assert httpx.get(f"{api}/api/health", timeout=5).json()["status"] == "starting"  # still: never "ok" early
+        release.write_text("go")
+        assert app.ready.wait(60) and app.boot_error is None
+        assert wait_until(lambda: httpx.get(f"{api}/api/health", timeout=5).json()["status"] == "ok", 10)
+        h = httpx.get(f"{api}/api/health", timeout=5).json()
+        assert h["running"] and h["kernels"]["status"] in ("ready", "background")
+        r = httpx.post(f"{api}/api/target", json={"x": 0, "y": 0, "z": 50}, timeout=5)
+        assert r.status_code == 200
+        assert "compiling kernels (" in out.getvalue() and "a slow family" in out.getvalue()
+    finally:
+        app.stop()
+
+
+def test_a_server_stopped_while_compiling_stops_at_once(fams, tmp_path):
+    from app.live.server import App
+    from app.live.startup import APP_FAMILIES, Kernels
+
+    name, release = fams
+    families = APP_FAMILIES + (Family("slow", f"{name}:slow", "a slow family"),)
+    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s", kernels=Kernels(families=families)).start(wait=False)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    app.stop()
+    assert time.monotonic() - t0 < 5 and app.session is None
+    assert not list((tmp_path / "s").glob("session-*"))  # no session was begun
+    release.write_text("go")  # the worker finishes on its own (its compile is cached)
+
+
+def test_periods_and_lateness_are_measured_from_when_each_period_started():
+    from app.live.loop import LoopTiming
+
+    t = LoopTiming(capacity=100)
+    starts = np.arange(50) * 0.005
+    starts[30:] += 0.01  # one period 15 ms long: late
+    for s in starts:
+        t.record(s, 0.005)
+    st = t.stats(now=starts[-1])
+    assert st["periods"] == 49
+    assert st["period_ms"]["p50"] == pytest.approx(5.0)
+    assert st["period_ms"]["max"] == pytest.approx(15.0)
+    assert st["late_share"] == pytest.approx(1 / 49)
+    assert st["late_threshold_ms"] == pytest.approx(7.5)
+    assert st["realtime"] == pytest.approx(48 * 0.005 / (starts[-1] - starts[0]))
+    assert t.stats(now=starts[-1] + 20)["periods"] == 0  # nothing in the last 10 s
+
+
+def test_every_logged_step_has_the_wall_clock_it_ran_at(sess):
+    t0 = time.time()
+    run(sess, 20)
+    t1 = time.time()
+    sess.log.flush()
+    table = sess.log.table()
+    wall = table.column("wall_time").to_numpy()
+    assert table.schema.field("wall_time").type == "double"
+    assert table.schema.field("wall_time").metadata[b"unit"] == b"s"
+    assert np.all(np.diff(wall) >= 0) and t0 <= wall[-20] and wall[-1] <= t1
+
+
+def test_a_command_not_applied_by_its_deadline_is_withdrawn_and_never_applied(tmp_path, monkeypatch):
+    import app.live.loop as loop_mod
+    from app.live.session import Session
+
+    monkeypatch.setattr(loop_mod, "COMMAND_TIMEOUT_S", 0.3)
+    s = Session("table3", tmp_path)
+    blocked = {"n": 0}
+    real_tick = s._loop.tick
+
+    def stalled_tick(wall=None):  # one period that takes 1.5 s (a machine that stalls)
+        if blocked["n"] == 0:
+            blocked["n"] = 1
+            time.sleep(1.5)
+        real_tick(wall)
+
+    s._loop.tick = stalled_tick
+    s.start()
+    try:
+        before = s.snapshot().target.copy()
+        with pytest.raises(TimeoutError, match="withdrawn and will not be applied"):
+            s.set_target([5e-3, -25e-3, 50e-3])
+        time.sleep(1.5)  # the loop runs again
+        np.testing.assert_array_equal(s.snapshot().target, before)
+        assert s.loop_timing()["withdrawn_commands"] == 1
+        s.set_target([5e-3, -25e-3, 50e-3])  # the next one goes through
+        np.testing.assert_allclose(s.snapshot().target, [5e-3, -25e-3, 50e-3])
+        assert not [e for e in s.log.events() if e["kind"] == "target" and e.get("time_s", 0) < 0]
+    finally:
+        s.stop()
+
+
+def test_health_reports_the_loop_and_the_control_rate_goes_to_1_khz(app):
+    api = app.api_url
+    h = httpx.get(f"{api}api/health", timeout=5).json()
+    assert h["loop"]["dt_ms"] == pytest.approx(5.0) and h["loop"]["periods"] > 0
+    assert set(h["loop"]["period_ms"]) == {"p50", "p99", "max"}
+    for bad in (0.0005, 0.05, "0.001", None):
+        r = httpx.put(f"{api}api/gains", json={"dt": bad}, timeout=5)
+        assert r.status_code == 422 or (bad is None and r.status_code == 200)
+    r = httpx.put(f"{api}api/gains", json={"dt": 0.001}, timeout=5)
+    try:
+        assert r.status_code == 200 and r.json()["dt_s"] == 0.001
+        s0, t0 = app.session.snapshot().step, time.monotonic()
+        time.sleep(1.0)
+        steps = app.session.snapshot().step - s0
+        assert steps > 0.5 * (time.monotonic() - t0) / 0.001  # about a thousand a second (the bench measures it)
+        assert wait_until(lambda: httpx.get(f"{api}api/health", timeout=5).json()["loop"]["dt_ms"] == 1.0, 15)
+    finally:
+        assert httpx.put(f"{api}api/gains", json={"dt": 0.005}, timeout=5).status_code == 200
+
+
+def test_expensive_requests_run_in_a_bounded_pool_and_a_full_pool_is_a_429(app):
+    from app.live.pool import Busy, WorkPool
+
+    pool = WorkPool(capacity=1)
+    try:
+        first = pool.submit("a nap", time.sleep, 1.0)
+        with pytest.raises(Busy):
+            pool.submit("another nap", time.sleep, 0.0)
+        first.result(60)
+        pool.run("a nap", time.sleep, 0.0)  # room again
+    finally:
+        pool.close()
+    body = app.session.snapshot().preset
+    text = httpx.get(f"{app.api_url}api/robot", timeout=5).text
+    assert body
+    cap = app.session.pool.capacity
+    app.session.pool.capacity = 0
+    try:
+        r = httpx.post(f"{app.api_url}api/robot/check", content=text, headers={"content-type": "application/json"})
+        assert r.status_code == 429 and int(r.headers["retry-after"]) > 0 and "busy" in r.json()["detail"]
+    finally:
+        app.session.pool.capacity = cap
+    r = httpx.post(
+        f"{app.api_url}api/robot/check", content=text, headers={"content-type": "application/json"}, timeout=300
+    )
+    assert r.status_code == 200 and r.json()["valid"]
