@@ -203,7 +203,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         return serve(
             args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token, scene=scene,
-            dt=args.dt,
+            dt=args.dt, process=not args.loop_thread,
         )  # fmt: skip
     except StartError as exc:  # a busy port, an unusable sessions folder: one line, exit code 2
         raise ValueError(str(exc)) from None
@@ -409,6 +409,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
     v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
     v.add_argument("--sessions-dir", default="sessions", help="where session logs go (default ./sessions)")
+    v.add_argument(
+        "--loop-thread",
+        action="store_true",
+        help="run the control loop as a thread of the server instead of its own process (the baseline that "
+        "bench/realtime.py compares with)",
+    )
     v.add_argument(
         "--dt",
         type=float,

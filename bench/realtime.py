@@ -247,7 +247,7 @@ def run_operator(s: Server, seconds: float, tabs: int, seed: int) -> dict:
 
 
 def tabs_bench(args, dt: float, bounds) -> None:
-    extra = ["--dt", str(dt)] if dt != 0.005 else []
+    extra = (["--dt", str(dt)] if dt != 0.005 else []) + (["--loop-thread"] if args.thread else [])
     for tabs in dict.fromkeys((0, args.tabs)):
         s = Server(None, extra)
         try:
@@ -255,7 +255,8 @@ def tabs_bench(args, dt: float, bounds) -> None:
             time.sleep(3)
             p = run_operator(s, args.seconds, tabs, args.seed)
             print(
-                f"dt {dt * 1e3:g} ms, {tabs} tab(s), {args.seconds:g} s: " + summarise(p["wall"], p["step"], dt, bounds)
+                f"loop {'thread' if args.thread else 'process'}, dt {dt * 1e3:g} ms, {tabs} tab(s), "
+                f"{args.seconds:g} s: " + summarise(p["wall"], p["step"], dt, bounds)
             )
             print(
                 f"  API latency p50 {np.percentile(p['api_ms'], 50):.1f} ms, p99 {np.percentile(p['api_ms'], 99):.1f} "
@@ -329,6 +330,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--tabs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--thread", action="store_true", help="the loop as a thread of the server (the baseline)")
     args = ap.parse_args(argv)
     if args.what == "cold":
         cold(args)

@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 
 from .kinematics import DEFAULT_STEP, WANT_STABILITY, kernel
-from .kinematics.linalg import det, solve_linear
+from .kinematics.linalg import det, put, solve_linear
 from .tubes import as_tube_set
 
 __all__ = ["Plant", "SnapEvent", "newton_alpha", "follow", "land", "land_chunk", "LANDING_RULE", "LAND_BUDGET"]
@@ -56,8 +56,8 @@ def _newton(P, psi0, r, alpha_cmd, h_max):
     """:func:`newton_alpha` that also returns the number of kernel solves it used (the landing budget's unit)."""
     n = P.shape[0]
     q = np.empty(2 * n)
-    q[:n] = psi0
-    q[n:] = r
+    put(q, 0, psi0)
+    put(q, n, r)
     steps = np.empty(0, dtype=np.int64)
     used = 0
     for _ in range(MAX_ITER + 1):
@@ -129,7 +129,7 @@ def land_chunk(P, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget
     used = 0
     start = np.empty(n)
     while idx < total and used < budget:
-        start[:] = psi_from
+        put(start, 0, psi_from)
         rem = idx
         for i in range(1, n):
             start[i] += ((rem % side) - SPAN) * GRID
@@ -150,18 +150,18 @@ def grid_alpha(P, psi_from, r, h_max, idx, budget, out):
     side = 2 * SPAN + 1
     total = side ** (n - 1)
     q = np.empty(2 * n)
-    q[n:] = r
+    put(q, n, r)
     used = 0
     steps = np.empty(0, dtype=np.int64)
     while idx < total and used < budget:
-        q[:n] = psi_from
+        put(q, 0, psi_from)
         rem = idx
         for i in range(1, n):
             q[i] += ((rem % side) - SPAN) * GRID
             rem //= side
         sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), steps, 1e-6)
         if sol.code == 0:
-            out[idx, :] = sol.alpha
+            put(out[idx], 0, sol.alpha)
             steps = sol.steps
         else:
             out[idx, :] = np.nan
@@ -304,8 +304,8 @@ def _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b):
         slot[1] = d
         slot[2] = S
         slot[3] = md
-        slot[4:7] = tip
-        slot[7:] = psi
+        put(slot, 4, tip)
+        put(slot, 7, psi)
 
 
 def land(P, psi_from, r, alpha_cmd, exclude, direction, h_max):

@@ -165,6 +165,11 @@ class TubeSet(Sequence[Tube]):
         object.__setattr__(self, "tubes", tubes)
         object.__setattr__(self, "params", params)
 
+    def __reduce__(self):
+        # rebuilt on unpickling, so params is read-only again: a writable copy would be another numba signature
+        # (the control process, app/live/process.py, receives its tube set pickled)
+        return (TubeSet, (self.tubes, self.name))
+
     def __len__(self) -> int:
         return len(self.tubes)
 

@@ -35,7 +35,7 @@ def test_simulate_end_to_end(tmp_path):
     assert "snap" in p.stdout
     meta, header, rows = read_csv((out / "log.csv").read_bytes())  # the session log's schema
     assert rows.shape[0] == 120  # one row per 5 ms step
-    assert header == logschema.csv_names(3) and header[:4] == ["time", "target_x", "target_y", "target_z"]
+    assert header == logschema.csv_names(3) and header[:5] == ["time", "wall_time", "target_x", "target_y", "target_z"]
     assert meta["units"]["q_model_psi1"] == "rad" and meta["units"]["q_model_r1"] == "m"
     assert meta["tubes"] == "table3" and meta["stability_aware"] is False
     s = json.loads((out / "summary.json").read_text())

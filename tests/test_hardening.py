@@ -331,7 +331,17 @@ def _disk_full(monkeypatch, log):
     return lambda: monkeypatch.setattr(logmod.os, "write", real_write)
 
 
-def test_health_reports_degraded_with_the_reason(app, api, monkeypatch):
+@pytest.fixture(scope="module")
+def thread_app(tmp_path_factory):
+    """A served App whose loop is a thread of this process, so a test can make its log's disk full."""
+    a = App(port=0, api_port=0, sessions_dir=tmp_path_factory.mktemp("sessions"), process=False).start()
+    yield a
+    a.stop()
+
+
+def test_health_reports_degraded_with_the_reason(thread_app, monkeypatch):
+    app = thread_app
+    api = httpx.Client(base_url=app.api_url, timeout=10.0)
     free = _disk_full(monkeypatch, app.session.log)
     assert wait_until(lambda: api.get("/api/health").json()["status"] == "degraded")
     h = api.get("/api/health").json()
@@ -408,7 +418,8 @@ def test_an_unusable_sessions_folder_is_one_clear_error(tmp_path, kind):
     assert r.returncode == 2 and "session logs" in r.stderr and "Traceback" not in r.stderr + r.stdout
 
 
-def test_the_page_shows_what_is_degraded(app, api, monkeypatch):
+def test_the_page_shows_what_is_degraded(thread_app, monkeypatch):
+    app = thread_app
     free = _disk_full(monkeypatch, app.session.log)
     md = app.viewer.md_problems
     assert wait_until(lambda: md.visible and "No space left" in md.content)

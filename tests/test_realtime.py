@@ -230,3 +230,37 @@ def test_expensive_requests_run_in_a_bounded_pool_and_a_full_pool_is_a_429(app):
         f"{app.api_url}api/robot/check", content=text, headers={"content-type": "application/json"}, timeout=300
     )
     assert r.status_code == 200 and r.json()["valid"]
+
+
+def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_across_it(tmp_path, monkeypatch):
+    """The control process stopped (SIGSTOP: a machine that stalls) past a command's deadline: the caller is
+    told it was withdrawn, and when the process runs again it does not apply it."""
+    import os
+    import signal
+
+    import app.live.loop as loop_mod
+    from app.live.process import LoopProcess
+    from app.live.session import Session
+
+    s = Session("table3", tmp_path, process=True)
+    s.start()
+    try:
+        lp = s._loop
+        assert isinstance(lp, LoopProcess) and lp._proc.pid != os.getpid()
+        s.set_target([5e-3, -25e-3, 50e-3])  # applied: the caller returns once the loop has it
+        np.testing.assert_allclose(s.snapshot().target, [5e-3, -25e-3, 50e-3])
+        monkeypatch.setattr(loop_mod, "COMMAND_TIMEOUT_S", 0.3)
+        os.kill(lp._proc.pid, signal.SIGSTOP)
+        try:
+            with pytest.raises(TimeoutError, match="withdrawn and will not be applied"):
+                s.set_target([0.0, 0.0, 60e-3])
+        finally:
+            os.kill(lp._proc.pid, signal.SIGCONT)
+        time.sleep(0.5)
+        np.testing.assert_allclose(s.snapshot().target, [5e-3, -25e-3, 50e-3])  # never applied
+        assert s.snapshot().step > 0 and s.running
+        t = s.log.table()
+        assert t.num_rows > 0 and np.all(np.diff(t.column("wall_time").to_numpy()) > 0)
+    finally:
+        s.stop()
+    assert not lp._proc.is_alive() and lp._proc.exitcode == 0

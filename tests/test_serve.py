@@ -36,9 +36,9 @@ def start(tmp_path):
     )
     url = f"http://127.0.0.1:{api}"
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 60:
+    while time.monotonic() - t0 < 300:
         try:
-            if httpx.get(url + "/api/health", timeout=1).status_code == 200:
+            if httpx.get(url + "/api/health", timeout=1).json()["running"]:  # both ports answer before that
                 return p, url, view
         except httpx.HTTPError:
             pass

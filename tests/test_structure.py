@@ -36,7 +36,7 @@ def test_gain_indices_follow_the_gain_table():
 
 def test_every_gain_list_is_derived_from_the_table():
     assert GAIN_NAMES == OPERATOR_GAINS == ("a0", "aD", "bT", "bR", "aJ", "aS", "aC", "kC")
-    assert tuple(GainsIn.model_fields) == OPERATOR_GAINS
+    assert tuple(GainsIn.model_fields) == (*OPERATOR_GAINS, "dt")  # and the control period (the live loop's)
     assert SWEEP_GAINS == ("threshold", *OPERATOR_GAINS)
     assert set(GAIN_RANGES) == {*OPERATOR_GAINS, "threshold"}
     assert set(GAIN_LABELS) == {f.name for f in fields(Gains)}

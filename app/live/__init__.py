@@ -1,7 +1,10 @@
 """The live teleoperation server: one robot under real-time control, its 3D view and its HTTP API.
 
+startup.py   the first seconds: both ports answer while the kernels compile (ctr_core/warm.py), ready means ready
 commands.py  the Robot state and the Commands that change it (validated, frozen, applied in the loop)
-loop.py      ControlLoop: the real-time thread, the only writer of robot state; timing; the session log
+loop.py      ControlLoop: the real-time loop, the only writer of robot state; period timing; the session log
+process.py   the control loop in a process of its own (what `serve` runs): commands in, snapshots out
+pool.py      the bounded process pool for expensive requests (tube checks, maps): 429 when full
 snapshot.py  Snapshot (what the robot is doing now) and its builder
 session.py   Session: the façade the GUI, API and scripts call
 log.py       SessionLog: the CSV written as the session runs (schema: ctr_core/logschema.py)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -33,6 +34,7 @@ from .pool import Busy
 from .session import GAIN_NAMES, Session
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+EXPORTS_AT_ONCE = 2  # exports made at the same time; one more is a 429
 LATE_SHARE = 0.01  # health is "degraded" while more of the last 10 s's control periods than this were late
 
 
@@ -601,12 +603,31 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         session.home()
         return state_json(session)
 
-    def _download(body, media: str, ext: str):
+    exports = threading.BoundedSemaphore(EXPORTS_AT_ONCE)
+
+    def _download(make, media: str, ext: str):
+        """``make()``: the file's bytes or an iterator of them; at most EXPORTS_AT_ONCE are made at once (more is a
+        429 with Retry-After: the server's other work never waits behind a queue of exports)."""
+        if not exports.acquire(blocking=False):
+            raise Busy(f"an export ({ext})")
         name = f"ctr-teleop-{session.log.path.name}{'-' if ext == 'events.json' else '.'}{ext}"
         headers = {"Content-Disposition": f'attachment; filename="{name}"'}
+        try:
+            body = make()
+        except BaseException:
+            exports.release()
+            raise
         if isinstance(body, bytes):
+            exports.release()
             return Response(body, media_type=media, headers=headers)
-        return StreamingResponse(body, media_type=media, headers=headers)
+
+        def stream():
+            try:
+                yield from body
+            finally:
+                exports.release()
+
+        return StreamingResponse(stream(), media_type=media, headers=headers)
 
     def _file(media: str, what: str) -> dict:
         return {200: {"content": {media: {"schema": {"type": "string", "format": "binary"}}}, "description": what}}
@@ -615,7 +636,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     def log_csv():
         """Every recorded step of the session as CSV: ``# key: <json>`` metadata lines (``units``: every column's
         unit), the header, one row per step (app/live/export.py)."""
-        return _download(export.iter_csv(session.log), "text/csv", "csv")
+        return _download(lambda: export.iter_csv(session.log), "text/csv", "csv")
 
     @api.get(
         "/api/log.json",
@@ -625,7 +646,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     def log_json():
         """``{"metadata", "columns", "rows", "data": {column: [values]}}`` of every recorded step (columnar; NaN
         as null)."""
-        return _download(export.iter_json(session.log), "application/json", "json")
+        return _download(lambda: export.iter_json(session.log), "application/json", "json")
 
     @api.get(
         "/api/log.parquet",
@@ -634,13 +655,13 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     )
     def log_parquet():
         """Every recorded step as one Parquet file (the session's metadata under the schema key ``ctr_teleop``)."""
-        return _download(export.parquet_bytes(session.log), "application/vnd.apache.parquet", "parquet")
+        return _download(lambda: export.parquet_bytes(session.log), "application/vnd.apache.parquet", "parquet")
 
     @api.get("/api/log.mcap", response_class=Response, responses=_file("application/octet-stream", "MCAP file"))
     def log_mcap():
         """The session as MCAP (Foxglove, ROS 2 tools): /joint_states, /tip, /stability and /events channels
         (app/live/mcapfile.py)."""
-        return _download(export.mcap_bytes(session.log), "application/octet-stream", "mcap")
+        return _download(lambda: export.mcap_bytes(session.log), "application/octet-stream", "mcap")
 
     @api.get(
         "/api/events.json",
@@ -650,7 +671,7 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     def events_json():
         """``{"session", "events": [...]}``: every event of the session (commands applied or refused, snaps,
         re-syncs, preset changes; SI units, ``time_s`` simulation time), as a file download."""
-        return _download(export.events_json(session.log), "application/json", "events.json")
+        return _download(lambda: export.events_json(session.log), "application/json", "events.json")
 
     def _with_cookie(response: Response, request: Request) -> Response:
         token = request.query_params.get("token")

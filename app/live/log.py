@@ -327,6 +327,7 @@ class SessionLog(LogReading):
         self.dropped = 0  # rows lost because the disk refused them for longer than MAX_PENDING rows
         self._lock = threading.Lock()
         self._buf = RowBuffer(n, MAX_PENDING)
+        self._buf.csv(0)  # pyarrow's CSV writer initialises itself on first use (0.2 s): not in the first period
         self._events: list[dict] = []
         self.events_recorded = 0
         self.journal_bytes = 0  # CSV text written to the journals (all parts, before compaction)

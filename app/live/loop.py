@@ -201,6 +201,25 @@ class ControlLoop:
             out.append(self.last_error)
         return out
 
+    def loop_stats(self) -> dict:
+        """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
+        st = np.array(list(self.step_times)) * 1e3  # list(): one C-level copy under the GIL
+        pct = dict(zip(("p50", "p90", "p99"), np.percentile(st, (50, 90, 99)).tolist())) if st.size else {}
+        stamps = np.array(list(self.step_stamps))
+        gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
+        return {
+            "steps": self.robot.step,
+            "missed_deadlines": self.missed_deadlines,
+            "resyncs": self.resyncs,
+            "priority": self.priority,
+            "max_gap_ms": gap,
+            "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
+            "loop_rate_hz": self.rate_hz,
+        }
+
+    def timing_stats(self) -> dict:
+        return {**self.timing.stats(), "withdrawn_commands": self.withdrawn}
+
     def describe_robot(self) -> None:
         self._builder.describe(self.robot)
         self._described = self.robot
@@ -222,6 +241,14 @@ class ControlLoop:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="ctr-control", daemon=True)
         self._thread.start()
+
+    def run_here(self) -> None:
+        """Run the periods in the calling thread until :meth:`request_stop` (the control process's main thread)."""
+        self._thread = threading.current_thread()
+        self._run()
+
+    def request_stop(self) -> None:
+        self._stop.set()
 
     def stop(self) -> None:
         self._stop.set()

@@ -22,10 +22,10 @@ RETRY_AFTER_S = 5
 
 
 class Busy(RuntimeError):
-    """The pool has CAPACITY tasks already; ``retry_after`` [s] is a hint for when to ask again."""
+    """As many expensive requests are running as the server takes; ``retry_after`` [s]: when to ask again."""
 
     def __init__(self, what: str, retry_after: int = RETRY_AFTER_S):
-        super().__init__(f"the server is busy with {CAPACITY} expensive requests; {what} was not started")
+        super().__init__(f"the server is busy with as many expensive requests as it takes; {what} was not started")
         self.retry_after = retry_after
 
 

@@ -51,7 +51,9 @@ class App:
 
     :meth:`start` opens both ports at once: while the kernels compile (a first start, app/live/startup.py) the
     view shows the compile panel and the API answers "starting"; the Session, its viewer and API follow once
-    every kernel the loop can reach is loaded.  ``session`` and ``viewer`` are None until then."""
+    every kernel the loop can reach is loaded.  ``session`` and ``viewer`` are None until then.  ``process``: the
+    control loop in a process of its own (app/live/process.py), else a thread of this one (tests that reach
+    into the loop)."""
 
     def __init__(
         self,
@@ -65,6 +67,7 @@ class App:
         scene=None,
         dt: float | None = None,
         kernels: Kernels | None = None,
+        process: bool = True,
     ):
         self.host = host
         self.nice = _raise_process_priority()
@@ -87,7 +90,7 @@ class App:
             raise StartError(str(exc)) from None
         if dt is not None and not LIVE_DT[0] <= dt <= LIVE_DT[1]:
             raise StartError(f"--dt must be a control period in [{LIVE_DT[0]:g}, {LIVE_DT[1]:g}] s, got {dt:g}")
-        self._args = dict(preset=preset, sessions_dir=sessions_dir, light=light, scene=scene, dt=dt)
+        self._args = dict(preset=preset, sessions_dir=sessions_dir, light=light, scene=scene, dt=dt, process=process)
         self.access = Access.for_host(host, [port, api_port], token)
         self.kernels = kernels if kernels is not None else Kernels()
         self.session: Session | None = None
@@ -145,13 +148,19 @@ class App:
             self.ready.set()
 
     def _boot_session(self) -> None:
-        while not self.kernels.wait_loop(0.25):
-            if self._stopping.is_set():
-                return
+        while not self.kernels.wait_compiled(0.25):  # compiled: the control process loads them beside us
+            if self._stopping.is_set() or self.kernels.error:
+                break
         if self.kernels.error:
             raise RuntimeError(self.kernels.error)
+        if self._stopping.is_set():
+            return
         a = self._args
-        session = Session(a["preset"], a["sessions_dir"], kernels=self.kernels)
+        session = Session(a["preset"], a["sessions_dir"], kernels=self.kernels, process=a["process"])
+        while not self.kernels.wait_loop(0.25):
+            if self._stopping.is_set():
+                session.stop()
+                return
         if a["dt"] is not None:
             session.set_gains(dt=a["dt"])
         if a["scene"] is not None:  # an app/obstacles.SceneMesh (--scene)
@@ -251,11 +260,13 @@ def serve(
     token: str | None = None,
     scene=None,
     dt: float | None = None,
+    process: bool = True,
 ) -> int:
     quit_ = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
-    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene, dt=dt).start(wait=False)
+    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene, dt=dt, process=process)
+    app.start(wait=False)
     if not is_loopback(host):
         print(
             f"ctr-teleop: WARNING: listening on {host}, beyond this machine: anyone who can reach it and has the "

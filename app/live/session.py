@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import functools
 
-import numpy as np
-
 from ctr_core import presets, solve, tubefile
 from ctr_core.controller import OPERATOR_GAINS, Gains
 from ctr_core.kinematics import DEFAULT_STEP
@@ -25,6 +23,7 @@ from . import commands as C
 from .clearance import ClearanceMonitor
 from .loop import ControlLoop
 from .pool import WorkPool
+from .process import LoopProcess
 from .snapshot import Snapshot
 from .startup import Kernels
 
@@ -65,9 +64,12 @@ class Session:
         gains: Gains | None = None,
         max_step: float = DEFAULT_STEP,
         kernels: Kernels | None = None,
+        process: bool = False,
     ):
         """``kernels``: the server's (app/live/startup.py), loaded before the Session is made; by default every
-        kernel is compiled (or loaded from numba's cache) here, so no control step ever waits for numba."""
+        kernel is compiled (or loaded from numba's cache) here, so no control step ever waits for numba.
+        ``process``: run the control loop in a process of its own (app/live/process.py; `serve` does), else in a
+        thread of this one (scripts, tests: :meth:`step_once` steps it by hand)."""
         self.sessions_dir = sessions_dir
         self.max_step = max_step
         if kernels is None:
@@ -75,8 +77,16 @@ class Session:
             kernels.run()
         self.kernels = kernels
         self.pool = WorkPool()  # tube checks and maps, in worker processes (app/live/pool.py)
-        robot = C.Robot.at_home(preset_key(preset), gains or Gains(), stability_aware, "off", max_step)
-        self._loop = ControlLoop(robot, sessions_dir, max_step)
+        key = preset_key(preset)
+        robot = dict(
+            preset=key, gains=gains or Gains(), aware=stability_aware, compliance="off", max_step=max_step,
+            tubes=presets.get(key), limits=presets.limits(key),
+        )  # fmt: skip
+        if process:  # the loop in a process of its own (app/live/process.py): what `serve` runs
+            fams = tuple(f for f in kernels.families if f.name in kernels.loop_families and f.target.startswith("ctr"))
+            self._loop = LoopProcess(robot, sessions_dir, max_step, fams)
+        else:
+            self._loop = ControlLoop(C.Robot.at_home(**robot), sessions_dir, max_step)
         self.clearance = ClearanceMonitor(self)  # the scene mesh, if any, and the clearance to it (clearance.py)
         self._loop.clearance = self.clearance
 
@@ -138,25 +148,12 @@ class Session:
 
     def loop_stats(self) -> dict:
         """Step-time percentiles [ms] over the last 2000 steps, missed deadlines, and the loop rate."""
-        L = self._loop
-        st = np.array(list(L.step_times)) * 1e3  # list(): one C-level copy under the GIL
-        pct = dict(zip(("p50", "p90", "p99"), np.percentile(st, (50, 90, 99)).tolist())) if st.size else {}
-        stamps = np.array(list(L.step_stamps))
-        gap = float(np.max(np.diff(stamps))) * 1e3 if stamps.size > 1 else float("nan")
-        return {
-            "steps": L.robot.step,
-            "missed_deadlines": L.missed_deadlines,
-            "resyncs": L.resyncs,
-            "priority": L.priority,
-            "max_gap_ms": gap,
-            "step_time_ms": {**pct, "max": float(st.max()) if st.size else float("nan")},
-            "loop_rate_hz": L.rate_hz,
-        }
+        return self._loop.loop_stats()
 
     def loop_timing(self) -> dict:
         """The control periods of the last 10 s (app/live/loop.py LoopTiming.stats): p50/p99/max [ms], the
-        share of late ones, the steps made against those real time asked for."""
-        return {**self._loop.timing.stats(), "withdrawn_commands": self._loop.withdrawn}
+        share of late ones, the steps made against those real time asked for, commands withdrawn."""
+        return self._loop.timing_stats()
 
     def target_box(self) -> float:
         """Half-width [m] of the box of accepted targets (commands.TARGET_LIMIT)."""
@@ -167,7 +164,7 @@ class Session:
         """Record a refused command in the events log (the setters below do it themselves; the API and the
         viewer call this for what they refuse before it reaches the Session)."""
         values.pop("wait", None)
-        self._loop.log.event("refused", self._loop.robot.time, what=what, reason=reason, values=values)
+        self._loop.log.event("refused", self.snapshot().time_s, what=what, reason=reason, values=values)
 
     def _submit(self, command: C.Command, wait: bool) -> None:
         self._loop.submit(command, wait)
@@ -297,6 +294,6 @@ class Session:
 
     def step_once(self) -> None:
         """Run one control step in the caller's thread (only while the loop is not running; for tests/scripts)."""
-        if self.running:
-            raise RuntimeError("step_once() is for a session whose loop is not running")
+        if self.running or isinstance(self._loop, LoopProcess):
+            raise RuntimeError("step_once() is for a session whose loop runs in this process and is not running")
         self._loop.tick()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 
 from fastapi import FastAPI
 from fastapi.responses import HTMLResponse, JSONResponse
@@ -95,7 +96,17 @@ class Kernels:
         self.compiler.run()
 
     def wait_loop(self, timeout: float | None = None) -> bool:
+        """Every family the server reaches is loaded here (True), or ``timeout`` passed."""
         return self.compiler.wait(self.loop_families, timeout)
+
+    def wait_compiled(self, timeout: float | None = None) -> bool:
+        """Every family the server reaches is compiled into the cache (another process may load it now)."""
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while not all(self.compiler.compiled(n) for n in self.loop_families):
+            if self.compiler.error or (t_end is not None and time.monotonic() > t_end):
+                return False
+            time.sleep(0.05)
+        return True
 
     def stop(self) -> None:
         self.compiler.stop()

@@ -13,7 +13,7 @@ from ..joints import OK, beta_from_r, check_joints
 from ..tubes import INVKT, LEN
 from .integrate import integrate, lane_groups
 from .lanes import LANES
-from .linalg import det, largest_singular_value_3x3, solve_linear
+from .linalg import det, largest_singular_value_3x3, put, solve_linear
 from .rhs import NOM
 
 # Bits of the `what` argument of `kernel`.
@@ -476,7 +476,7 @@ def kernel_packed(P, q, h_max, smooth, what, steps_in, fd_step):
         sol.node_R.ravel(),
     ):
         m = arr.shape[0]
-        buf[o : o + m] = arr
+        put(buf, o, arr)
         o += m
     for i in range(nseg):
         buf[o + i] = sol.steps[i]

@@ -9,6 +9,15 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
+def put(dst, start, src):
+    """dst[start : start + len(src)] = src, element by element.  numba compiles a slice assignment from an array
+    with a shape-mismatch error message built from strings (numba.np.arrayobj.raise_with_shape_context), several
+    seconds of compile time in every kernel that has one; this loop has none."""
+    for i in range(src.shape[0]):
+        dst[start + i] = src[i]
+
+
+@njit(cache=True, inline="always")
 def det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
     """Determinant of the 3×3 matrix [[a00, a01, a02], [a10, a11, a12], [a20, a21, a22]] (cofactors of row 0)."""
     return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)

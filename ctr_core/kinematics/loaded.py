@@ -33,7 +33,7 @@ from ..joints import beta_from_r
 from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
 from .kernel import base_frame_nodes
-from .linalg import solve_linear
+from .linalg import put, solve_linear
 from .rhs import breakpoints, tube_flags
 
 __all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
@@ -270,7 +270,7 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
         it += 1
         for c in range(m):  # forward-difference Jacobian
             d = _FD_PSI if c < n else (_FD_FORCE if c < n + 3 else _FD_MOMENT)
-            xt[:] = x
+            put(xt, 0, x)
             xt[c] += d
             _residual(P, xt, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, gt)
             for a in range(m):
@@ -292,8 +292,8 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
             t *= 0.5
         if not accepted:
             break
-        x[:] = xt
-        g[:] = gt
+        put(x, 0, xt)
+        put(g, 0, gt)
         step = 0.0
         for a in range(n):
             step = max(step, abs(t * dx[a]))
@@ -330,7 +330,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     for a in range(3):
         tip0[a] = -(R00[0, a] * p00[0] + R00[1, a] * p00[1] + R00[2, a] * p00[2])
     x = np.empty(m)
-    x[:n] = psi0
+    put(x, 0, psi0)
     x[n:] = 0.0
     its = 0
     converged = False
@@ -341,7 +341,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
         for i in range(n):
             converged = converged and abs(xt[i] - guess[i]) <= RAMP_JUMP
         if converged:
-            x[:] = xt
+            put(x, 0, xt)
     if not converged:
         lam = 0.0
         dlam = 1.0
@@ -362,7 +362,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
             for i in range(n):
                 ok = ok and abs(xt[i] - x[i]) <= RAMP_JUMP
             if ok:
-                x[:] = xt
+                put(x, 0, xt)
                 lam = lt
                 dlam = min(2.0 * dlam, 1.0)
                 _a, R0, _p, _s, _y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, False)

@@ -1,0 +1,538 @@
+"""The control loop in a process of its own: its period cannot depend on what the viewer, the API or the log do.
+
+    server process                                        control process (main thread: the loop, SCHED_FIFO)
+    Session ─ LoopProcess.submit ─ "cmd" (slot, command) ─► receiver thread ─► ControlLoop's command queue
+    refusals, scene events, clearance ─ "event", "clear" ─►   SessionLog.event, the log's clearance column
+    LoopProcess.snapshot ◄─ "snap" (Snapshot, acks, stats) ─ sender thread ◄─ ControlLoop.publish
+    exports, events: the session folder on disk ◄─ "flush" ─► the log's writer (what is buffered, written now)
+
+Why not the design card's thread: measured on this project's 2-core VM (bench/realtime.py), the same loop as a
+thread of the server had 1.1 % of its 5 ms periods late (over 7.5 ms) with no browser and 8 % with two
+Chromium tabs (p99 17 ms, max 77 ms): the viewer's, the API's and the log's threads hold the one interpreter lock
+the control thread needs, and a higher OS priority cannot give a thread the lock.  A process has its own.
+
+The loop is still the only writer of robot state; the server validates each command before it is sent (the
+Session's setters) and reads the robot from the Snapshots the loop publishes.  A command has a slot in shared
+memory: the loop takes it (applies it) or its caller withdraws it at its deadline, whichever comes first, under
+one process-shared lock, so a command answered "not applied" is never applied later.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+from ctr_core import presets
+
+from .commands import TARGET_LIMIT, Robot
+from .log import LogReading, arrow_schema, read_events
+
+START_TIMEOUT_S = 300.0  # the control process loads its kernels (compiled by the server's startup) and starts
+STOP_TIMEOUT_S = 15.0
+SLOTS = 4096  # command slots, used round robin
+STATS_EVERY_S = 0.25  # the loop's statistics come with the snapshots this often
+FREE, QUEUED, TAKEN, WITHDRAWN = 0, 1, 2, 3
+CHILD_PRIORITY = 5  # SCHED_FIFO priority of the control process's threads (its loop thread asks for 10)
+
+
+class SharedSlot:
+    """One command's fate in the process-shared array (see loop._Pending): QUEUED → TAKEN or WITHDRAWN."""
+
+    __slots__ = ("array", "i")
+
+    def __init__(self, array, i: int):
+        self.array, self.i = array, i
+
+    def move(self, old: int, new: int) -> bool:
+        with self.array.get_lock():
+            if self.array[self.i] != old:
+                return False
+            self.array[self.i] = new
+            return True
+
+
+# ---------------------------------------------------------------------------------------------- server side
+class LoopProcess:
+    """The server's handle on the control process: what Session needs of a ControlLoop (snapshot, submit, log,
+    statistics, problems), with the loop running in the child.  ``robot`` is a read-only view for validation."""
+
+    def __init__(self, robot_args: dict, sessions_dir, max_step: float, kernels: tuple = ()):
+        ctx = multiprocessing.get_context("spawn")
+        cmd_r, self._cmd = ctx.Pipe(duplex=False)
+        self._out, out_w = ctx.Pipe(duplex=False)
+        self._slots = ctx.Array("b", SLOTS, lock=True)
+        self._proc = ctx.Process(
+            target=child_main,
+            args=(cmd_r, out_w, self._slots, robot_args, str(sessions_dir), max_step, tuple(kernels)),
+            name="ctr-control",
+            daemon=True,
+        )
+        self._proc.start()
+        cmd_r.close()
+        out_w.close()
+        self._send_lock = threading.Lock()
+        self._next_slot = 0
+        self._waiting: dict[int, threading.Event] = {}
+        self._flushed: dict[int, tuple] = {}
+        self._flush_events: dict[int, threading.Event] = {}
+        self._lock = threading.Lock()
+        self.snapshot = None
+        self.stats: dict = {}
+        self.crashed: str | None = None
+        self._started = threading.Event()
+        self._stopped = threading.Event()
+        self.robot = RobotView(self)
+        self.log = LogView(self)
+        self.clearance = None
+        self.max_step = max_step
+        self._receiver = threading.Thread(target=self._receive, name="ctr-control-receiver", daemon=True)
+        self._receiver.start()
+        if not self._started.wait(START_TIMEOUT_S) or self.snapshot is None:
+            self.stop()
+            raise RuntimeError(self.crashed or "the control process did not start")
+        self._clear_thread = None
+
+    # ------------------------------------------------------------------ what Session reads
+    @property
+    def running(self) -> bool:
+        return self.stats.get("running", False) and self._proc.is_alive() and self.crashed is None
+
+    @property
+    def last_error(self):
+        return self.snapshot.last_error
+
+    @property
+    def failures(self) -> int:
+        return self.snapshot.failures
+
+    @property
+    def errors(self):
+        return [tuple(e) for e in self.stats.get("errors", [])]
+
+    @property
+    def missed_deadlines(self) -> int:
+        return self.stats.get("loop_stats", {}).get("missed_deadlines", 0)
+
+    @property
+    def resyncs(self) -> int:
+        return self.stats.get("loop_stats", {}).get("resyncs", 0)
+
+    @property
+    def priority(self) -> str:
+        return self.stats.get("loop_stats", {}).get("priority", "not started")
+
+    @property
+    def step_times(self):
+        return list(self.stats.get("step_times", []))
+
+    @property
+    def step_stamps(self):
+        return []
+
+    def problems(self) -> list[str]:
+        if self.crashed:
+            return [self.crashed]
+        return list(self.snapshot.problems)
+
+    def loop_stats(self) -> dict:
+        return dict(self.stats.get("loop_stats", {}))
+
+    def timing_stats(self) -> dict:
+        return dict(self.stats.get("timing", {"window_s": 10.0, "periods": 0}))
+
+    # ------------------------------------------------------------------ what Session does
+    def start(self) -> None:
+        self._send(("start",))
+        self._clear_thread = threading.Thread(target=self._send_clearance, name="ctr-clearance-send", daemon=True)
+        self._clear_thread.start()
+        t0 = time.monotonic()
+        while not self.stats.get("running") and time.monotonic() - t0 < 10 and self.crashed is None:
+            time.sleep(0.01)
+
+    def submit(self, command, wait: bool) -> None:
+        from .loop import COMMAND_TIMEOUT_S
+
+        if self.crashed:
+            raise TimeoutError(f"{self.crashed}; the command was not applied")
+        with self._lock:
+            for _ in range(SLOTS):
+                i = self._next_slot
+                self._next_slot = (i + 1) % SLOTS
+                if self._slots[i] != QUEUED and i not in self._waiting:
+                    break
+            else:
+                raise TimeoutError("every command slot is queued: the control loop is not taking commands")
+            self._slots[i] = QUEUED
+            done = threading.Event()
+            if wait:
+                self._waiting[i] = done
+        if getattr(command, "trajectory", None) is not None:
+            self.robot._trajectory = command.trajectory
+        self._send(("cmd", i, command))
+        if not wait:
+            return
+        try:
+            if done.wait(COMMAND_TIMEOUT_S):
+                return
+            if SharedSlot(self._slots, i).move(QUEUED, WITHDRAWN):
+                raise TimeoutError(
+                    f"the control loop did not apply the command within {COMMAND_TIMEOUT_S:g} s; it was withdrawn "
+                    "and will not be applied"
+                )
+            done.wait(COMMAND_TIMEOUT_S)  # taken by the loop just now: applied within the period
+        finally:
+            with self._lock:
+                self._waiting.pop(i, None)
+
+    def event(self, kind: str, time_s: float, fields: dict) -> None:
+        self._send(("event", kind, time_s, fields))
+
+    def flush(self, timeout: float = 10.0) -> tuple[int, int]:
+        """Have the log write what it buffers; returns (the part being written, its size in whole lines)."""
+        with self._lock:
+            req = len(self._flush_events) + int(time.monotonic() * 1e6)
+            ev = self._flush_events[req] = threading.Event()
+        self._send(("flush", req))
+        ok = ev.wait(timeout)
+        with self._lock:
+            self._flush_events.pop(req, None)
+            got = self._flushed.pop(req, None)
+        if not ok or got is None:
+            raise TimeoutError("the control process did not flush its log")
+        return got
+
+    def stop(self) -> None:
+        if self._proc.is_alive():
+            try:
+                self._send(("stop",))
+            except OSError:
+                pass
+            self._stopped.wait(STOP_TIMEOUT_S)
+            self._proc.join(STOP_TIMEOUT_S)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(5.0)
+        try:
+            self._cmd.close()
+        except OSError:
+            pass
+
+    def _send(self, msg) -> None:
+        with self._send_lock:
+            self._cmd.send(msg)
+
+    def _send_clearance(self) -> None:
+        last = None
+        while self._proc.is_alive() and not self._stopped.is_set():
+            c = self.clearance
+            v = c.value_m if c is not None else None
+            if v != last and v is not None:
+                last = v
+                try:
+                    self._send(("clear", float(v)))
+                except OSError:
+                    return
+            time.sleep(0.05)
+
+    # ------------------------------------------------------------------ receiving
+    def _receive(self) -> None:
+        try:
+            while True:
+                msg = self._out.recv()
+                kind = msg[0]
+                if kind == "snap":
+                    _, snap, acks, stats = msg
+                    self.snapshot = snap
+                    if stats is not None:
+                        self.stats = stats
+                        self._started.set()
+                    with self._lock:
+                        for i in acks:
+                            ev = self._waiting.get(i)
+                            if ev is not None:
+                                ev.set()
+                elif kind == "flushed":
+                    _, req, part, size = msg
+                    with self._lock:
+                        self._flushed[req] = (part, size)
+                        ev = self._flush_events.get(req)
+                    if ev is not None:
+                        ev.set()
+                elif kind == "stopped":
+                    self.stats = {**self.stats, "running": False, "rows": msg[1]}
+                    self._stopped.set()
+                elif kind == "failed":
+                    self.crashed = msg[1]
+        except (EOFError, OSError):
+            pass
+        if not self._stopped.is_set() and self.crashed is None:
+            self.crashed = f"the control process stopped (exit code {self._proc.exitcode})"
+        self._stopped.set()
+        self._started.set()
+        with self._lock:
+            for ev in list(self._waiting.values()) + list(self._flush_events.values()):
+                ev.set()
+
+
+class RobotView:
+    """What the server's validation reads of the robot (the Commands' ``make``): from the latest Snapshot."""
+
+    def __init__(self, lp: LoopProcess):
+        self._lp = lp
+        self._trajectory = None  # the last trajectory sent (the viewer draws its path while it plays)
+
+    @property
+    def _snap(self):
+        return self._lp.snapshot
+
+    @property
+    def gains(self):
+        return self._snap.gains
+
+    @property
+    def time(self) -> float:
+        return self._snap.time_s
+
+    @property
+    def preset(self) -> str:
+        return self._snap.preset
+
+    @property
+    def plant(self):
+        return SimpleNamespace(snapping=self._snap.snapping)
+
+    @property
+    def tubes(self):
+        return presets.get(self._snap.preset)
+
+    @property
+    def limits(self):
+        return presets.limits(self._snap.preset)
+
+    def target_box(self) -> float:
+        return TARGET_LIMIT
+
+    @property
+    def trajectory(self):
+        """The trajectory being played (the last one sent, while the loop says one plays)."""
+        return self._trajectory if self._snap.trajectory else None
+
+
+class LogView(LogReading):
+    """The server's view of the session log the control process writes (same folder, read from disk)."""
+
+    def __init__(self, lp: LoopProcess):
+        self._lp = lp
+
+    @property
+    def path(self) -> Path:
+        return Path(self._lp.snapshot.log_path)
+
+    @property
+    def n(self) -> int:
+        return self._lp.snapshot.n
+
+    @property
+    def schema(self):
+        return arrow_schema(self.n)
+
+    @property
+    def metadata(self) -> dict:
+        meta = json.loads((self.path / "meta.json").read_text())
+        return meta
+
+    @property
+    def rows(self) -> int:
+        return self._lp.snapshot.log_rows
+
+    @property
+    def error(self):
+        return self._lp.stats.get("log_error")
+
+    @property
+    def events_recorded(self) -> int:
+        return self._lp.stats.get("events_recorded", 0)
+
+    def event(self, kind: str, time_s: float, /, **fields) -> dict:
+        self._lp.event(kind, time_s, fields)
+        return {}
+
+    def events(self) -> list[dict]:
+        self._lp.flush()
+        return read_events(self.path)
+
+    def recent_events(self, k: int = 20) -> list[dict]:
+        return read_events(self.path)[-k:]
+
+    def flush(self) -> None:
+        self._lp.flush()
+
+    def _sync(self) -> tuple[int, int]:
+        return self._lp.flush()
+
+
+# ---------------------------------------------------------------------------------------------- the child
+class _Ack:
+    """loop._Pending's ``done`` for a command from the server: its slot goes back with the next snapshot."""
+
+    __slots__ = ("sender", "i")
+
+    def __init__(self, sender, i):
+        self.sender, self.i = sender, i
+
+    def set(self) -> None:
+        self.sender.ack(self.i)
+
+
+class _Sender:
+    """The child's one writer of the pipe to the server: the newest snapshot, the acks, the statistics."""
+
+    def __init__(self, conn, loop):
+        self.conn, self.loop = conn, loop
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._snap = None
+        self._acks: list[int] = []
+        self._extra: list = []
+        self._stop = threading.Event()
+        self._stats_at = 0.0
+        self.thread = threading.Thread(target=self._run, name="ctr-control-sender", daemon=True)
+        self.thread.start()
+
+    def snapshot(self, snap) -> None:
+        self._snap = snap
+        self._wake.set()
+
+    def ack(self, i: int) -> None:
+        with self._lock:
+            self._acks.append(i)
+        self._wake.set()
+
+    def send(self, msg) -> None:
+        with self._lock:
+            self._extra.append(msg)
+        self._wake.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self.thread.join(5.0)
+
+    def stats(self) -> dict:
+        L = self.loop
+        log = L.log
+        return {
+            "running": L.running,
+            "loop_stats": L.loop_stats(),
+            "timing": L.timing_stats(),
+            "errors": [list(e) for e in L.errors],
+            "step_times": list(L.step_times)[-200:],
+            "log_error": log.error if log is not None else None,
+            "events_recorded": log.events_recorded if log is not None else 0,
+        }
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(STATS_EVERY_S)
+            self._wake.clear()
+            with self._lock:
+                snap, self._snap = self._snap, None
+                acks, self._acks = self._acks, []
+                extra, self._extra = self._extra, []
+            now = time.monotonic()
+            stats = None
+            if now - self._stats_at >= STATS_EVERY_S or snap is not None and self._stats_at == 0.0:
+                stats, self._stats_at = self.stats(), now
+            try:
+                if snap is not None or acks or stats is not None:
+                    self.conn.send(("snap", snap or self.loop.snapshot, acks, stats))
+                for msg in extra:
+                    self.conn.send(msg)
+            except (OSError, EOFError):
+                return
+            if self._stop.is_set():
+                return
+
+
+def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> None:
+    """The control process: load the kernels, make the robot and its log, run the loop in this main thread."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops us (Ctrl-C reaches the whole group)
+    try:  # every thread of this process (sender, log writer) above the server and the browsers: one that holds
+        # the interpreter lock the control thread waits for must not be preempted; the loop's own thread asks
+        # for a higher priority still (loop.ControlLoop._raise_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHILD_PRIORITY))
+    except (AttributeError, PermissionError, OSError):
+        pass
+    from ctr_core.warm import load_family
+
+    from .loop import ControlLoop, _Pending
+
+    try:
+        for fam in kernels:
+            load_family(fam)
+        robot = Robot.at_home(**robot_args)
+        loop = ControlLoop(robot, sessions_dir, max_step)
+    except Exception as exc:
+        out.send(("failed", f"the control process could not start: {exc!r}"))
+        return
+    clearance = SimpleNamespace(value_m=float("nan"))
+    loop.clearance = clearance
+    sender = _Sender(out, loop)
+    loop.on_publish = sender.snapshot
+    loop.publish()
+    start = threading.Event()
+
+    def receive() -> None:
+        try:
+            while True:
+                msg = cmd.recv()
+                kind = msg[0]
+                if kind == "cmd":
+                    _, i, command = msg
+                    loop._commands.put(_Pending(command, _Ack(sender, i), SharedSlot(slots, i)))
+                    if not loop.running:
+                        loop._drain()
+                elif kind == "event":
+                    _, what, t, fields = msg
+                    loop.log.event(what, t, **fields)
+                elif kind == "clear":
+                    clearance.value_m = msg[1]
+                elif kind == "flush":
+                    loop.log.flush()
+                    part, size = loop.log._sync()
+                    sender.send(("flushed", msg[1], part, size))
+                elif kind == "start":
+                    start.set()
+                elif kind == "stop":
+                    break
+        except (EOFError, OSError):
+            pass
+        loop.request_stop()
+        start.set()
+
+    receiver = threading.Thread(target=receive, name="ctr-control-commands", daemon=True)
+    receiver.start()
+    start.wait()
+    gc.collect()
+    gc.freeze()  # numba's and numpy's start-up objects are never scanned again: a full collection took 0.2 s
+    if not loop._stop.is_set():
+        try:
+            loop.run_here()
+        except BaseException:
+            pass
+    loop._drain()
+    loop.publish()
+    rows = loop.log.rows
+    loop.log.close()
+    sender.stop()
+    try:
+        out.send(("stopped", rows))
+    except (OSError, EOFError):
+        pass
