@@ -71,7 +71,7 @@ COLUMNS = (
     Column("stability", "1", "1", "S of the model (raw det A)"),
     Column("stability_physical", "1", "1", "S of the physical robot"),
     Column("sigma_c", "1", "m/N", "σ_C of the model"),
-    Column("sigma_c_physical", "1", "m/N", "σ_C of the physical robot"),
+    Column("sigma_c_physical", "1", "m/N", "σ_C of the physical robot (above 200 Hz: solved every 5 ms)"),
     Column("phi_rotation", "1", "1", "φ_s over ψ_L (eq 24)"),
     Column("phi_translation", "1", "1", "φ_s over r (eq 24)"),
     Column("norm_qdot_r", "1", "SI", "‖q̇_r‖, tracking part of q̇ (eq 23)"),

@@ -229,7 +229,7 @@ def simulate(
     lim = limits.to_array()
     P = ts.params
     plant = Plant(ts, q, max_step=max_step, budget=land_budget)
-    monitor = Monitor(reach_limit(limits))
+    monitor = Monitor(reach_limit(limits), gains.dt)
     cache = ModelCache()
     a_c = abs(gains.aC)
     failure = None

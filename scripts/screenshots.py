@@ -12,6 +12,9 @@
 - ``screenshot-scene.png``: a scene mesh beside the Table 3 robot's tip, in contact (red), with the clearance;
 - ``screenshot-editor.png``: the Tubes tab after Check (valid; the Table 3 set can snap, where and how low S goes);
 - ``screenshot-replay.png``: the replay of the session above: the timeline, and the plots' replay-time markers.
+
+``--compile-panel`` takes only ``screenshot-compile.png``: a first start (``serve`` on an empty numba cache, a new
+temporary folder), the 3D view 20 s in, while the kernels compile.
 """
 
 from __future__ import annotations
@@ -36,10 +39,41 @@ from app.obstacles import SceneMesh  # noqa: E402
 SHOTS = ("view", "plots", "maps", "table4", "load", "scene", "editor", "replay")
 
 
+def compile_panel(out: str) -> int:
+    import shutil
+    import socket
+    import subprocess
+
+    def port() -> int:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            return sk.getsockname()[1]
+
+    cache, sessions = tempfile.mkdtemp(prefix="ctr-numba-"), tempfile.mkdtemp(prefix="ctr-shots-")
+    view, api = port(), port()
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+    cmd = [sys.executable, "-m", "app.cli", "serve", "--port", str(view), "--api-port", str(api)]
+    proc = subprocess.Popen(cmd + ["--sessions-dir", sessions], cwd=ROOT, env=env, stdout=subprocess.DEVNULL)
+    try:
+        time.sleep(3.0)
+        with browser_page(f"http://127.0.0.1:{view}/?hideViserLogo", (1600, 1000)) as (_, page):
+            time.sleep(17.0)
+            page.screenshot(path=os.path.join(out, "screenshot-compile.png"))
+    finally:
+        proc.terminate()
+        proc.wait(30)
+        shutil.rmtree(cache, ignore_errors=True)
+        shutil.rmtree(sessions, ignore_errors=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default=os.path.join(ROOT, "static"))
+    ap.add_argument("--compile-panel", action="store_true", help="only the first start's compile panel")
     args = ap.parse_args(argv)
+    if args.compile_panel:
+        return compile_panel(args.out)
     app = App(port=0, api_port=0, sessions_dir=tempfile.mkdtemp(prefix="ctr-shots-")).start()
     s = app.session
     try:

@@ -292,9 +292,9 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
         return real_write(fd, data[: len(data) // 2])
 
     monkeypatch.setattr(logmod.os, "write", full)
-    logmod_flush = logmod.FLUSH_S
-    monkeypatch.setattr(logmod, "FLUSH_S", 0.0)
-    run_steps(sess, 5)  # the first of these fails to write: the robot then holds
+    run_steps(sess, 5)  # recorded: in the log's buffer until its writer writes them
+    sess.log.flush()  # the writer's next flush (every FLUSH_S): the disk takes half a line, then refuses
+    run_steps(sess, 1)  # the robot then holds
     s = sess.snapshot()
     assert sess.log.error and "No space left" in sess.log.error
     assert any("cannot be written" in p for p in s.problems)
@@ -304,7 +304,6 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
     body = sess.log.part_path(sess.log._part, "csv").read_bytes()
     assert body.endswith(b"\n")  # the torn half-line was cut back
     monkeypatch.setattr(logmod.os, "write", real_write)
-    monkeypatch.setattr(logmod, "FLUSH_S", logmod_flush)
     sess._loop._log_retry = 0.0
     run_steps(sess, 10)
     sess.log.flush()
@@ -343,15 +342,15 @@ def test_health_reports_degraded_with_the_reason(thread_app, monkeypatch):
     app = thread_app
     api = httpx.Client(base_url=app.api_url, timeout=10.0)
     free = _disk_full(monkeypatch, app.session.log)
-    assert wait_until(lambda: api.get("/api/health").json()["status"] == "degraded")
+    assert wait_until(lambda: any("No space left" in r for r in api.get("/api/health").json()["reasons"]))
     h = api.get("/api/health").json()
-    assert any("No space left" in r for r in h["reasons"]) and h["running"]
+    assert h["status"] == "degraded" and h["running"]
     time.sleep(0.1)  # the period whose row failed to write may still be publishing
     t = api.get("/api/state").json()["time_s"]
     time.sleep(0.3)
     assert api.get("/api/state").json()["time_s"] == t  # held
     free()
-    assert wait_until(lambda: api.get("/api/health").json()["status"] == "ok")
+    assert wait_until(lambda: not any("No space" in r for r in api.get("/api/health").json()["reasons"]))
     assert wait_until(lambda: api.get("/api/state").json()["time_s"] > t)  # going again
 
 

@@ -60,7 +60,7 @@ class Robot:
         tubes = presets.get(preset) if tubes is None else tubes
         limits = presets.limits(preset) if limits is None else limits
         q = home(tubes.n, limits)
-        plant = Plant(tubes, q, max_step=max_step, budget=LAND_BUDGET)
+        plant = Plant(tubes, q, max_step=max_step, budget=land_budget(gains.dt))
         return cls(
             preset,
             tubes,
@@ -71,7 +71,7 @@ class Robot:
             gains,
             aware,
             compliance,
-            monitor=Monitor(reach_limit(limits)),
+            monitor=Monitor(reach_limit(limits), gains.dt),
         )
 
     def target_box(self) -> float:
@@ -82,6 +82,12 @@ class Robot:
         if self.trajectory is None:
             return np.array(self.target, dtype=np.float64)
         return np.asarray(self.trajectory(self.time - self.trajectory_t0), dtype=np.float64)
+
+
+def land_budget(dt: float) -> int:
+    """The landing search's solves per period: LAND_BUDGET at 5 ms, in proportion to dt (20 at 1 kHz), so a snap
+    spends the same compute per second of real time at any control rate."""
+    return max(1, round(LAND_BUDGET * dt / 0.005))
 
 
 def finite_vector(v, n: int, what: str) -> np.ndarray:
@@ -289,7 +295,10 @@ class SetGains(Command):
         return cls(tuple(sorted(changes.items())))
 
     def apply(self, world) -> None:
-        world.robot.gains = world.robot.gains.replace(**dict(self.changes))
+        R = world.robot
+        R.gains = R.gains.replace(**dict(self.changes))
+        R.monitor.dt = R.gains.dt  # reach is judged over the same time at any control rate
+        R.plant.budget = land_budget(R.gains.dt)  # and a snap lands after the same solves per second
 
 
 @dataclass(frozen=True)
@@ -358,7 +367,7 @@ class Play(Command):
         R = world.robot
         R.trajectory, R.trajectory_name, R.trajectory_t0 = self.trajectory, self.kind, R.time
         R.held = False
-        R.monitor = Monitor(reach_limit(R.limits))  # a fresh start, as simulate() makes
+        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt)  # a fresh start, as simulate() makes
 
     def as_dict(self) -> dict:
         return {"command": "Play", "trajectory": self.kind, "parameters": repr(self.trajectory)}

@@ -33,6 +33,7 @@ from .snapshot import DISPLAY_EVERY, EMPTY, Snapshot, SnapshotBuilder
 CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronises rather than catching up
 COMMAND_TIMEOUT_S = 2.0  # a caller waiting for its command gives up after this
 STOP_TIMEOUT_S = 5.0
+PHYSICAL_DT = 0.005  # [s] the physical robot's σ_C is solved at least this often (every period at 200 Hz)
 SPIN_S = 3e-4  # the last 0.3 ms before a period's start are waited by spinning (wait_until)
 PUBLISH_S = 0.004  # a new Snapshot at most every 4 ms (every period at 200 Hz; at 1 kHz every 4th), or at once
 # when commands were applied or the robot snapped
@@ -173,6 +174,7 @@ class ControlLoop:
         self._published = 0.0
         self.on_publish = None  # called with each new Snapshot (the control process sends it to the server)
         self._gains_of, self._gains_array = None, None
+        self._phys = None  # the physical robot's last Solution (its σ_C and C_f)
         self._builder = SnapshotBuilder(max_step)
         self._described = None
         self._open_log()
@@ -229,6 +231,7 @@ class ControlLoop:
         tube count (its columns differ)."""
         old_n = self.robot.tubes.n
         self.robot = robot
+        self._phys = None
         if new_log or robot.tubes.n != old_n:
             self._open_log()
 
@@ -493,7 +496,10 @@ class ControlLoop:
             self._fail(f"t = {t:.3f} s: the control law gave a non-finite rate; the robot held still")
         R.guard = int(flags)
         display = R.step % DISPLAY_EVERY == 0 or ev is not None
-        phys = self._builder.physical(R, display)
+        every = 1 if g.dt >= PHYSICAL_DT else round(PHYSICAL_DT / g.dt)
+        if display or self._phys is None or R.step % every == 0:
+            self._phys = self._builder.physical(R, display)
+        phys = self._phys  # above 200 Hz, the physical robot's σ_C (a full solve) is refreshed every 5 ms
         load = self._load_step(R, t)
         self._builder.loaded(R, load, phys, display)
         tip_phys = load["tip"] if load is not None and load["ok"] else R.plant.tip

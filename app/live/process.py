@@ -32,7 +32,7 @@ from types import SimpleNamespace
 from ctr_core import presets
 
 from .commands import TARGET_LIMIT, Robot
-from .log import LogReading, arrow_schema, read_events
+from .log import LogReading, arrow_schema, read_events, session_parts
 
 START_TIMEOUT_S = 300.0  # the control process loads its kernels (compiled by the server's startup) and starts
 STOP_TIMEOUT_S = 15.0
@@ -194,8 +194,12 @@ class LoopProcess:
     def event(self, kind: str, time_s: float, fields: dict) -> None:
         self._send(("event", kind, time_s, fields))
 
-    def flush(self, timeout: float = 10.0) -> tuple[int, int]:
-        """Have the log write what it buffers; returns (the part being written, its size in whole lines)."""
+    def flush(self, timeout: float = 10.0) -> tuple[int, int | None]:
+        """Have the log write what it buffers; returns (the part being written, its size in whole lines).  Once
+        the control process has stopped its log is closed and whole on disk: (the last part, None)."""
+        if self._stopped.is_set() or not self._proc.is_alive():
+            parts = session_parts(self.log.path)
+            return (parts[-1] if parts else 0), None
         with self._lock:
             req = len(self._flush_events) + int(time.monotonic() * 1e6)
             ev = self._flush_events[req] = threading.Event()

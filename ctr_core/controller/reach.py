@@ -45,6 +45,7 @@ class Monitor:
     :meth:`observe` after it."""
 
     reach_max: float
+    dt: float = 0.005  # [s] the control period: WINDOW and the still thresholds are for 5 ms, scaled to dt
     still: int = 0
     kicks: int = 0
     tested: bool = False  # the present settled state was already found to be no saddle
@@ -52,8 +53,15 @@ class Monitor:
     out_of_reach: float = 0.0  # [m]
     _target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
+    @property
+    def window(self) -> int:
+        """WINDOW periods of 5 ms, in periods of dt (the same 0.25 s at any rate)."""
+        return WINDOW if self.dt == 0.005 else max(1, round(WINDOW * 0.005 / self.dt))
+
     def _new_target(self, target: np.ndarray) -> None:
-        if not np.all(np.abs(target - self._target) <= TARGET_MOVED):
+        t, o = target, self._target
+        moved = not (abs(t[0] - o[0]) <= TARGET_MOVED and abs(t[1] - o[1]) <= TARGET_MOVED)
+        if moved or not abs(t[2] - o[2]) <= TARGET_MOVED:  # (NaN, the first target, counts as moved)
             self._target = np.array(target, dtype=np.float64)
             self.kicks = 0
             self.still = 0
@@ -64,7 +72,7 @@ class Monitor:
     ) -> np.ndarray | None:
         """A displacement of q (2N,) [rad, m] off a saddle of the tracking error, or None (module docstring)."""
         self._new_target(target)
-        if self.still < WINDOW or error <= REACH_TOL or self.kicks >= MAX_KICKS or self.tested:
+        if self.still < self.window or error <= REACH_TOL or self.kicks >= MAX_KICKS or self.tested:
             return None
         n = q.shape[0] // 2
         f0, grad, H = error_hessian(P, q, target, KICK, h_max)
@@ -100,12 +108,13 @@ class Monitor:
         self._new_target(target)
         n = q.shape[0] // 2
         dq = np.abs(q_next - q)
-        if np.all(dq[:n] < STILL_PSI) and np.all(dq[n:] < STILL_R):
+        k = 1.0 if self.dt == 0.005 else self.dt / 0.005  # still: the same joint speed at any rate
+        if dq[:n].max() < STILL_PSI * k and dq[n:].max() < STILL_R * k:
             self.still += 1
         else:
             self.still = 0
             self.tested = False
-        certain = float(np.linalg.norm(target)) > self.reach_max
-        settled_away = self.still > WINDOW and error > REACH_TOL  # one period after escape() had its look
+        certain = math.sqrt(target[0] * target[0] + target[1] * target[1] + target[2] * target[2]) > self.reach_max
+        settled_away = self.still > self.window and error > REACH_TOL  # one period after escape() had its look
         self.reachable = not (certain or settled_away)
         self.out_of_reach = float(error) if not self.reachable else 0.0
