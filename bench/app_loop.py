@@ -17,7 +17,6 @@ import sys
 import tempfile
 import threading
 import time
-from contextlib import ExitStack
 
 import numpy as np
 
@@ -92,9 +91,13 @@ def main(argv=None):
                 time.sleep(2.0)
                 srv, mot = drag_latency(app, client, cm[1], args.drags)
                 print(f"1 tab (baseline): page → server {summary(srv)}; page → tip moving {summary(mot)}")
-                with ExitStack() as more:
-                    for _ in range(args.tabs - 1):
-                        more.enter_context(browser_page(url))
+                more = []
+                for _ in range(args.tabs - 1):  # more tabs of the same browser: each its own viewer client
+                    pg = cm[0].new_page()
+                    pg.set_viewport_size({"width": 1280, "height": 800})
+                    pg.goto(url)
+                    more.append(pg)
+                if True:
                     wait_until(lambda: len(app.viewer.server.get_clients()) >= args.tabs, 60)
                     time.sleep(3.0)
                     srv, mot = drag_latency(app, client, cm[1], args.drags)

@@ -187,8 +187,9 @@ def first_minutes(args) -> None:
         time.sleep(4)
         call("POST", "/api/target", json={"x": 0, "y": 0, "z": 80})  # on the axis
         time.sleep(3)
+        call("POST", "/api/reset")  # from home, as Fig. 4: the unaware torus snaps twice
         call("PUT", "/api/mode", json={"stability_aware": False})
-        call("POST", "/api/trajectory", json={"kind": "torus", "duration_s": 10})  # unaware: it snaps
+        call("POST", "/api/trajectory", json={"kind": "torus", "duration_s": 10})
         time.sleep(11)
         call("POST", "/api/reset")
         call("PUT", "/api/mode", json={"stability_aware": True, "compliance": "max"})

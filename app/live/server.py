@@ -20,7 +20,7 @@ from .client_guard import ClientGuard
 from .commands import LIVE_DT
 from .log import LogUnwritable, check_sessions_dir
 from .session import Session
-from .startup import Kernels, StartPanel, Switch, starting_api
+from .startup import SERVER_FAMILIES, Kernels, StartPanel, Switch, starting_api
 from .viewer import Viewer, make_server
 
 
@@ -92,7 +92,7 @@ class App:
             raise StartError(f"--dt must be a control period in [{LIVE_DT[0]:g}, {LIVE_DT[1]:g}] s, got {dt:g}")
         self._args = dict(preset=preset, sessions_dir=sessions_dir, light=light, scene=scene, dt=dt, process=process)
         self.access = Access.for_host(host, [port, api_port], token)
-        self.kernels = kernels if kernels is not None else Kernels()
+        self.kernels = kernels if kernels is not None else Kernels(here=SERVER_FAMILIES if process else None)
         self.session: Session | None = None
         self.viewer: Viewer | None = None
         self.server = make_server(host, port, api_port)

@@ -24,6 +24,7 @@ FIRST_START = "first start only"
 APP_FAMILIES = CORE_FAMILIES + (Family("meshes", "app.live.meshes:warm", "the tube meshes of the 3D view"),)
 POOL_ONLY = ("maps",)  # compiled for the work pool's processes, never loaded by the server
 LOOP_FAMILIES = tuple(f.name for f in APP_FAMILIES if f.name not in POOL_ONLY)
+SERVER_FAMILIES = ("entry", "meshes")  # what the view and the API call when the loop has a process of its own
 
 
 class Kernels:
@@ -33,10 +34,13 @@ class Kernels:
     control loop, the view and the API can reach is loaded in this process.  On a warm cache everything is
     loaded at once and nothing is said."""
 
-    def __init__(self, jobs: int | None = None, out=None, families=APP_FAMILIES, pool_only=POOL_ONLY):
+    def __init__(self, jobs: int | None = None, out=None, families=APP_FAMILIES, pool_only=POOL_ONLY, here=None):
+        """``here``: the families this process loads (default: every one but ``pool_only``); a server whose loop
+        runs in its own process (app/live/process.py) loads only what its view and API call (SERVER_FAMILIES)."""
         self.families = tuple(families)
         self.loop_families = tuple(f.name for f in self.families if f.name not in pool_only)
-        self.compiler = Compiler(self.families, jobs, load=self.loop_families)
+        self.here = self.loop_families if here is None else tuple(n for n in here if n in self.loop_families)
+        self.compiler = Compiler(self.families, jobs, load=self.here)
         self._out = out or sys.stdout
         self._said = None
         self._watch: threading.Thread | None = None
@@ -44,7 +48,7 @@ class Kernels:
     # ------------------------------------------------------------------ reading
     @property
     def loop_ready(self) -> bool:
-        return self.compiler.ready(self.loop_families)
+        return self.compiler.ready(self.here) and all(self.compiler.compiled(n) for n in self.loop_families)
 
     @property
     def ready(self) -> bool:
@@ -96,7 +100,7 @@ class Kernels:
         self.compiler.run()
 
     def wait_loop(self, timeout: float | None = None) -> bool:
-        """Every family the server reaches is loaded here (True), or ``timeout`` passed."""
+        """Every family the server reaches is compiled and those of this process loaded (True), or ``timeout``."""
         return self.compiler.wait(self.loop_families, timeout)
 
     def wait_compiled(self, timeout: float | None = None) -> bool:
