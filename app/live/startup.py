@@ -204,7 +204,8 @@ class StartPanel:
         self._thread.start()
 
     def _text(self) -> str:
-        return f"⏳ {self.kernels.status}"
+        p = self.kernels.progress()
+        return f"{self.kernels.status}. {p['elapsed_s']:.0f} s so far (about two minutes on a 2-core machine)."
 
     def _run(self) -> None:
         while not self._stop.wait(0.25):

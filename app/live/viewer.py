@@ -649,7 +649,7 @@ class Viewer:
 
     def _kernels_text(self) -> str:
         status = self.session.kernels.status
-        return "" if status == "ready" else f"⏳ {status}"
+        return "" if status == "ready" else status
 
     def _sync_gui(self, snap) -> None:
         """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.
