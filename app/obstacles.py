@@ -27,9 +27,9 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-import trimesh
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
+
+# trimesh and scipy.spatial are imported where a mesh is first used: they are 3 s of a server's start-up imports,
+# and most sessions never load a scene
 
 SAMPLE_M = 0.5e-3  # centreline sampling for the clearance [m]
 MAX_FACES = 1_000_000  # a larger mesh is refused (decimate it first)
@@ -58,9 +58,11 @@ class Clearance:
 class SceneMesh:
     """A mesh placed in the base frame (``mesh``: a trimesh.Trimesh in metres)."""
 
-    def __init__(self, mesh: trimesh.Trimesh, name: str = "scene"):
+    def __init__(self, mesh, name: str = "scene"):
         self.mesh = mesh
         self.name = name
+        from scipy.spatial import cKDTree
+
         self.watertight = bool(mesh.is_watertight)
         self._vtree = cKDTree(mesh.vertices)
         # every point of a face lies within this of one of the face's vertices (the circumradius bounds it)
@@ -101,6 +103,8 @@ class SceneMesh:
         if ext not in FORMATS:
             raise SceneError(f"{where}: the extension .{ext} is not one of {', '.join(FORMATS)}")
         try:
+            import trimesh
+
             loaded = trimesh.load(io.BytesIO(data), file_type=ext, force="mesh", process=True)
         except Exception as exc:  # trimesh raises many kinds: say which file and why, never a traceback
             raise SceneError(f"{where}: not a readable {ext.upper()} mesh ({type(exc).__name__}: {exc})") from None
@@ -121,6 +125,8 @@ class SceneMesh:
             raise SceneError(
                 f"{where}: {extent:.3g} m across in {units}; a scene for a CTR is centimetres (wrong --scene-units?)"
             )
+        from scipy.spatial.transform import Rotation
+
         R = Rotation.from_euler("xyz", np.radians(rotate_deg)).as_matrix()
         v = v @ R.T + np.asarray(offset_mm, dtype=np.float64) * 1e-3
         mesh = trimesh.Trimesh(v, np.asarray(loaded.faces), process=False)
@@ -139,6 +145,8 @@ class SceneMesh:
         if self.watertight:
             inside = self.mesh.contains(pts)
         cand = np.flatnonzero((lower <= dv.min()) | inside)  # dv bounds each sample's clearance from above
+        import trimesh
+
         closest, dist, _tri = trimesh.proximity.closest_point(self.mesh, pts[cand])
         tangent = np.gradient(pts, s, axis=0) if len(s) > 1 else np.array([[0.0, 0.0, 1.0]])
         tangent = tangent[cand] / np.linalg.norm(tangent[cand], axis=1)[:, None]

@@ -35,11 +35,14 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 
 def rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
+    """Resident memory [MB] of the server and every process it started (the control process, the work pool)."""
+    import psutil
+
+    try:
+        p = psutil.Process(pid)
+        return sum(q.memory_info().rss for q in [p, *p.children(recursive=True)]) / 2**20
+    except psutil.Error:
+        return float("nan")
 
 
 def free_port() -> int:
@@ -232,11 +235,14 @@ def main(argv=None) -> int:
     proc.wait(30)
     rss = np.array([r["rss_mb"] for r in rows])
     slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 2 else float("nan")
+    half = rss[len(rss) // 2 :]
+    slope2 = float(np.polyfit(np.arange(len(half)), half, 1)[0]) if len(half) > 2 else float("nan")
     summary = {
         "minutes": minute,
         "rss_first_mb": float(rss[0]) if rss.size else None,
         "rss_last_mb": float(rss[-1]) if rss.size else None,
         "rss_growth_mb_per_min": slope,
+        "rss_growth_second_half_mb_per_min": slope2,
         "max_stall_ms": max((r["stall_ms"] for r in rows), default=None),
         "max_export_stall_ms": max((r["export_stall_ms"] for r in rows), default=None),
         "late_steps": sum(r["late"] for r in rows),
