@@ -269,26 +269,11 @@ def tabs_bench(args, dt: float, bounds) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- tube checks
-def six_tubes() -> dict:
-    """A 6-tube robot (tube file as a dict): 0.6 mm OD innermost, 0.3 mm steps, shorter and more curved outward."""
-    tubes = [
-        {
-            "outer_diameter_mm": 0.6 + 0.3 * i,
-            "inner_diameter_mm": (0.6 + 0.3 * (i - 1) + 0.05) if i else 0.4,
-            "length_mm": 200 - 25 * i,
-            "straight_length_mm": 130 - 18 * i,
-            "curvature_per_m": 12 + 2 * i,
-            "r_min_mm": 1,
-            "r_max_mm": 30,
-        }
-        for i in range(6)
-    ]
-    return {"name": "6 tubes", "tube": tubes}
-
-
 def checks(args) -> None:
+    from test_tubefile import robot  # tests/test_tubefile.py: n nested tubes, shorter and more curved outward
+
     six = "a 6-tube robot"
-    text = json.dumps(six_tubes())
+    text = json.dumps(robot(6))
     s = Server(None)
     try:
         s.wait_running()
