@@ -135,7 +135,7 @@ def test_periods_and_lateness_are_measured_from_when_each_period_started():
     assert st["periods"] == 49
     assert st["period_ms"]["p50"] == pytest.approx(5.0)
     assert st["period_ms"]["max"] == pytest.approx(15.0)
-    assert st["late_share"] == pytest.approx(1 / 49)
+    assert st["late_periods"] == 1 and st["late_share"] == pytest.approx(1 / 2000)  # of a 10 s window at 5 ms
     assert st["late_threshold_ms"] == pytest.approx(7.5)
     assert st["realtime"] == pytest.approx(49 * 0.005 / (starts[-1] - starts[0]))  # 10 ms behind
     assert t.stats(now=starts[-1] + 20)["periods"] == 0  # nothing in the last 10 s

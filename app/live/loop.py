@@ -116,8 +116,8 @@ class LoopTiming:
         self._i += 1
 
     def stats(self, now: float | None = None) -> dict:
-        """Periods [ms] over the last WINDOW_S: p50, p99, max, the share of late ones (> LATE·dt), and the steps
-        made against the steps real time asked for (``realtime``)."""
+        """Periods [ms] over the last WINDOW_S: p50, p99, max, the late ones (> LATE·dt) and their share of the
+        window's periods, and the steps made against the steps real time asked for (``realtime``)."""
         now = time.perf_counter() if now is None else now
         i = self._i
         k = min(i, self._starts.size)
@@ -129,6 +129,7 @@ class LoopTiming:
             return {"window_s": self.WINDOW_S, "periods": 0}
         per = np.diff(starts)
         asked = float(np.sum(dts[:-1]))
+        late = int(np.sum(per > self.LATE * dts[:-1]))
         return {
             "window_s": self.WINDOW_S,
             "periods": int(per.size),
@@ -139,7 +140,10 @@ class LoopTiming:
                 "max": float(per.max()) * 1e3,
             },
             "late_threshold_ms": self.LATE * float(dts[-1]) * 1e3,
-            "late_share": float(np.mean(per > self.LATE * dts[:-1])),
+            "late_periods": late,
+            # of the window's periods (WINDOW_S / dt): three late periods in the first second of a start are not
+            # "more than 1 % of 10 s"
+            "late_share": late / max(float(per.size), self.WINDOW_S / float(dts[-1])),
             "realtime": min(1.0, asked / float(starts[-1] - starts[0])) if starts[-1] > starts[0] else 1.0,
         }
 
