@@ -20,11 +20,14 @@ compiled in-process when it is loaded.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
+import importlib.util
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -197,13 +200,19 @@ def _stamp_dir() -> Path | None:
     return Path(config.CACHE_DIR) / "ctr-teleop-warm" if config.CACHE_DIR else None
 
 
+@functools.cache
+def _sources() -> str:
+    """ctr_core's sources hash, once a process (its numba cache folder was chosen by it at import, _cache.py)."""
+    from ._cache import sources_hash
+
+    return sources_hash()
+
+
 def _stamp_key(family: Family) -> str:
     import numba
 
-    from ._cache import sources_hash
-
     h = hashlib.sha256()
-    h.update(f"{numba.__version__} {sys.version} {sources_hash()} {family.target}".encode())
+    h.update(f"{numba.__version__} {sys.version} {_sources()} {family.target}".encode())
     spec = importlib.util.find_spec(family.target.partition(":")[0])
     if spec is not None and spec.origin and os.path.exists(spec.origin):
         h.update(Path(spec.origin).read_bytes())
@@ -235,8 +244,9 @@ def _stamp(family: Family) -> None:
 @dataclass
 class _Job:
     family: Family
-    state: str = "waiting"  # waiting → compiling → compiled (or failed) → loaded
+    state: str = "waiting"  # waiting → compiling → compiled (a failed worker too: loading compiles it) → loaded
     proc: subprocess.Popen | None = None
+    err: object = None  # the worker's stderr (a temporary file)
     started: float = float("nan")
     seconds: float = float("nan")
     error: str | None = None
@@ -329,26 +339,32 @@ class Compiler:
                 running.remove(job)
                 if rc == 0:
                     _stamp(job.family)
-                    self._finish(job, time.monotonic() - job.started)
-                else:
-                    err = job.proc.stderr.read().decode(errors="replace").strip().splitlines()
+                else:  # not stamped: loading it here compiles it instead
+                    job.err.seek(0)
+                    err = job.err.read().decode(errors="replace").strip().splitlines()
                     job.error = err[-1] if err else f"exit code {rc}"
-                    self._finish(job, time.monotonic() - job.started)  # loading compiles it here instead
+                job.err.close()
+                self._finish(job, time.monotonic() - job.started)
             self._load_ready()
             self._stop.wait(0.05)
         self._load_ready()
 
     def _launch(self, job: _Job) -> None:
+        from numba.core import config
+
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parent.parent)
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        if config.CACHE_DIR:  # exactly this process's cache folder, whatever the worker would choose
+            env["NUMBA_CACHE_DIR"] = config.CACHE_DIR
         job.started = time.monotonic()
+        job.err = tempfile.TemporaryFile()  # not a pipe: a worker's warnings could fill it and block the worker
         job.proc = subprocess.Popen(
             [sys.executable, "-m", "ctr_core.warm", job.family.target],
             env=env,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=job.err,
             start_new_session=True,  # not stopped with the server: what it compiles is cached (module docstring)
         )
         with self._lock:

@@ -6,10 +6,11 @@
     LoopProcess.snapshot ◄─ "snap" (Snapshot, acks, stats) ─ sender thread ◄─ ControlLoop.publish
     exports, events: the session folder on disk ◄─ "flush" ─► the log's writer (what is buffered, written now)
 
-Why not the design card's thread: measured on this project's 2-core VM (bench/realtime.py), the same loop as a
-thread of the server had 1.1 % of its 5 ms periods late (over 7.5 ms) with no browser and 8 % with two
-Chromium tabs (p99 17 ms, max 77 ms): the viewer's, the API's and the log's threads hold the one interpreter lock
-the control thread needs, and a higher OS priority cannot give a thread the lock.  A process has its own.
+Why not the design card's thread: measured on this project's 2-core VM (``bench/realtime.py tabs --thread``, a
+random operator at 200 Hz, two Chromium tabs), the same loop as a thread of the server had 1.37 % of its 5 ms
+periods late (over 7.5 ms; p99 8.1 ms, max 31 ms), as a process 0.08 % (p99 5.0 ms, max 21 ms): the viewer's,
+the API's and the log's threads hold the one interpreter lock the control thread needs, and a higher OS priority
+cannot give a thread the lock.  A process has its own.
 
 The loop is still the only writer of robot state; the server validates each command before it is sent (the
 Session's setters) and reads the robot from the Snapshots the loop publishes.  A command has a slot in shared
@@ -20,6 +21,7 @@ one process-shared lock, so a command answered "not applied" is never applied la
 from __future__ import annotations
 
 import gc
+import itertools
 import json
 import multiprocessing
 import os
@@ -31,14 +33,15 @@ from types import SimpleNamespace
 
 from ctr_core import presets
 
+from . import loop as _loop
 from .commands import TARGET_LIMIT, Robot
 from .log import LogReading, arrow_schema, read_events, session_parts
+from .loop import QUEUED, WITHDRAWN, ControlLoop, _Pending
 
 START_TIMEOUT_S = 300.0  # the control process loads its kernels (compiled by the server's startup) and starts
 STOP_TIMEOUT_S = 15.0
 SLOTS = 4096  # command slots, used round robin
 STATS_EVERY_S = 0.25  # the loop's statistics come with the snapshots this often
-FREE, QUEUED, TAKEN, WITHDRAWN = 0, 1, 2, 3
 CHILD_PRIORITY = 5  # SCHED_FIFO priority of the control process's threads (its loop thread asks for 10)
 
 
@@ -80,8 +83,8 @@ class LoopProcess:
         self._send_lock = threading.Lock()
         self._next_slot = 0
         self._waiting: dict[int, threading.Event] = {}
-        self._flushed: dict[int, tuple] = {}
-        self._flush_events: dict[int, threading.Event] = {}
+        self._flushes: dict[int, list] = {}  # request → [threading.Event, (part, size) once the child answers]
+        self._flush_ids = itertools.count()
         self._lock = threading.Lock()
         self.snapshot = None
         self.stats: dict = {}
@@ -91,7 +94,6 @@ class LoopProcess:
         self.robot = RobotView(self)
         self.log = LogView(self)
         self.clearance = None
-        self.max_step = max_step
         self._receiver = threading.Thread(target=self._receive, name="ctr-control-receiver", daemon=True)
         self._receiver.start()
         if not self._started.wait(START_TIMEOUT_S) or self.snapshot is None:
@@ -116,26 +118,6 @@ class LoopProcess:
     def errors(self):
         return [tuple(e) for e in self.stats.get("errors", [])]
 
-    @property
-    def missed_deadlines(self) -> int:
-        return self.stats.get("loop_stats", {}).get("missed_deadlines", 0)
-
-    @property
-    def resyncs(self) -> int:
-        return self.stats.get("loop_stats", {}).get("resyncs", 0)
-
-    @property
-    def priority(self) -> str:
-        return self.stats.get("loop_stats", {}).get("priority", "not started")
-
-    @property
-    def step_times(self):
-        return list(self.stats.get("step_times", []))
-
-    @property
-    def step_stamps(self):
-        return []
-
     def problems(self) -> list[str]:
         if self.crashed:
             return [self.crashed]
@@ -157,8 +139,6 @@ class LoopProcess:
             time.sleep(0.01)
 
     def submit(self, command, wait: bool) -> None:
-        from .loop import COMMAND_TIMEOUT_S
-
         if self.crashed:
             raise TimeoutError(f"{self.crashed}; the command was not applied")
         with self._lock:
@@ -179,14 +159,15 @@ class LoopProcess:
         if not wait:
             return
         try:
-            if done.wait(COMMAND_TIMEOUT_S):
+            timeout = _loop.COMMAND_TIMEOUT_S  # the same deadline as ControlLoop.submit's, read at each call
+            if done.wait(timeout):
                 return
             if SharedSlot(self._slots, i).move(QUEUED, WITHDRAWN):
                 raise TimeoutError(
-                    f"the control loop did not apply the command within {COMMAND_TIMEOUT_S:g} s; it was withdrawn "
+                    f"the control loop did not apply the command within {timeout:g} s; it was withdrawn "
                     "and will not be applied"
                 )
-            done.wait(COMMAND_TIMEOUT_S)  # taken by the loop just now: applied within the period
+            done.wait(timeout)  # taken by the loop just now: applied within the period
         finally:
             with self._lock:
                 self._waiting.pop(i, None)
@@ -200,15 +181,14 @@ class LoopProcess:
         if self._stopped.is_set() or not self._proc.is_alive():
             parts = session_parts(self.log.path)
             return (parts[-1] if parts else 0), None
+        req = next(self._flush_ids)
         with self._lock:
-            req = len(self._flush_events) + int(time.monotonic() * 1e6)
-            ev = self._flush_events[req] = threading.Event()
+            ev, _ = self._flushes[req] = [threading.Event(), None]
         self._send(("flush", req))
-        ok = ev.wait(timeout)
+        ev.wait(timeout)
         with self._lock:
-            self._flush_events.pop(req, None)
-            got = self._flushed.pop(req, None)
-        if not ok or got is None:
+            got = self._flushes.pop(req)[1]
+        if got is None:
             raise TimeoutError("the control process did not flush its log")
         return got
 
@@ -265,12 +245,12 @@ class LoopProcess:
                 elif kind == "flushed":
                     _, req, part, size = msg
                     with self._lock:
-                        self._flushed[req] = (part, size)
-                        ev = self._flush_events.get(req)
-                    if ev is not None:
-                        ev.set()
+                        waiting = self._flushes.get(req)
+                        if waiting is not None:
+                            waiting[1] = (part, size)
+                            waiting[0].set()
                 elif kind == "stopped":
-                    self.stats = {**self.stats, "running": False, "rows": msg[1]}
+                    self.stats = {**self.stats, "running": False}
                     self._stopped.set()
                 elif kind == "failed":
                     self.crashed = msg[1]
@@ -281,7 +261,7 @@ class LoopProcess:
         self._stopped.set()
         self._started.set()
         with self._lock:
-            for ev in list(self._waiting.values()) + list(self._flush_events.values()):
+            for ev in [*self._waiting.values(), *(w[0] for w in self._flushes.values())]:
                 ev.set()
 
 
@@ -437,7 +417,6 @@ class _Sender:
             "loop_stats": L.loop_stats(),
             "timing": L.timing_stats(),
             "errors": [list(e) for e in L.errors],
-            "step_times": list(L.step_times)[-200:],
             "log_error": log.error if log is not None else None,
             "events_recorded": log.events_recorded if log is not None else 0,
         }
@@ -475,8 +454,6 @@ def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> 
     except (AttributeError, PermissionError, OSError):
         pass
     from ctr_core.warm import load_family
-
-    from .loop import ControlLoop, _Pending
 
     try:
         for fam in kernels:
@@ -533,10 +510,9 @@ def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> 
             pass
     loop._drain()
     loop.publish()
-    rows = loop.log.rows
     loop.log.close()
     sender.stop()
     try:
-        out.send(("stopped", rows))
+        out.send(("stopped",))
     except (OSError, EOFError):
         pass

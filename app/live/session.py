@@ -120,28 +120,6 @@ class Session:
     def failures(self) -> int:
         return self._loop.failures
 
-    @property
-    def missed_deadlines(self) -> int:
-        return self._loop.missed_deadlines
-
-    @property
-    def resyncs(self) -> int:
-        return self._loop.resyncs
-
-    @property
-    def priority(self) -> str:
-        return self._loop.priority
-
-    @property
-    def step_times(self):
-        """Wall times [s] of the last control steps (a deque the control thread appends to)."""
-        return self._loop.step_times
-
-    @property
-    def step_stamps(self):
-        """perf_counter stamps [s] of the ends of the last control steps."""
-        return self._loop.step_stamps
-
     def current_trajectory(self):
         """The trajectory being played back (an immutable ctr_core.trajectories object), or None."""
         return self._loop.robot.trajectory

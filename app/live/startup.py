@@ -23,7 +23,6 @@ from ctr_core.warm import CORE_FAMILIES, Compiler, Family
 FIRST_START = "first start only"
 APP_FAMILIES = CORE_FAMILIES + (Family("meshes", "app.live.meshes:warm", "the tube meshes of the 3D view"),)
 POOL_ONLY = ("maps",)  # compiled for the work pool's processes, never loaded by the server
-LOOP_FAMILIES = tuple(f.name for f in APP_FAMILIES if f.name not in POOL_ONLY)
 SERVER_FAMILIES = ("entry", "meshes")  # what the view and the API call when the loop has a process of its own
 
 
@@ -48,7 +47,8 @@ class Kernels:
     # ------------------------------------------------------------------ reading
     @property
     def loop_ready(self) -> bool:
-        return self.compiler.ready(self.here) and all(self.compiler.compiled(n) for n in self.loop_families)
+        """Every family the server reaches is compiled, and those of this process are loaded."""
+        return self.compiler.ready(self.loop_families)
 
     @property
     def ready(self) -> bool:
@@ -71,10 +71,6 @@ class Kernels:
         if not p["compiling"]:
             return f"loading the compiled kernels ({p['done']} of {p['total']} ready)"
         return f"compiling kernels ({p['done']} of {p['total']}){where}, {FIRST_START}: {', '.join(p['compiling'])}"
-
-    @property
-    def seconds(self) -> dict:
-        return self.compiler.progress()["seconds"]
 
     def progress(self) -> dict:
         """For /api/health: status, families done of total, what compiles now, seconds since the start."""
