@@ -264,3 +264,16 @@ def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_acro
     finally:
         s.stop()
     assert not lp._proc.is_alive() and lp._proc.exitcode == 0
+
+
+def test_the_state_is_strict_json_before_the_loop_has_stepped(sess):
+    """A loop with no steps yet has NaN statistics (the control process's first quarter second): the state the
+    API answers with holds null there, never NaN (which would make every answer a 422)."""
+    import json
+
+    from app.live.api import state_json
+
+    assert np.isnan(sess.loop_stats()["step_time_ms"]["max"])
+    body = state_json(sess)
+    json.dumps(body, allow_nan=False)
+    assert body["loop"]["step_time_ms"]["max"] is None

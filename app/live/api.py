@@ -245,6 +245,12 @@ def _f(x: float):
 
 
 def state_json(session: Session) -> dict:
+    """The state as strict JSON: every non-finite number is null (the loop's statistics have NaN until it has
+    steps, e.g. the control process's first quarter second; JSON cannot hold NaN)."""
+    return strict_json(_state(session))
+
+
+def _state(session: Session) -> dict:
     s = session.snapshot()
     n = s.n
     return {
