@@ -53,7 +53,9 @@ def main(argv=None) -> None:
     zero = np.zeros(3)
 
     def live():
-        return loaded_equilibrium(P, moved[:3].copy(), moved[3:].copy(), F, zero, 2e-3, x, LOAD_TOL, LOAD_MAX_ITER, 30)
+        return loaded_equilibrium(
+            P, moved[:3].copy(), moved[3:].copy(), F, zero, 0.0, 2e-3, x, LOAD_TOL, LOAD_MAX_ITER, 30
+        )
 
     conv, it_live = live()[:2]
     assert conv

@@ -132,12 +132,13 @@ def warm_loaded() -> None:
     q = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
     force, zero = np.array([0.0, -0.05, 0.0]), np.zeros(3)
     out = loaded_equilibrium(
-        ts.params, q[:3].copy(), q[3:].copy(), force, zero, DEFAULT_STEP, np.empty(0), LOAD_TOL, LOAD_MAX_ITER, 300
+        ts.params, q[:3].copy(), q[3:].copy(), force, zero, 0.0, DEFAULT_STEP, np.empty(0), LOAD_TOL, LOAD_MAX_ITER, 300
     )
     loaded_equilibrium(
-        ts.params, q[:3].copy(), q[3:].copy(), force, zero, DEFAULT_STEP, out[2], LOAD_TOL, LOAD_MAX_ITER, 30
+        ts.params, q[:3].copy(), q[3:].copy(), force, zero, 0.004, DEFAULT_STEP, out[2], LOAD_TOL, LOAD_MAX_ITER, 30
     )
     solve(ts, q, tip_force=(0.0, 0.01, 0.0))
+    solve(ts, q, tip_force=(0.0, 0.01, 0.0), load_from_tip=0.004)
 
 
 def warm_entry() -> None:

@@ -54,6 +54,33 @@ def test_a_hung_mass_bends_the_physical_robot_and_not_the_model(tmp_path):
         loaded.stop()
 
 
+def test_a_mass_hung_back_from_the_tip_is_the_exact_interior_load_and_is_logged(sess):
+    """The paper's §4.2 mass "approximately 4 mm from the tip": the physical robot is ``solve(...,
+    load_from_tip=4 mm)``'s equilibrium, the arrow starts at the load's point, the log has the point."""
+    from app.live.api import state_json
+
+    sess.set_target(TARGET)
+    run(sess, 20)
+    sess.set_load(mass_g=50, gravity="-y", at_from_tip=4e-3)
+    run(sess, 5)
+    b = sess.snapshot()
+    f = np.array([0.0, -0.050 * 9.81, 0.0])
+    exact = solve(sess._loop.robot.tubes, b.q_physical, tip_force=f, load_from_tip=4e-3)
+    np.testing.assert_allclose(b.tip_physical, exact.tip_position, atol=1e-12)
+    at_tip = solve(sess._loop.robot.tubes, b.q_physical, tip_force=f)
+    assert np.linalg.norm(exact.deflection) < np.linalg.norm(at_tip.deflection)  # a shorter lever arm
+    chord = np.linalg.norm(b.tip_physical - b.load_point)  # on the loaded backbone, 4 mm of arc from the tip
+    assert chord == pytest.approx(4e-3, abs=0.05e-3), b.backbone_physical_s[-4:]
+    load = state_json(sess)["load"]
+    assert load["at_mm_from_tip"] == pytest.approx(4.0) and load["equilibrium"] is True
+    at = sess.log.table().column("load_at").to_numpy()
+    assert at[0] == 0.0 and at[-1] == pytest.approx(4e-3, rel=1e-6)
+    cmds = [e for e in sess.log.events() if e.get("command") == "SetLoad"]
+    assert cmds[-1]["label"] == "50 g, gravity along -y, 4 mm from the tip"
+    with pytest.raises(ValueError, match=r"outside \[0, 50\] mm"):
+        sess.set_load(mass_g=50, at_from_tip=0.06)
+
+
 def test_the_state_of_a_load_just_set_says_its_equilibrium_is_pending(sess):
     """Between the command and the next control period the load is in force but not yet solved: the state says
     so (CI caught /api/state failing in that window)."""
@@ -62,7 +89,7 @@ def test_the_state_of_a_load_just_set_says_its_equilibrium_is_pending(sess):
     run(sess, 2)
     sess.set_load(mass_g=50)
     load = state_json(sess)["load"]
-    assert load == {"force_n": pytest.approx([0.0, -0.4905, 0.0]), "equilibrium": None}
+    assert load == {"force_n": pytest.approx([0.0, -0.4905, 0.0]), "at_mm_from_tip": 0.0, "equilibrium": None}
     run(sess, 1)
     load = state_json(sess)["load"]
     assert load["equilibrium"] is True and load["deflection_norm_mm"] > 0.1
@@ -123,4 +150,8 @@ def test_the_api_hangs_and_removes_a_load(app):
         assert client.put("/api/load", json={"mass_g": 50.0, "gravity": "-y"}).status_code == 200
         assert client.put("/api/load", json={"mass_g": 10, "gravity": "sideways"}).status_code == 422
         assert client.get("/api/state").json()["load"]["force_n"] == pytest.approx([0.0, -0.4905, 0.0])
+        r = client.put("/api/load", json={"mass_g": 50.0, "at_mm_from_tip": 4})
+        assert r.status_code == 200 and r.json()["load"]["at_mm_from_tip"] == pytest.approx(4.0), r.text
+        assert client.put("/api/load", json={"mass_g": 50.0, "at_mm_from_tip": -1}).status_code == 422
+        assert client.put("/api/load", json={"mass_g": 50.0, "at_mm_from_tip": 51}).status_code == 422
         assert client.delete("/api/load").json()["load"] is None

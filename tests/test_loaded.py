@@ -105,7 +105,9 @@ def test_the_actuators_are_held_where_the_unloaded_robot_has_them(table3):
         bps = breakpoints(P, beta, max(s_tip(P, beta), 0.0), 0.0)
         steps = segment_steps(P, beta, bps, 2e-3, 0.0)
         w = ld.tip_wrench
-        alpha, R0, _p0, _s, _y = loaded_pass(P, ld.q[:3].copy(), beta, w[:3].copy(), w[3:].copy(), bps, steps, False)
+        alpha, R0, _p0, _s, _y = loaded_pass(
+            P, ld.q[:3].copy(), beta, w[:3].copy(), w[3:].copy(), bps, steps, bps.shape[0] - 1, False
+        )
         np.testing.assert_allclose(alpha, un.base_angles, atol=1e-9)
         np.testing.assert_allclose(R0.T @ w[:3], f, atol=1e-9)  # the tip-frame force is the base-frame load
         np.testing.assert_allclose(ld.base_angles, un.base_angles, atol=1e-12)  # what it reports as held
@@ -162,3 +164,84 @@ def test_bad_loads_are_refused_with_a_clear_message(table3, kwargs, words):
     q = np.array([0.1, 0.5, -0.3, 21 * MM, 19.5 * MM, 20 * MM])
     with pytest.raises(ValueError, match=words):
         solve(table3, q, **kwargs)
+
+
+def _shortened(ts: TubeSet, a: float) -> TubeSet:
+    """The tube set with tube 1 shortened by a [m] at its distal end (its straight part and actuator unchanged)."""
+    t1 = ts.tubes[0]
+    assert a <= t1.length - t1.straight_length  # the cut stays in the curved part
+    first = Tube(
+        t1.outer_diameter, t1.inner_diameter, t1.length - a, t1.straight_length, t1.curvature,
+        t1.youngs_modulus, t1.poisson_ratio,
+    )  # fmt: skip
+    return TubeSet((first, *ts.tubes[1:]))
+
+
+def _arc(R, psi1: float, kappa: float, a: float) -> np.ndarray:
+    """The chord (3,) [m] of tube 1's unloaded constant-curvature stretch of length a beyond a frame R (3,3):
+    body curvature u = κ (cos ψ_1, sin ψ_1, 0) about the unit axis w, so ∫₀ᵃ exp(ŵ κσ) e3 dσ =
+    sin(κa)/κ e3 + (1 − cos κa)/κ w × e3 (w ⊥ e3)."""
+    w = np.array([np.cos(psi1), np.sin(psi1), 0.0])
+    e3 = np.array([0.0, 0.0, 1.0])
+    return R @ (np.sin(kappa * a) / kappa * e3 + (1.0 - np.cos(kappa * a)) / kappa * np.cross(w, e3))
+
+
+@pytest.mark.parametrize("a_mm", [2.0, 4.0, 7.5])
+def test_a_load_back_from_the_tip_is_the_shortened_robot_tip_loaded_and_its_free_arc(table3, a_mm):
+    """A force a back from the tip (on tube 1's stretch beyond tube 2) against an independent construction: the
+    stretch beyond the load carries nothing, so it is a rigid arc on the loaded frame there, and the robot up to
+    the load is tube 1 shortened by a with the force on its tip, solved by the reference (DOP853 + MINPACK)."""
+    a = a_mm * MM
+    rng = np.random.default_rng(int(a_mm * 10))
+    kappa = table3.tubes[0].curvature
+    checked = 0
+    for q, f in zip(random_stable_poses(table3, 12, seed=21, s_min=1.0), random_loads(rng, 12, 0.5)):
+        if q[3] - q[4] < a + 1e-3:  # the load must sit on tube 1 alone
+            continue
+        ld = solve(table3, q, tip_force=f, load_from_tip=a)
+        short = np.r_[q[:3], q[3] - a, q[4:]]
+        p, R, psi, _alpha = reference_equilibrium(_shortened(table3, a), short, f)
+        expected = p + _arc(R, psi[0], kappa, a)
+        assert np.linalg.norm(ld.deflection) > 1e-4
+        np.testing.assert_allclose(ld.tip_position, expected, atol=1e-5)  # the tip-load test's bar
+        np.testing.assert_allclose(ld.q[1:3], psi[1:], atol=1e-5)  # tubes 2, 3 end at the same points
+        np.testing.assert_allclose(ld.q[0], psi[0], atol=1e-5)  # tube 1 untwisted beyond the load
+        checked += 1
+        if checked == 3:
+            break
+    assert checked >= 2
+
+
+def test_a_load_at_zero_from_the_tip_is_the_tip_load_and_moving_it_back_bends_less(table3):
+    q = random_stable_poses(table3, 1, seed=4)[0]
+    f = (0.0, -0.3, 0.0)
+    tip = solve(table3, q, tip_force=f)
+    zero = solve(table3, q, tip_force=f, load_from_tip=0.0)
+    np.testing.assert_array_equal(zero.tip_position, tip.tip_position)
+    np.testing.assert_array_equal(zero.q, tip.q)
+    d = [np.linalg.norm(solve(table3, q, tip_force=f, load_from_tip=a * MM).deflection) for a in (0.0, 2.0, 4.0)]
+    assert d[0] > d[1] > d[2] > 0  # a shorter lever arm
+
+
+def test_a_small_load_back_from_the_tip_moves_the_tip_by_the_lever_arm_rule(table3):
+    """At 0.1 mN the tip moves with tube 1's material frame at the load point: Δp_tip = Δp_f + (Δθ_f + Δψ_1 t_f) ×
+    (p_tip − p_f), with (Δp_f, Δθ_f) = C' (f, 0) from the shortened robot's linearised tip compliance C'
+    (docs/model.md §5.2; Δθ_f turns its Bishop frame) and Δψ_1 tube 1's twist against that frame under the load."""
+    a = 4.0 * MM
+    q = next(q for q in random_stable_poses(table3, 10, seed=8, s_min=1.0) if q[3] - q[4] > a + 1e-3)
+    f = np.array([0.0, -1e-4, 0.0])
+    ld = solve(table3, q, tip_force=f, load_from_tip=a)
+    short_q = np.r_[q[:3], q[3] - a, q[4:]]
+    short = solve(_shortened(table3, a), short_q)
+    twist = short.compliance[:, :3] @ f  # (Δp, Δθ) of the load point, base frame
+    d_psi1 = solve(_shortened(table3, a), short_q, tip_force=f).q[0] - q[0]
+    lever = solve(table3, q).tip_position - short.tip_position
+    predicted = twist[:3] + np.cross(twist[3:] + d_psi1 * short.tip_rotation[:, 2], lever)
+    np.testing.assert_allclose(ld.deflection, predicted, rtol=0, atol=1e-3 * np.linalg.norm(predicted))  # 4e-5 seen
+
+
+def test_a_load_point_off_the_robot_is_refused(table3):
+    q = random_stable_poses(table3, 1, seed=4)[0]
+    for a in (-1e-3, 1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="load_from_tip"):
+            solve(table3, q, tip_force=(0.0, -0.1, 0.0), load_from_tip=a)

@@ -68,8 +68,8 @@ class Nudge(BaseModel):
 
 
 class Load(BaseModel):
-    """A load on the physical robot's tip: a force (N, base frame), or a mass (g) hung under gravity along a base
-    axis, not both.  Zero removes it."""
+    """A load on the physical robot: a force (N, base frame), or a mass (g) hung under gravity along a base axis,
+    not both, on the tip or a distance back from it along the inner tube.  Zero removes it."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -87,6 +87,14 @@ class Load(BaseModel):
     mass_g: float | None = Field(default=None, allow_inf_nan=False, ge=0.0, le=500.0, description="mass (g)")
     gravity: Literal["-x", "+x", "-y", "+y", "-z", "+z"] = Field(
         default="-y", description="the base axis gravity pulls along (the paper's §4.2 set-up: base y vertical)"
+    )
+    at_mm_from_tip: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=50.0,
+        allow_inf_nan=False,
+        description="where the load acts (mm of arc length back from the tip along the inner tube; the paper's "
+        "§4.2 mass hung about 4 mm from the tip); past the exposed length it acts at the plate",
     )
 
 
@@ -305,9 +313,10 @@ def _load_json(s) -> dict | None:
     """The tip load and what it does (mm): the exact deflection of the physical robot beside C_f·f."""
     if s.tip_force is None:
         return None
+    at = s.load_at * 1e3
     if s.load_linear is None:  # just set: the next control period solves its equilibrium
-        return {"force_n": s.tip_force.tolist(), "equilibrium": None}
-    out = {"force_n": s.tip_force.tolist(), "equilibrium": s.load_ok}
+        return {"force_n": s.tip_force.tolist(), "at_mm_from_tip": at, "equilibrium": None}
+    out = {"force_n": s.tip_force.tolist(), "at_mm_from_tip": at, "equilibrium": s.load_ok}
     out["linear_deflection_mm"] = (s.load_linear * 1e3).tolist()
     if s.load_deflection is not None:
         out["deflection_mm"] = (s.load_deflection * 1e3).tolist()
@@ -437,7 +446,9 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
         ``load`` in the state gives the deflection beside the linear C_f·f."""
         if load.force_n is not None and not all(math.isfinite(v) for v in load.force_n):
             raise ValueError("force_n must be 3 finite numbers (N)")
-        session.set_load(force=load.force_n, mass_g=load.mass_g, gravity=load.gravity)
+        session.set_load(
+            force=load.force_n, mass_g=load.mass_g, gravity=load.gravity, at_from_tip=load.at_mm_from_tip * 1e-3
+        )
         return state_json(session)
 
     @api.delete("/api/load")

@@ -48,6 +48,7 @@ class Robot:
     guard: int = 0  # the step guard's flags of the last step
     cache: ModelCache = field(default_factory=ModelCache)
     load: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N, base frame: the tip load on the plant
+    load_at: float = 0.0  # m of arc length from the tip at which the load acts (0: the tip)
     load_x: np.ndarray | None = None  # the last loaded equilibrium (ψ_L, tip wrench): the next period's guess
     load_lost_at: int = -1  # the step the loaded equilibrium was lost at (-1: it was not)
 
@@ -103,6 +104,7 @@ def finite_vector(v, n: int, what: str) -> np.ndarray:
 
 MAX_NUDGE = 0.05  # m per axis and press
 MAX_LOAD = 5.0  # N per axis: a tip load the live robot accepts (50 g is 0.49 N)
+MAX_LOAD_AT = 0.05  # m: the farthest from the tip a load may hang (clamped to the exposed length as it changes)
 GRAVITY = 9.81  # m/s²
 GRAVITY_AXES = {"-x": (-1, 0, 0), "+x": (1, 0, 0), "-y": (0, -1, 0), "+y": (0, 1, 0), "-z": (0, 0, -1), "+z": (0, 0, 1)}
 
@@ -182,15 +184,21 @@ class NudgeTarget(Command):
 
 @dataclass(frozen=True)
 class SetLoad(Command):
-    """A force [N, base frame] on the physical robot's tip (zero: none).  The physical robot takes the exact loaded
-    equilibrium with its actuators where the controller puts them; the controller keeps the unloaded model, as in
-    the paper's §4.2 experiment."""
+    """A force [N, base frame] on the physical robot (zero: none), ``at`` [m] of arc length back from its tip along
+    the inner tube (the paper hung its mass "approximately 4 mm from the tip", §4.2).  The physical robot takes the
+    exact loaded equilibrium with its actuators where the controller puts them; the controller keeps the unloaded
+    model, as in the paper's §4.2 experiment."""
 
     force: np.ndarray
     label: str = ""
+    at: float = 0.0
 
     @classmethod
-    def make(cls, force=None, mass_g=None, gravity="-y") -> SetLoad:
+    def make(cls, force=None, mass_g=None, gravity="-y", at=0.0) -> SetLoad:
+        a = finite_vector([at], 1, "at")[0]
+        if not 0.0 <= a <= MAX_LOAD_AT:
+            raise ValueError(f"the load's point {a * 1e3:g} mm from the tip is outside [0, {MAX_LOAD_AT * 1e3:g}] mm")
+        where = "" if a == 0 else f", {a * 1e3:g} mm from the tip"
         if mass_g is not None:
             if force is not None:
                 raise ValueError("give either a force or a mass, not both")
@@ -200,15 +208,17 @@ class SetLoad(Command):
             if not 0.0 <= m <= MAX_LOAD / GRAVITY * 1e3:
                 raise ValueError(f"mass {m:g} g is outside [0, {MAX_LOAD / GRAVITY * 1e3:.0f}] g")
             f = np.asarray(GRAVITY_AXES[gravity], float) * m * 1e-3 * GRAVITY
-            return cls(f, f"{m:g} g, gravity along {gravity}")
+            return cls(f, f"{m:g} g, gravity along {gravity}{where}", float(a))
         f = finite_vector(np.zeros(3) if force is None else force, 3, "force")
         if np.max(np.abs(f)) > MAX_LOAD:
             raise ValueError(f"force {np.round(f, 3).tolist()} N is beyond ±{MAX_LOAD:g} N per axis")
-        return cls(f, "force" if np.any(f) else "none")
+        return cls(f, f"force{where}" if np.any(f) else "none", float(a))
 
     def apply(self, world) -> None:
         R = world.robot
         R.load = self.force
+        R.load_at = self.at
+        R.load_x = None  # a new point is a new equilibrium: ramp it up afresh
         R.load_lost_at = -1
 
 

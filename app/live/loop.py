@@ -410,7 +410,7 @@ class ControlLoop:
 
         def equilibrium(guess, budget):
             return loaded_equilibrium(
-                R.tubes.params, q[:n].copy(), q[n:].copy(), R.load, _ZERO3, self.max_step, guess, LOAD_TOL,
+                R.tubes.params, q[:n].copy(), q[n:].copy(), R.load, _ZERO3, R.load_at, self.max_step, guess, LOAD_TOL,
                 LOAD_MAX_ITER, budget,
             )  # fmt: skip
 
@@ -422,7 +422,9 @@ class ControlLoop:
             R.load_x = None
             if not lost:
                 R.load_lost_at = R.step
-                self.log.event("load_lost", t, force_n=R.load.tolist(), q_physical=q.tolist())
+                self.log.event(
+                    "load_lost", t, force_n=R.load.tolist(), at_mm_from_tip=R.load_at * 1e3, q_physical=q.tolist()
+                )
             return {"ok": False}
         if lost:
             self.log.event("load_regained", t, force_n=R.load.tolist())
@@ -528,6 +530,7 @@ class ControlLoop:
             tip_model=info.tip,
             tip_physical=tip_phys,
             tip_force=R.load,
+            load_at=R.load_at,
             error_model=err_m,
             error_physical=err_p,
             stability=info.S,

@@ -31,7 +31,7 @@ from ctr_core.joints import JointLimits
 from ctr_core.plant import SnapEvent
 from ctr_core.tubes import Tube, TubeSet
 
-from .snapshot import Snapshot
+from .snapshot import Snapshot, point_back
 
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0)
 FORMATS = ("session folder", ".parquet", ".csv", ".json", ".mcap")
@@ -329,8 +329,8 @@ class ReplaySession:
                 self._presets[name] = self.preset
         return self._presets[name]
 
-    def _shape(self, tubes, q: np.ndarray, force) -> tuple:
-        key = (tubes.name, q.tobytes(), None if force is None else force.tobytes())
+    def _shape(self, tubes, q: np.ndarray, force, at: float = 0.0) -> tuple:
+        key = (tubes.name, q.tobytes(), None if force is None else force.tobytes(), at)
         hit = self._cache.get(key)
         if hit is None:
             if len(self._cache) > 4096:
@@ -339,7 +339,7 @@ class ReplaySession:
             shape = st
             if force is not None:
                 try:
-                    shape = solve(tubes, q, tip_force=force)
+                    shape = solve(tubes, q, tip_force=force, load_from_tip=at)
                 except ValueError:
                     shape = st  # it was lost live too: drawn unloaded
             hit = self._cache[key] = (st, shape)
@@ -356,7 +356,8 @@ class ReplaySession:
         col = lambda key: c.get(key, nan)  # noqa: E731
         qp, qm = c["q_physical"][k].astype(np.float64), c["q_model"][k].astype(np.float64)
         f = c["tip_force"][k] if "tip_force" in c and np.any(c["tip_force"][k] != 0) else None
-        st, shape = self._shape(tubes, qp, None if f is None else f.astype(np.float64))
+        at = float(c["load_at"][k]) if "load_at" in c else 0.0  # logs before the column: on the tip
+        st, shape = self._shape(tubes, qp, None if f is None else f.astype(np.float64), at)
         ghost = None
         if not np.array_equal(qp, qm) or f is not None:
             ghost = self._shape(tubes, qm, None)[0]
@@ -408,6 +409,8 @@ class ReplaySession:
             frames_physical=np.asarray(shape.backbone_rotations),
             compliance_f=np.asarray(st.compliance_force),
             tip_force=None if f is None else f.astype(np.float64),
+            load_at=at,
+            load_point=None if f is None else point_back(np.asarray(shape.backbone), np.asarray(shape.backbone_s), at),
             load_deflection=np.asarray(shape.deflection) if loaded else None,
             load_linear=st.compliance_force @ f if f is not None else None,
             psi_drawn=np.asarray(shape.q[:n]),

@@ -140,13 +140,14 @@ class RobotScene:
             phase = getattr(event, "phase", "update")
             snap = self.session.snapshot()
             if phase == "start" or self._load_anchor is None:
-                self._load_anchor = np.asarray(snap.tip_physical, dtype=np.float64).copy()
+                at = snap.tip_physical if snap.load_point is None else snap.load_point
+                self._load_anchor = np.asarray(at, dtype=np.float64).copy()
             self.load_dragging = phase != "end"
             p = np.asarray(event.target.position, dtype=np.float64)
             f = (p - self._load_anchor) / ARROW_M_PER_N
             self.events.append((time.perf_counter(), f"load-{phase}", f.copy()))
             try:
-                self.session.set_load(force=f, wait=False)
+                self.session.set_load(force=f, at_from_tip=snap.load_at, wait=False)
             except ValueError as exc:
                 if phase != "update":
                     self._notify(event.client, "Load refused", str(exc), "red")
@@ -391,12 +392,13 @@ class RobotScene:
         being dragged, the handle at its head."""
         f = snap.tip_force
         show = f is not None
+        at = snap.tip_physical if snap.load_point is None else snap.load_point
         if show:
-            self._arrow.points = load_arrow(snap.tip_physical, f)
+            self._arrow.points = load_arrow(at, f)
         if self._arrow.visible != show:
             self._arrow.visible = show
         if not self.load_dragging and self.load_handle.visible:
-            head = np.asarray(snap.tip_physical) + (np.zeros(3) if f is None else f * ARROW_M_PER_N)
+            head = np.asarray(at) + (np.zeros(3) if f is None else f * ARROW_M_PER_N)
             if np.linalg.norm(np.asarray(self.load_handle.position) - head) > 1e-6:
                 self.load_handle.position = tuple(head)
 

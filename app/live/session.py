@@ -162,12 +162,16 @@ class Session:
         self._submit(C.NudgeTarget.make(d), wait)
 
     @_recorded
-    def set_load(self, force=None, mass_g=None, gravity: str = "-y", wait: bool = True) -> None:
-        """Put a load on the physical robot's tip: a force (3,) [N, base frame], or a mass [g] hung under gravity
-        along one of the base axes ("-y" by default: the paper's §4.2 set-up has the base y axis vertical).  A zero
-        force (or 0 g) removes it.  The physical robot takes the exact loaded equilibrium with its actuators held
-        where the controller puts them; the controller keeps using the unloaded model (paper §4.2)."""
-        self._submit(C.SetLoad.make(force, mass_g, gravity), wait)
+    def set_load(
+        self, force=None, mass_g=None, gravity: str = "-y", at_from_tip: float = 0.0, wait: bool = True
+    ) -> None:
+        """Put a load on the physical robot: a force (3,) [N, base frame], or a mass [g] hung under gravity along
+        one of the base axes ("-y" by default: the paper's §4.2 set-up has the base y axis vertical), at_from_tip
+        [m] of arc length back from the tip along the inner tube (0: on the tip; the paper hung its 50 g about
+        4 mm from the tip).  A zero force (or 0 g) removes it.  The physical robot takes the exact loaded
+        equilibrium with its actuators held where the controller puts them; the controller keeps using the
+        unloaded model (paper §4.2)."""
+        self._submit(C.SetLoad.make(force, mass_g, gravity, at_from_tip), wait)
 
     @_recorded
     def resync(self, wait: bool = True) -> None:

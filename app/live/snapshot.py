@@ -69,7 +69,9 @@ class Snapshot:
     held: bool = False  # after Reset: held at home until the next target, trajectory or Home
     frames_physical: np.ndarray | None = None  # (k, 3, 3) Bishop frames along backbone_physical (base frame)
     compliance_f: np.ndarray | None = None  # (3, 3) C_f of the physical robot: tip displacement per tip force [m/N]
-    tip_force: np.ndarray | None = None  # (3,) [N] the load on the physical robot's tip (None: no load)
+    tip_force: np.ndarray | None = None  # (3,) [N] the load on the physical robot (None: no load)
+    load_at: float = 0.0  # [m] of arc length back from the tip at which the load acts
+    load_point: np.ndarray | None = None  # (3,) [m] where the load acts on the physical robot (drawn)
     load_ok: bool = True  # False: no equilibrium under the load near the robot (it would snap); drawn unloaded
     load_deflection: np.ndarray | None = None  # (3,) [m] loaded tip − unloaded tip of the physical robot
     load_linear: np.ndarray | None = None  # (3,) [m] the linear prediction C_f·f of the unloaded physical robot
@@ -152,7 +154,11 @@ class SnapshotBuilder:
         self.load = {"ok": load["ok"], "force": f, "linear": sol.C[:3, :3] @ f}
         if not load["ok"]:
             return
-        self.load.update(tip=load["tip"].copy(), deflection=load["tip"] - load["unloaded_tip"])
+        self.load.update(
+            tip=load["tip"].copy(),
+            deflection=load["tip"] - load["unloaded_tip"],
+            point=point_back(load["nodes"][0], load["nodes"][1], R.load_at),
+        )
         if display:
             if self.bb_model is None:  # the model coincides with the unloaded physical robot: that is the ghost
                 self.bb_model = self.bb_physical
@@ -217,8 +223,19 @@ class SnapshotBuilder:
             frames_physical=self.frames_physical,
             compliance_f=self.compliance_f,
             tip_force=force,
+            load_at=R.load_at,
+            load_point=None
+            if force is None
+            else (load["point"] if loaded else point_back(bb_p[0], bb_p[1], R.load_at)),
             load_ok=True if load is None else load["ok"],
             load_deflection=load["deflection"] if loaded else None,
             load_linear=None if load is None else load["linear"],
             psi_drawn=self.psi_drawn if self.psi_drawn is not None else R.plant.q[: R.tubes.n].copy(),
         )
+
+
+def point_back(nodes, s, a: float) -> np.ndarray:
+    """The point (3,) [m] of a backbone (nodes (k, 3) [m] at arc lengths s (k,) [m], plate → tip) a [m] of arc
+    length back from its tip (the plate's end if a is longer than the backbone)."""
+    at = max(float(s[-1]) - a, float(s[0]))
+    return np.array([np.interp(at, s, nodes[:, c]) for c in range(3)])

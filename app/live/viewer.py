@@ -24,7 +24,7 @@ from ..obstacles import SceneError, SceneMesh
 from .access import Access
 from .client_guard import ClientGuard
 from .client_page import serving_extras
-from .commands import GRAVITY_AXES
+from .commands import GRAVITY_AXES, MAX_LOAD_AT
 from .heatmaps import FIG_PX, Heatmaps, axis_angles
 from .plots import WINDOWS, PlotHistory, length_unit
 from .pool import Busy
@@ -178,6 +178,15 @@ class Viewer:
                 self.num_force = g.add_number("Ellipsoid force (N)", 0.5, min=0.01, max=10.0, step=0.05)
             with g.add_folder("Tip load", expand_by_default=False):
                 self.num_mass = g.add_number("Mass (g)", 50.0, min=0.0, max=500.0, step=1.0)
+                self.num_load_at = g.add_number(
+                    "From the tip (mm)",
+                    0.0,
+                    min=0.0,
+                    max=MAX_LOAD_AT * 1e3,
+                    step=0.5,
+                    hint="where the load hangs: arc length back from the tip along the inner tube (the paper's "
+                    "§4.2 mass hung about 4 mm from the tip)",
+                )
                 self.dd_gravity = g.add_dropdown(
                     "Gravity along", tuple(GRAVITY_AXES), initial_value="-y", hint="a base-frame axis"
                 )
@@ -420,7 +429,14 @@ class Viewer:
 
         self.cb_ellipsoid.on_update(guarded(ellipsoid))
         self.btn_hang.on_click(
-            guarded(lambda e: s.set_load(mass_g=float(self.num_mass.value), gravity=self.dd_gravity.value, wait=False))
+            guarded(
+                lambda e: s.set_load(
+                    mass_g=float(self.num_mass.value),
+                    gravity=self.dd_gravity.value,
+                    at_from_tip=float(self.num_load_at.value) * 1e-3,
+                    wait=False,
+                )
+            )
         )
         self.btn_unload.on_click(guarded(lambda e: s.set_load(force=(0.0, 0.0, 0.0), wait=False)))
 
@@ -734,14 +750,15 @@ class Viewer:
                 lines.append(f"clearance to {name}: {c.clearance_m * 1e3:.2f} mm")
         if snap.tip_force is not None:
             f = snap.tip_force
-            what = f"tip load {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
+            where = "tip load" if snap.load_at == 0 else f"load {snap.load_at * 1e3:g} mm from the tip"
+            what = f"{where} {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
             if not snap.load_ok:
                 lines.append(
                     f"{what}: <b>no equilibrium near the robot under this load</b> (it would snap); drawn unloaded"
                 )
             elif snap.load_deflection is not None:
                 lines.append(
-                    f"{what}: deflection {np.linalg.norm(snap.load_deflection) * 1e3:.2f} mm · linear C_f·f "
+                    f"{what}: tip deflection {np.linalg.norm(snap.load_deflection) * 1e3:.2f} mm · linear C_f·f "
                     f"{np.linalg.norm(snap.load_linear) * 1e3:.2f} mm (ghost: the unloaded model)"
                 )
         return '<div style="font-size:0.85em;line-height:1.5">' + "<br>".join(lines) + "</div>"

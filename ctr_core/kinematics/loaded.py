@@ -13,7 +13,9 @@ It is still an IVP in the tip angles ψ_L (:func:`loaded_pass`).  Behind the pla
 
     α(ψ_L, f_t, τ_t) = α₀,     R_tip f_t = f_base,     R_tip τ_t = τ_base
 
-(the tip frame rotates with the load, so the tip-frame wrench is an unknown too).  :func:`loaded_equilibrium`
+(the tip frame rotates with the load, so the tip-frame wrench is an unknown too).  A load a point back from the
+tip (``load_back`` [m] of arc length, on the inner tube) is one more breakpoint where n, m and m_1 jump; the
+stretch beyond it carries nothing (docs/model.md §5.1).  :func:`loaded_equilibrium`
 solves it by Newton's method with a finite-difference Jacobian (N + 6 passes per iteration) and a backtracking
 line search, ramping the load up from zero so that the equilibrium found is the one the robot reaches as the
 load is applied (a loaded CTR can have several).  α₀ is the actuator angles of the unloaded robot at the given ψ_L, from the same pass with zero
@@ -34,9 +36,9 @@ from ..tubes import INVKT, KAPPA, KB, LEN
 from .integrate import s_tip, segment_steps
 from .kernel import base_frame_nodes
 from .linalg import put, solve_linear
-from .rhs import breakpoints, tube_flags
+from .rhs import MERGE_TOL, breakpoints, tube_flags
 
-__all__ = ["loaded_pass", "loaded_equilibrium", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
+__all__ = ["loaded_pass", "loaded_equilibrium", "load_breakpoints", "LOAD_TOL", "LOAD_MAX_ITER", "LOAD_BUDGET"]
 
 LOAD_TOL = 1e-12  # Newton stops when |α − α₀| [rad] and the wrench residual (relative) are below this
 LOAD_MAX_ITER = 20  # Newton iterations per load step
@@ -108,13 +110,16 @@ def _rhs(y, n, P, present, curved, dy):
 
 
 @njit(cache=True)
-def loaded_pass(P, psi, beta, f_tip, tau_tip, bps, steps, want_nodes):
+def loaded_pass(P, psi, beta, f_tip, tau_tip, bps, steps, load_k, want_nodes):
     """One RK4 pass of the loaded model from the tip to the plate.
 
     Args:
         P: (N, k) tube parameters.  psi (N,) tip angles ψ_L [rad], beta (N,) actuator positions [m].
-        f_tip (3,) [N], tau_tip (3,) [N·m]: the tip wrench in the tip frame (moment about the tip point).
+        f_tip (3,) [N], tau_tip (3,) [N·m]: the load's wrench in the tip frame (moment about the load point).
         bps (nseg+1,), steps (nseg,): breakpoints [m] and RK4 step counts (``breakpoints``, ``segment_steps``).
+        load_k: the breakpoint the load acts at (``nseg``: the tip; ``load_breakpoints``).  Between the tip and
+            it the robot carries no load (n = m = 0); there n jumps by f_tip, m by tau_tip and tube 1's torsion
+            m_1 by tau_tip's component along the backbone (docs/model.md §5.1).
         want_nodes: also return the backbone nodes.
     Returns:
         alpha (N,) actuator angles [rad]; R0 (3, 3) and p0 (3,): the plate frame and point in tip coordinates
@@ -133,10 +138,6 @@ def loaded_pass(P, psi, beta, f_tip, tau_tip, bps, steps, want_nodes):
     y[r0] = 1.0
     y[r0 + 4] = 1.0
     y[r0 + 8] = 1.0
-    for k in range(3):
-        y[4 * n + 12 + k] = f_tip[k]
-        y[4 * n + 15 + k] = tau_tip[k]
-    y[n] = tau_tip[2]  # the torque about the tip tangent goes into tube 1 (the distal-most tube)
     nseg = bps.shape[0] - 1
     total = 0
     for k in range(nseg):
@@ -157,6 +158,11 @@ def loaded_pass(P, psi, beta, f_tip, tau_tip, bps, steps, want_nodes):
     present = np.zeros(n, dtype=np.bool_)
     curved = np.zeros(n, dtype=np.bool_)
     for k in range(nseg - 1, -1, -1):
+        if k + 1 == load_k:  # the load's point: n and m jump, the torque along the backbone goes into tube 1
+            for a in range(3):
+                y[4 * n + 12 + a] += f_tip[a]
+                y[4 * n + 15 + a] += tau_tip[a]
+                y[n] += y[r0 + 3 * a + 2] * tau_tip[a]
         for i in range(n):
             present[i], curved[i] = tube_flags(P, beta[i], i, bps[k], bps[k + 1])
         ns = max(steps[k], 1)
@@ -216,11 +222,11 @@ def loaded_pass(P, psi, beta, f_tip, tau_tip, bps, steps, want_nodes):
 
 
 @njit(cache=True)
-def _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, out):
+def _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, load_k, out):
     """out (N+6,) = (α − α₀ [rad], (R_tip f_t − f_base)/fs, (R_tip τ_t − τ_base)/ts) at x = (ψ_L, f_t, τ_t);
     returns the pass's R0 (3, 3)."""
     n = P.shape[0]
-    alpha, R0, _p0, _s, _y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, False)
+    alpha, R0, _p0, _s, _y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, load_k, False)
     for i in range(n):
         out[i] = alpha[i] - alpha0[i]
     for a in range(3):  # R_tip = R0ᵀ
@@ -251,7 +257,7 @@ def _norm(v):
 
 
 @njit(cache=True)
-def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
+def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, load_k, tol, max_iter):
     """Newton's method with a forward-difference Jacobian and backtracking on x (N+6,) in place, for the load
     (f_base [N], tau_base [N·m]); returns (converged, iterations)."""
     n = P.shape[0]
@@ -262,7 +268,7 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
     gt = np.empty(m)
     Jm = np.empty((m, m))
     xt = np.empty(m)
-    _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, g)
+    _residual(P, x, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, load_k, g)
     res = _norm(g)
     converged = res < tol
     it = 0
@@ -272,7 +278,7 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
             d = _FD_PSI if c < n else (_FD_FORCE if c < n + 3 else _FD_MOMENT)
             put(xt, 0, x)
             xt[c] += d
-            _residual(P, xt, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, gt)
+            _residual(P, xt, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, load_k, gt)
             for a in range(m):
                 Jm[a, c] = (gt[a] - g[a]) / d
         dx = _gauss(Jm, -g)
@@ -284,7 +290,7 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
         for _ in range(12):  # backtracking: accept the first step that lowers the residual
             for a in range(m):
                 xt[a] = x[a] + t * dx[a]
-            _residual(P, xt, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, gt)
+            _residual(P, xt, beta, alpha0, f_base, tau_base, fs, ts, bps, steps, load_k, gt)
             rt = _norm(gt)
             if np.isfinite(rt) and rt < res:
                 accepted = True
@@ -303,9 +309,27 @@ def _newton(P, x, beta, alpha0, f_base, tau_base, bps, steps, tol, max_iter):
 
 
 @njit(cache=True)
-def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter, budget):
-    """The robot under a tip wrench (f_base [N], tau_base [N·m] about the tip, base frame) with its actuators
-    where the unloaded robot at tip angles psi0 (N,) [rad] and exposed lengths r (N,) [m] has them.
+def load_breakpoints(bps, s_load):
+    """The breakpoints bps (nseg+1,) [m] with the load's arc length s_load [m] among them (merged with one within
+    MERGE_TOL), and its index: (bps', load_k).  s_load = bps[-1] (the tip) gives bps itself and nseg."""
+    k = bps.shape[0] - 1
+    while k > 0 and bps[k] - s_load > MERGE_TOL:
+        k -= 1
+    if abs(bps[k] - s_load) <= MERGE_TOL:
+        return bps, k
+    out = np.empty(bps.shape[0] + 1)
+    put(out, 0, bps[: k + 1])
+    out[k + 1] = s_load
+    put(out, k + 2, bps[k + 1 :])
+    return out, k + 1
+
+
+@njit(cache=True)
+def loaded_equilibrium(P, psi0, r, f_base, tau_base, load_back, h_max, guess, tol, max_iter, budget):
+    """The robot under a point wrench (f_base [N], tau_base [N·m] about the load's point, base frame) on the
+    backbone load_back [m] of arc length from the tip (0: on the tip), with its actuators where the unloaded robot
+    at tip angles psi0 (N,) [rad] and exposed lengths r (N,) [m] has them.  load_back is clamped to
+    [0, exposed length].
 
     A loaded CTR can have several equilibria at the same actuators.  The one returned is the one the robot
     reaches when the load is applied gradually: the load is ramped from 0 to its value (steps halved where Newton
@@ -322,10 +346,11 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     n = P.shape[0]
     m = n + 6
     beta = beta_from_r(P[:, LEN].copy(), r)
-    bps = breakpoints(P, beta, max(s_tip(P, beta), 0.0), 0.0)
+    sl = max(s_tip(P, beta), 0.0)
+    bps, load_k = load_breakpoints(breakpoints(P, beta, sl, 0.0), max(sl - max(load_back, 0.0), 0.0))
     steps = segment_steps(P, beta, bps, h_max, 0.0)
     zero = np.zeros(3)
-    alpha0, R00, p00, _s, _y = loaded_pass(P, psi0, beta, zero, zero, bps, steps, False)
+    alpha0, R00, p00, _s, _y = loaded_pass(P, psi0, beta, zero, zero, bps, steps, load_k, False)
     tip0 = np.empty(3)
     for a in range(3):
         tip0[a] = -(R00[0, a] * p00[0] + R00[1, a] * p00[1] + R00[2, a] * p00[2])
@@ -336,7 +361,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
     converged = False
     if guess.shape[0] == m:
         xt = guess.copy()
-        converged, it = _newton(P, xt, beta, alpha0, f_base, tau_base, bps, steps, tol, min(max_iter, budget))
+        converged, it = _newton(P, xt, beta, alpha0, f_base, tau_base, bps, steps, load_k, tol, min(max_iter, budget))
         its += it
         for i in range(n):
             converged = converged and abs(xt[i] - guess[i]) <= RAMP_JUMP
@@ -357,7 +382,7 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
             for a in range(3):
                 xt[n + a] = R0[a, 0] * fl[0] + R0[a, 1] * fl[1] + R0[a, 2] * fl[2]
                 xt[n + 3 + a] = R0[a, 0] * tl[0] + R0[a, 1] * tl[1] + R0[a, 2] * tl[2]
-            ok, it = _newton(P, xt, beta, alpha0, fl, tl, bps, steps, tol, min(max_iter, max(budget - its, 1)))
+            ok, it = _newton(P, xt, beta, alpha0, fl, tl, bps, steps, load_k, tol, min(max_iter, max(budget - its, 1)))
             its += it
             for i in range(n):
                 ok = ok and abs(xt[i] - x[i]) <= RAMP_JUMP
@@ -365,7 +390,9 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
                 put(x, 0, xt)
                 lam = lt
                 dlam = min(2.0 * dlam, 1.0)
-                _a, R0, _p, _s, _y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, False)
+                _a, R0, _p, _s, _y = loaded_pass(
+                    P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, load_k, False
+                )
             else:
                 dlam *= 0.5
                 if dlam < RAMP_MIN:
@@ -373,7 +400,9 @@ def loaded_equilibrium(P, psi0, r, f_base, tau_base, h_max, guess, tol, max_iter
             if its >= budget:
                 break
         converged = lam >= 1.0
-    _alpha, R0, p0, node_s, node_y = loaded_pass(P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, True)
+    _alpha, R0, p0, node_s, node_y = loaded_pass(
+        P, x[:n], beta, x[n : n + 3], x[n + 3 : n + 6], bps, steps, load_k, True
+    )
     R_tip = R0.T.copy()
     p_tip = -(R_tip @ p0)
     out_s, out_p, out_R = base_frame_nodes(node_s, node_y, R_tip, p0)

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..joints import BAD_SHAPE, OK, pose_error
 from ..tubes import as_tube_set
+from .integrate import s_tip
 from .kernel import _HEADER, WANT_BACKBONE, WANT_COMPLIANCE, WANT_JACOBIAN, WANT_STABILITY, kernel_packed
 from .loaded import LOAD_BUDGET, LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
 
@@ -171,6 +172,7 @@ def solve(
     fd_step: float = 1e-6,
     tip_force=None,
     tip_moment=None,
+    load_from_tip: float = 0.0,
 ) -> State | LoadedState:
     """Solve the CTR model at joints q: unloaded, or under a tip load with the actuators held.
 
@@ -185,13 +187,17 @@ def solve(
         tip_force, tip_moment: (3,) a load on the tip [N] and a moment about the tip [N·m], base frame.  With
             either given, the result is a :class:`LoadedState`: the exact nonlinear equilibrium under that load
             with the actuators (α, β) where they are for the unloaded robot at q (docs/model.md §5.1; sharp model).
+        load_from_tip: where the load acts [m of arc length back from the tip along the backbone, i.e. on the
+            inner tube], in [0, the exposed length]; the moment is then about that point.  0: on the tip.
     Raises:
         ValueError: invalid tubes, q of the wrong shape or non-finite, r the tube lengths cannot give, a load that
             is not 3 finite numbers within ±MAX_TIP_FORCE N (±MAX_TIP_MOMENT N·m), or no loaded equilibrium found
             near the unloaded robot (the load is too large for it, or it snaps under the load).
     """
     if tip_force is not None or tip_moment is not None:
-        return _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian, compliance, backbone)
+        return _solve_loaded(
+            tubes, q, tip_force, tip_moment, load_from_tip, max_step, smoothing, jacobian, compliance, backbone
+        )
     ts = as_tube_set(tubes)
     qa = np.asarray(q, dtype=np.float64)
     n = ts.n
@@ -247,12 +253,14 @@ class LoadedState:
 
     Attributes (SI, base frame):
         unloaded: the unloaded :class:`State` at q (with the Jacobian/compliance asked for).
-        tip_force (3,) [N], tip_moment (3,) [N·m about the tip]: the load.
+        tip_force (3,) [N], tip_moment (3,) [N·m about its point]: the load.  load_from_tip [m]: where it acts,
+            as arc length back from the tip (0: the tip).
         q: (2N,) the loaded robot's joints [ψ_L (rad), r (m)]: its tip angles change under load, r does not.
         base_angles (N,) [rad], beta (N,) [m]: the actuators, held (α equal to the unloaded robot's).
         tip_position (3,) [m], tip_rotation (3,3): the loaded tip.  tip_wrench (6,): the load in the loaded tip frame.
         deflection (3,) [m]: loaded tip − unloaded tip (both from the same integration, so a zero load gives 0).
-        linear_deflection (3,) [m]: the first-order prediction C_f·f + C_fτ·τ of the unloaded compliance.
+        linear_deflection (3,) [m]: the first-order prediction C_f·f + C_fτ·τ of the unloaded tip compliance
+            (for a load away from the tip this is the paper's estimate σ_C·m g in kind, not the load's own one).
         backbone (k,3) [m], backbone_s (k,) [m], backbone_rotations (k,3,3): the loaded centreline, plate → tip.
         iterations: Newton iterations taken.
     """
@@ -262,6 +270,7 @@ class LoadedState:
         "unloaded",
         "tip_force",
         "tip_moment",
+        "load_from_tip",
         "q",
         "base_angles",
         "beta",
@@ -289,7 +298,7 @@ class LoadedState:
         return f"LoadedState(f={self.tip_force.tolist()} N, deflection=({d[0]:.3f}, {d[1]:.3f}, {d[2]:.3f}) mm)"
 
 
-def _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian, compliance, backbone):
+def _solve_loaded(tubes, q, tip_force, tip_moment, load_from_tip, max_step, smoothing, jacobian, compliance, backbone):
     if smoothing != 0.0:
         raise ValueError("a tip load is solved with the sharp model only (smoothing = 0)")
     f = _load_vector(tip_force, "tip_force", MAX_TIP_FORCE, "N")
@@ -297,12 +306,20 @@ def _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian
     un = solve(tubes, q, jacobian=jacobian, compliance=compliance, backbone=backbone, max_step=max_step)
     ts, n = un.tubes, un.tubes.n
     qa = un.q
+    a = load_from_tip
+    exposed = max(float(s_tip(ts.params, np.asarray(un.beta, dtype=np.float64))), 0.0)
+    if isinstance(a, bool) or not isinstance(a, numbers.Real) or not (0.0 <= a <= exposed):
+        raise ValueError(
+            f"load_from_tip must be a number of metres in [0, {exposed:g}] (the exposed length), got {a!r}"
+        )
     conv, it, x, alpha0, tip0, R_tip, p_tip, node_s, node_p, node_R = loaded_equilibrium(
-        ts.params, qa[:n].copy(), qa[n:].copy(), f, tau, max_step, np.empty(0), LOAD_TOL, LOAD_MAX_ITER, LOAD_BUDGET
-    )
+        ts.params, qa[:n].copy(), qa[n:].copy(), f, tau, float(a), max_step, np.empty(0), LOAD_TOL, LOAD_MAX_ITER,
+        LOAD_BUDGET,
+    )  # fmt: skip
+    where = "tip load" if a == 0 else f"load {a * 1e3:g} mm from the tip"
     if not conv:
         raise ValueError(
-            f"no equilibrium under the tip load f = {f.tolist()} N, τ = {tau.tolist()} N·m was found near the "
+            f"no equilibrium under the {where} f = {f.tolist()} N, τ = {tau.tolist()} N·m was found near the "
             f"unloaded robot at q = {qa.tolist()} ({it} Newton iterations): the load is too large for this pose, "
             "or the robot snaps under it"
         )
@@ -310,6 +327,7 @@ def _solve_loaded(tubes, q, tip_force, tip_moment, max_step, smoothing, jacobian
     out.tubes = ts
     out.unloaded = un
     out.tip_force, out.tip_moment = f, tau
+    out.load_from_tip = float(a)
     out.q = np.concatenate([x[:n], qa[n:]])
     out.base_angles = alpha0
     out.beta = np.array(un.beta)
