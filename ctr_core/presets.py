@@ -7,7 +7,8 @@
 
 All use E = 50 GPa and ν = 0.33 (paper §3.1).  Each preset also carries its exposed-length limits
 (:func:`limits`): r ∈ [1, 40] mm per tube in simulation (§3.1); for the hardware robot the paper gives only
-r_1,min = 10 mm, so ``table4`` assumes r ∈ [(10, 1, 1), 100] mm — §4.2's maximised σ_C depends on that travel.
+r_1,min = 10 mm, so ``table4`` assumes r ∈ [(10, 1, 1), 100] mm — §4.2's maximised σ_C depends on that travel;
+``reproduce`` infers 52.79 mm from it (app/paper/sec42.py).
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from app.paper import fig4, fig7, fig8, reproduce
@@ -17,8 +18,13 @@ def short_runs():
 
 def test_plan_holds_every_run_once():
     keys = [r.key for r in plan()]
-    assert len(keys) == len(set(keys)) == 16
+    assert len(keys) == len(set(keys))
     assert keys[:3] == ["fig4a_unaware", "fig4b_aware", "regulation_aware"]
+    sweep = [float(k.rsplit("_", 1)[1]) for k in keys if k.startswith("sec42_maximised_travel_")]
+    fine = [t for t in sweep if t >= 45.0]
+    assert max(fine) >= 60.0 and set(np.diff(fine).round(9)) == {0.5}  # the §4.2 travel sweep, 0.5 mm
+    runs_after = [r.key for r in plan() if r.after]  # runs that read earlier results come after the sweep
+    assert all(keys.index(k) > keys.index("sec42_maximised_travel_60") for k in runs_after)
     assert all(r.steps(SCALE) == round(r.duration * SCALE / 0.005) for r in plan())
 
 
@@ -39,7 +45,23 @@ def test_each_figures_numbers_come_from_its_runs(short_runs):
             assert key in N
         assert all(row.startswith("| ") and row.endswith(" |") for row in fig.rows(N))
     text = report(N, 1.0)
-    assert text.count("| Fig. 7 S* = ") == 4 and "§4.2 maximised σ_C vs assumed travel" in text
+    assert text.count("| Fig. 7 S* = ") == 4 and "§4.2 maximised σ_C vs travel" in text
+    for key in (  # the keys the report's readers check (issue 25)
+        "sec42.inferred_travel_mm",
+        "sec42.at_inferred_travel.maximised.sigma_c_mm_per_n",
+        "sec42.at_inferred_travel.nominal.sigma_c_mm_per_n",
+        "sec42_load.load_point_mm_from_tip",
+        "sec42_load.at_inferred_travel.minimised.deflection_mm",
+        "sec411.unaware.stability_below_zero_episodes",
+        "sec411.unaware.snaps",
+        "sec411.unaware.mean_physical_error_mm",
+        "sec411.aware.snaps",
+        "sec411.aware.min_stability",
+    ):
+        v = N
+        for part in key.split("."):
+            v = v[part]
+        assert v is None or isinstance(v, (int, float)), key
     for fig in FIGURES:
         assert fig.FIGURE[0] in text
 
@@ -63,14 +85,37 @@ def test_the_hanging_mass_is_the_loaded_model_at_the_runs_final_poses(short_runs
     from ctr_core import presets, solve
 
     N = sec42_load.numbers(short_runs)["sec42_load"]
-    assert N["force_n"] == pytest.approx(0.050 * 9.81)
-    c = N["configurations"]
-    assert list(c)[:3] == ["nominal", "minimised", "maximised"]
+    assert N["force_n"] == pytest.approx(0.050 * 9.81) and N["load_point_mm_from_tip"] == 4.0
+    c = N["at_inferred_travel"]
+    assert list(c) == ["nominal", "minimised", "maximised"] and list(N["at_default_travel"]) == list(c)
     t4 = presets.get("table4")
-    q = short_runs["sec42_minimised"].log["q_model"][-1]
-    ld = solve(t4, q, tip_force=(0.0, -N["force_n"], 0.0))
-    assert c["minimised"]["gravity-y"]["deflection_mm"] == pytest.approx(np.linalg.norm(ld.deflection) * 1e3, rel=1e-9)
+    q = short_runs["sec42_minimised_inferred"].log["q_model"][-1]
+    ld = solve(t4, q, tip_force=(0.0, -N["force_n"], 0.0), load_from_tip=4e-3)
+    assert c["minimised"]["deflection_mm"] == pytest.approx(np.linalg.norm(ld.deflection) * 1e3, rel=1e-9)
+    tip = solve(t4, q, tip_force=(0.0, -N["force_n"], 0.0))
+    assert c["minimised"]["at_tip"]["gravity-y"]["deflection_mm"] == pytest.approx(
+        np.linalg.norm(tip.deflection) * 1e3, rel=1e-9
+    )
     sv = np.linalg.svd(solve(t4, q).compliance_force, compute_uv=False)[0]
     assert c["minimised"]["linear_mm"] == pytest.approx(sv * N["force_n"] * 1e3, rel=1e-12)
     rows = sec42_load.rows(numbers(short_runs))
-    assert len(rows) >= 3 and all("measured" in r for r in rows)
+    assert len(rows) == 6 and all("measured" in r for r in rows)
+
+
+def test_the_inferred_travel_is_where_the_sweep_crosses_the_papers_value():
+    """sec42.inferred_travel on made-up sweep results: linear interpolation between the bracketing runs, else the
+    nearest run, said so."""
+    from types import SimpleNamespace
+
+    from app.paper import sec42
+
+    def result(v):
+        return SimpleNamespace(summary={"final_sigma_c_mm_per_n": v})
+
+    R = {f"sec42_maximised_travel_{t:g}": result(30.0 + (t - 40.0) * 2.0) for t in sec42.SWEEP_MM}  # 67.8 at 58.9
+    R["sec42_maximised"] = result(300.0)
+    t, how = sec42.inferred_travel(R)
+    assert t == pytest.approx(58.9) and "interpolated between the 58.5 mm" in how
+    R = {k: result(10.0) for k in R}
+    t, how = sec42.inferred_travel(R)
+    assert t == 40.0 and "nearest" in how

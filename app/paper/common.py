@@ -15,16 +15,21 @@ DT = 0.005
 
 @dataclass(frozen=True)
 class Run:
-    """One closed-loop simulation of the reproduction: ``make(progress, duration)`` runs it for ``duration`` s."""
+    """One closed-loop simulation of the reproduction: ``make(progress, duration)`` runs it for ``duration`` s;
+    with ``after`` set, ``make(progress, duration, results)`` gets the runs made before it (a run that starts
+    where another ended, or at a travel inferred from a sweep)."""
 
     key: str
     make: Callable[..., SimResult]
     duration: float
+    after: bool = False
 
     def steps(self, scale: float = 1.0) -> int:
         return int(round(self.duration * scale / DT))
 
-    def __call__(self, progress=None, scale: float = 1.0) -> SimResult:
+    def __call__(self, progress=None, scale: float = 1.0, results: dict | None = None) -> SimResult:
+        if self.after:
+            return self.make(progress, self.duration * scale, results or {})
         return self.make(progress, self.duration * scale)
 
 

@@ -1,4 +1,4 @@
-"""`ctr-teleop reproduce`: rerun the paper's simulations (§3.1–3.2, §4.2 simulated σ_C) and report ours beside
+"""`ctr-teleop reproduce`: rerun the paper's simulations (§3.1–3.2, §4.1.1 and §4.2 simulated) and report ours beside
 theirs.  Each figure is one module of this package (its runs, numbers, plot, report rows and notes); this module
 runs them all and writes the figures, ``results.json`` and ``report.md``.
 
@@ -17,9 +17,9 @@ import numpy as np
 from ctr_core import __version__
 from ctr_core.plant import LANDING_RULE
 
-from . import fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load
+from . import fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load, sec411
 
-FIGURES = (fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load)
+FIGURES = (fig4, fig5, fig6, fig7, fig8, fig9, sec42, sec42_load, sec411)
 
 
 def plan() -> list:
@@ -50,7 +50,7 @@ def run_all(progress_bar: bool = True, scale: float = 1.0) -> dict:
                 bar.update(k - last[0])
                 last[0] = k
 
-        results[run.key] = run(progress, scale)
+        results[run.key] = run(progress, scale, results)
         done += steps
         if bar is not None:
             bar.update(done - bar.n)
