@@ -160,6 +160,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         limits=presets.limits(args.preset),
         resync=args.resync,
         paper_limits=args.paper_limits,
+        priority=args.priority,
     )
     if scene is not None:
         scene_clearance(res, tubes, scene)
@@ -241,6 +242,13 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--controller", choices=("unaware", "aware"), default="aware")
     s.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
     s.add_argument("--compliance", choices=("off", "max", "min"), default="off")
+    s.add_argument(
+        "--priority",
+        choices=("weighted", "tracking"),
+        default="weighted",
+        help="how compliance meets tracking: weighted (eq 6, the paper) or tracking first (σ_C tuned in the "
+        "tracking null space; the live app's default)",
+    )
     s.add_argument("--major-radius", type=float, default=15.0, help="torus R [mm]")
     s.add_argument("--minor-radius", type=float, default=3.0, help="torus r [mm]")
     s.add_argument("--turns", type=float, default=5.0, help="torus helix turns N_T")

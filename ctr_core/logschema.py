@@ -81,6 +81,13 @@ COLUMNS = (
     Column("w_s_capped", "1", "bool", "W_S at its cap"),
     Column("stability_aware", "1", "bool", "instability avoidance on"),
     Column("alpha_c", "1", "1", "α_C applied (0 with compliance off; > 0 maximise, < 0 minimise)"),
+    Column("priority", "1", "bool", "1: tracking first, σ_C tuned in its null space (controller/priority.py); 0: eq 6"),
+    Column(
+        "compliance_hold",
+        "1",
+        "code",
+        "what stops σ_C tuning with priority on: 0 tuning (or off), 1 a joint limit, 2 S*, 3 no direction improves it",
+    ),
     Column("threshold", "1", "1", "S*"),
     Column("trajectory", "1", "text", "trajectory being played back (empty: free teleoperation)", text=True),
     Column("preset", "1", "text", "tube set (a preset change is an event, the log goes on)", text=True),

@@ -27,7 +27,15 @@ from . import logschema
 from .controller.gains import G_AC, G_DT, G_FDA, G_FDL, Gains
 from .controller.guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
 from .controller.reach import Monitor
-from .controller.wdls import MODE_COMPLIANCE, MODE_PAPER_LIMITS, MODE_STABILITY, evaluate_model, law
+from .controller.wdls import (
+    MODE_COMPLIANCE,
+    MODE_PAPER_LIMITS,
+    MODE_PRIORITY,
+    MODE_STABILITY,
+    PRIORITIES,
+    evaluate_model,
+    law,
+)
 from .joints import JointLimits, beta_from_r, check_joints, pose_error
 from .kinematics import DEFAULT_STEP, WANT_COMPLIANCE, kernel
 from .plant import LAND_BUDGET, LANDING_RULE, Plant
@@ -111,6 +119,7 @@ def control_period(
     resync: bool = False,
     cache: ModelCache | None = None,
     paper_limits: bool = False,
+    priority: bool = False,
 ):
     """One closed-loop period at time t [s] (the steps in the module docstring); the one loop body of
     :func:`simulate` and of the app's real-time Session.
@@ -121,7 +130,8 @@ def control_period(
     mode, no overshoot); ``monitor`` (:class:`ctr_core.controller.reach.Monitor`) adds the saddle escape and judges reach;
     ``resync`` makes the model take the physical robot's state once a snap has landed (tip sensing); ``cache``
     carries the guard's model evaluation at q_next over to the next period; ``paper_limits`` uses eq 13's
-    joint-limit weight literally instead of only toward a limit (controller.wdls.solve_with_limits).
+    joint-limit weight literally instead of only toward a limit (controller.wdls.solve_with_limits); ``priority``
+    tunes σ_C in the tracking null space instead of eq 6's weighted sum (controller/priority.py).
     Returns (q_next (2N,), the law's StepInfo at q, the plant's SnapEvent or None, guard flags).  Raises StepFailed if q is invalid, leaving q as it was.
     """
     n = P.shape[0]
@@ -129,6 +139,7 @@ def control_period(
         (MODE_STABILITY if stability_aware else 0)
         | (MODE_COMPLIANCE if sign != 0.0 else 0)
         | (MODE_PAPER_LIMITS if paper_limits else 0)
+        | (MODE_PRIORITY if priority and sign != 0.0 else 0)
     )
     g[G_AC] = sign * a_c
     ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
@@ -190,13 +201,16 @@ def simulate(
     resync: bool = False,
     land_budget: int | None = LAND_BUDGET,
     paper_limits: bool = False,
+    priority: str = "weighted",
 ) -> SimResult:
     """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
 
     ``compliance`` is "off", "max" or "min" (the sign given to |α_C|, eq 20) or a function of time returning one
     of these (Fig. 9 switches it).  ``limits`` default to r ∈ [1, 40] mm.  ``progress`` is called with the
     fraction done.  ``resync``: the model takes the physical robot's state after each snap.  ``paper_limits``: eq 13's
-    joint-limit weight literally (``reproduce`` uses it), else only toward a limit.  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
+    joint-limit weight literally (``reproduce`` uses it), else only toward a limit.  ``priority``: how compliance
+    meets tracking, "weighted" (eq 6, the paper; ``reproduce``) or "tracking" (σ_C tuned in the tracking null space,
+    controller/priority.py; the live app's default).  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
     control step, a plant that finds no landing), it stops there: the log keeps every step already made and
     ``summary["failed"]`` says why.
     """
@@ -210,6 +224,8 @@ def simulate(
             f"duration must be a number of seconds in (0, {MAX_DURATION_S:g}], got {duration!r} (the log of a run is "
             "kept in memory: an hour is about 0.6 GB)"
         )
+    if priority not in PRIORITIES:
+        raise ValueError(f"priority must be one of {PRIORITIES}, got {priority!r}")
     comp_of_t = compliance if callable(compliance) else (lambda t, c=compliance: c)
     if not callable(compliance) and compliance not in COMPLIANCE_MODES:
         raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
@@ -264,6 +280,7 @@ def simulate(
                 resync,
                 cache,
                 paper_limits,
+                priority == "tracking",
             )
         except StepFailed as exc:
             failure = str(exc)
@@ -279,6 +296,7 @@ def simulate(
         log["tip_model"][k] = tip
         log["tip_physical"][k] = plant.tip
         log["tip_force"][k] = 0.0  # simulate applies no tip load (the live app can: app/live/loop.py)
+        log["load_at"][k] = 0.0
         log["error_model"][k] = np.linalg.norm(tip - target)
         log["error_physical"][k] = np.linalg.norm(plant.tip - target)
         log["stability"][k] = info.S
@@ -292,6 +310,8 @@ def simulate(
         log["w_s_capped"][k] = 1.0 if info.w_s_capped else 0.0
         log["stability_aware"][k] = 1.0 if stability_aware else 0.0
         log["alpha_c"][k] = g[G_AC] if sign != 0.0 else 0.0
+        log["priority"][k] = 1.0 if priority == "tracking" else 0.0
+        log["compliance_hold"][k] = info.compliance_hold
         log["threshold"][k] = gains.threshold
         log["snap"][k] = 1.0 if ev is not None else 0.0
         log["snapping"][k] = 1.0 if plant.snapping else 0.0
@@ -326,6 +346,7 @@ def simulate(
         "rk4_max_step_m": max_step,
         "landing_rule": LANDING_RULE,
         "joint_limit_weight": "eq 13 literally" if paper_limits else "eq 13 toward a limit only (Chan & Dubey)",
+        "priority": priority,
     }
     return SimResult(log, list(plant.events), summary, config)
 

@@ -11,7 +11,9 @@ from ctr_core.logschema import read_csv
 def client(app):
     with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
         c.post("/api/reset")
-        c.put("/api/mode", json={"stability_aware": True, "compliance": "off", "threshold": 0.0})
+        c.put(
+            "/api/mode", json={"stability_aware": True, "compliance": "off", "threshold": 0.0, "priority": "tracking"}
+        )
         yield c
 
 
@@ -76,6 +78,7 @@ def test_target_moves_the_robot(client):
         ("put", "/api/mode", {"compliance": "sideways"}),
         ("put", "/api/mode", {"threshold": 1e6}),
         ("put", "/api/mode", {"unknown": True}),
+        ("put", "/api/mode", {"priority": "compliance first"}),
         ("put", "/api/gains", {"a0": -5}),
         ("put", "/api/gains", {"zeta": 1}),
         ("post", "/api/trajectory", {"kind": "regulation", "point_mm": [0, 0]}),

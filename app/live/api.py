@@ -23,6 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ctr_core import __version__, presets, tubefile
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
+from ctr_core.controller.priority import HOLD_NAMES
 from ctr_core.logschema import strict_json
 from ctr_core.snapcheck import snap_check
 from ctr_core.tubes import TUBE_RANGES
@@ -109,6 +110,11 @@ class Mode(BaseModel):
     )
     auto_resync: bool | None = Field(
         default=None, description="after each snap, the model takes the physical robot's state (tip sensing)"
+    )
+    priority: Literal["tracking", "weighted"] | None = Field(
+        default=None,
+        description="how σ_C tuning meets tracking: 'tracking' first (σ_C tuned in the redundant directions, the "
+        "tip held on the target; the default) or 'weighted' (the paper's eq 6, compliance weighed against tracking)",
     )
 
 
@@ -280,6 +286,8 @@ def _state(session: Session) -> dict:
         "phi_s": {"rotation": _f(s.phi_rotation), "translation": _f(s.phi_translation)},
         "stability_aware": s.stability_aware,
         "compliance": s.compliance,
+        "priority": s.priority,
+        "compliance_hold": HOLD_NAMES[s.compliance_hold] if s.compliance != "off" else None,
         "threshold": s.threshold,
         "gains": {k: getattr(s.gains, k) for k in GAIN_NAMES},
         "dt_s": s.gains.dt,
@@ -460,7 +468,11 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
     @api.put("/api/mode")
     def put_mode(m: Mode):
         session.set_mode(
-            stability_aware=m.stability_aware, compliance=m.compliance, threshold=m.threshold, auto_resync=m.auto_resync
+            stability_aware=m.stability_aware,
+            compliance=m.compliance,
+            threshold=m.threshold,
+            auto_resync=m.auto_resync,
+            priority=m.priority,
         )
         return state_json(session)
 

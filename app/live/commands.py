@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from ctr_core import presets
-from ctr_core.controller import GAIN_RANGES, Gains
+from ctr_core.controller import GAIN_RANGES, PRIORITIES, Gains
 from ctr_core.controller.reach import Monitor
 from ctr_core.plant import LAND_BUDGET, Plant
 from ctr_core.simulate import COMPLIANCE_MODES, ModelCache, home, reach_limit
@@ -36,6 +36,9 @@ class Robot:
     gains: Gains
     stability_aware: bool = True
     compliance: str = "off"
+    priority: str = "tracking"  # how compliance meets tracking (ctr_core/controller/priority.py): the live default
+    compliance_hold: int = 0  # priority.HOLD_* in force (what stops σ_C tuning), settled (loop._compliance_hold)
+    hold_since: float = -1.0  # [s] when a new hold code was first seen (-1: none pending)
     trajectory: object = None
     trajectory_name: str | None = None
     trajectory_t0: float = 0.0
@@ -249,14 +252,17 @@ class SetMode(Command):
     compliance: str | None = None
     threshold: float | None = None
     auto_resync: bool | None = None
+    priority: str | None = None
 
     @classmethod
-    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None) -> SetMode:
+    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None, priority=None) -> SetMode:
         for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync)):
             if v is not None and not isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {v!r}")
         if compliance is not None and compliance not in COMPLIANCE_MODES:
             raise ValueError(f"compliance must be one of {sorted(COMPLIANCE_MODES)}, got {compliance!r}")
+        if priority is not None and priority not in PRIORITIES:
+            raise ValueError(f"priority must be one of {list(PRIORITIES)}, got {priority!r}")
         if threshold is not None:
             threshold = float(finite_vector([threshold], 1, "threshold")[0])
             lo, hi = GAIN_RANGES["threshold"]
@@ -267,6 +273,7 @@ class SetMode(Command):
             compliance,
             threshold,
             None if auto_resync is None else bool(auto_resync),
+            priority,
         )
 
     def apply(self, world) -> None:
@@ -279,6 +286,8 @@ class SetMode(Command):
             R.gains = R.gains.replace(threshold=self.threshold)
         if self.auto_resync is not None:
             R.auto_resync = self.auto_resync
+        if self.priority is not None:
+            R.priority = self.priority
 
 
 LIVE_DT = (1e-3, 2e-2)  # s: the control periods the real-time loop runs (1 kHz, the haptic rate, … 50 Hz)
@@ -332,7 +341,7 @@ class SetPreset(Command):
         new = Robot.at_home(
             self.preset, R.gains, R.stability_aware, R.compliance, world.max_step, self.tubes, self.limits
         )
-        new.time, new.step, new.auto_resync = R.time, R.step, R.auto_resync
+        new.time, new.step, new.auto_resync, new.priority = R.time, R.step, R.auto_resync, R.priority
         world.replace_robot(new, self.new_log)
 
     def as_dict(self) -> dict:
@@ -408,5 +417,5 @@ class Reset(Command):
         R = world.robot
         new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step, R.tubes, R.limits)
         new.time, new.step = R.time, R.step
-        new.auto_resync, new.held = R.auto_resync, True
+        new.auto_resync, new.held, new.priority = R.auto_resync, True, R.priority
         world.replace_robot(new)

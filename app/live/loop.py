@@ -9,6 +9,7 @@ reported (``last_error``, ``failures``) and the robot keeps its last good state.
 from __future__ import annotations
 
 import collections
+import math
 import os
 import queue
 import threading
@@ -19,6 +20,7 @@ import numpy as np
 
 from ctr_core import __version__
 from ctr_core.controller.guard import CLAMPED, HELD, NONFINITE_RATE
+from ctr_core.controller.priority import HOLD_NAMES
 from ctr_core.joints import beta_from_r
 from ctr_core.kinematics import WANT_COMPLIANCE, kernel
 from ctr_core.kinematics.loaded import LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
@@ -40,6 +42,7 @@ PUBLISH_S = 0.004  # a new Snapshot at most every 4 ms (every period at 200 Hz; 
 STEP_HISTORY = 2000  # step times kept for the percentiles
 LOAD_ITERATIONS = 30  # Newton iterations a period may spend following the loaded equilibrium from the last one
 LOAD_FIRST_ITERATIONS = 300  # … finding it afresh (the load ramped up from zero): one late period, now and then
+HOLD_SETTLE_S = 0.25  # a σ_C-tuning bound (compliance_hold) must last this long before it is an event
 LOAD_RETRY_STEPS = 200  # a lost loaded equilibrium (the robot would snap under the load) is sought again every 1 s
 _ZERO3 = np.zeros(3)
 _NO_GUESS = np.empty(0)
@@ -433,6 +436,27 @@ class ControlLoop:
         return {"ok": True, "tip": p_tip, "unloaded_tip": tip0, "psi": x[:n].copy(), "nodes": (node_p, node_s),
                 "frames": node_R, "iterations": int(it)}  # fmt: skip
 
+    def _compliance_hold(self, R: Robot, t: float, hold: int, sigma_c: float) -> None:
+        """One event when σ_C tuning (priority "tracking") stops at a bound, saying which (priority.HOLD_NAMES),
+        and one when it tunes again; a new code counts once it has lasted HOLD_SETTLE_S (no flicker)."""
+        if hold == R.compliance_hold:
+            R.hold_since = -1.0
+            return
+        if R.hold_since < 0.0:
+            R.hold_since = t
+        if t - R.hold_since < HOLD_SETTLE_S:
+            return
+        R.hold_since = -1.0
+        R.compliance_hold = hold
+        self.log.event(
+            "compliance_hold",
+            t,
+            hold=hold,
+            what=HOLD_NAMES[hold],
+            compliance=R.compliance,
+            sigma_c_mm_per_n=sigma_c * 1e3 if math.isfinite(sigma_c) else None,
+        )
+
     @staticmethod
     def _state_of(R: Robot) -> dict:
         """Everything a control period reads, at full precision (the log stores float32): q of model and plant,
@@ -444,6 +468,7 @@ class ControlLoop:
             "gains": asdict(R.gains),
             "stability_aware": R.stability_aware,
             "compliance": R.compliance,
+            "priority": R.priority,
             "auto_resync": R.auto_resync,
             "snapping": R.plant.snapping,
             "coincident": R.plant.coincident,
@@ -494,7 +519,10 @@ class ControlLoop:
             R.monitor,
             R.auto_resync,
             R.cache,
+            False,
+            R.priority == "tracking",
         )
+        self._compliance_hold(R, t, int(info.compliance_hold) if sign != 0.0 else 0, float(info.sigma_c))
         if R.held:  # after Reset: stay exactly at home until the operator gives the next command
             qn = R.q.copy()
             flags |= HELD
@@ -545,6 +573,8 @@ class ControlLoop:
             w_s_capped=info.w_s_capped,
             stability_aware=R.stability_aware,
             alpha_c=sign * abs(g.aC) if sign != 0.0 else 0.0,
+            priority=R.priority == "tracking",
+            compliance_hold=R.compliance_hold,
             threshold=g.threshold,
             trajectory=trajectory_name,
             preset=R.preset,

@@ -384,6 +384,8 @@ class ReplaySession:
             phi_translation=float(col("phi_translation")[k]),
             stability_aware=bool(col("stability_aware")[k] > 0.5),
             compliance="off" if not col("alpha_c")[k] else ("max" if col("alpha_c")[k] > 0 else "min"),
+            priority="tracking" if col("priority")[k] > 0.5 else "weighted",  # logs before the column: eq 6
+            compliance_hold=int(col("compliance_hold")[k]) if np.isfinite(col("compliance_hold")[k]) else 0,
             threshold=float(col("threshold")[k]) if np.isfinite(col("threshold")[k]) else 0.0,
             gains=self.gains,
             paused=not self.playing,

@@ -14,6 +14,7 @@ import numpy as np
 import viser
 
 from ctr_core import presets
+from ctr_core.controller.priority import HOLD_LIMIT, HOLD_NAMES, HOLD_OPTIMUM, HOLD_STABILITY
 
 from .meshes import RINGS, SIDES, tube_faces, tube_vertices
 
@@ -48,6 +49,7 @@ class RobotScene:
         self.dragging = False
         self._drag_noticed = False
         self._reach_noticed = False
+        self._hold_noticed = 0  # the σ_C-tuning bound last announced (priority.HOLD_*)
         self._faces = tube_faces()
         self._n_snaps_drawn = 0
         self._snap_handles: list = []
@@ -315,6 +317,7 @@ class RobotScene:
             if not self.dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
                 self.gizmo.position = tuple(snap.target)
             self._draw_reach(snap)
+            self._draw_tuning(snap)
             self._draw_cues(snap, radii)
             self._draw_load(snap)
             self._draw_scene()
@@ -423,6 +426,24 @@ class RobotScene:
             self._reach_noticed = False
         if self._reach_marker.visible == snap.reachable:
             self._reach_marker.visible = not snap.reachable
+
+    def _draw_tuning(self, snap) -> None:
+        """One notice when σ_C tuning (priority: tracking first) stops at a bound, saying which."""
+        hold = snap.compliance_hold if snap.compliance != "off" and snap.priority == "tracking" else 0
+        if hold and hold != self._hold_noticed:
+            word = "maximising" if snap.compliance == "max" else "minimising"
+            self._notify(
+                None,
+                f"σ_C {word}: {HOLD_NAMES[hold]}",
+                f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N with the tip held on the target; "
+                + {
+                    HOLD_LIMIT: "a tube is at its travel limit",
+                    HOLD_STABILITY: "going further would take S closer to S* than instability avoidance allows",
+                    HOLD_OPTIMUM: "no redundant motion changes σ_C at this target (move the target to go further)",
+                }[hold],
+                "blue",
+            )
+        self._hold_noticed = hold
 
     def _draw_snaps(self, snap) -> None:
         if len(snap.snaps) < self._n_snaps_drawn or snap.preset != self._snaps_preset:  # reset cleared them

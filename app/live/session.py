@@ -186,9 +186,12 @@ class Session:
         compliance: str | None = None,
         threshold: float | None = None,
         auto_resync: bool | None = None,
+        priority: str | None = None,
         wait: bool = True,
     ) -> None:
-        self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync), wait)
+        """Any subset of the modes; ``priority`` is how σ_C tuning meets tracking: "tracking" (first: σ_C tuned in
+        the tracking null space, ctr_core/controller/priority.py; the default) or "weighted" (eq 6)."""
+        self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync, priority), wait)
 
     @_recorded
     def set_gains(self, wait: bool = True, **changes) -> Gains:

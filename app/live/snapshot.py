@@ -42,6 +42,8 @@ class Snapshot:
     phi_translation: float
     stability_aware: bool
     compliance: str
+    priority: str  # "tracking" (σ_C tuned in the tracking null space) or "weighted" (eq 6)
+    compliance_hold: int  # ctr_core/controller/priority.py HOLD_*: what stops σ_C tuning (0: tuning or off)
     threshold: float
     gains: Gains
     paused: bool
@@ -195,6 +197,8 @@ class SnapshotBuilder:
             phi_translation=last["phi_translation"],
             stability_aware=R.stability_aware,
             compliance=R.compliance,
+            priority=R.priority,
+            compliance_hold=R.compliance_hold,
             threshold=R.gains.threshold,
             gains=R.gains,
             paused=R.paused,

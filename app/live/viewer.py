@@ -37,6 +37,7 @@ RENDER_HZ = 30.0
 PLOT_EVERY = 6  # frames between plot updates (5 Hz; each one goes to every open tab)
 HEATMAP_HZ = 4.0
 COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
+PRIORITY_LABELS = {"tracking": "tracking first", "weighted": "weighted (eq 6)"}
 RATES = {"200 Hz": 0.005, "500 Hz": 0.002, "1 kHz": 0.001}  # the Control rate dropdown: label → dt [s]
 
 
@@ -137,6 +138,13 @@ class Viewer:
                     tuple(COMPLIANCE_LABELS.values()),
                     initial_value=COMPLIANCE_LABELS[snap.compliance],
                     hint="stiffness tuning (eqs 19–20): maximise or minimise σ_C",
+                )
+                self.dd_priority = g.add_dropdown(
+                    "Tuning priority",
+                    tuple(PRIORITY_LABELS.values()),
+                    initial_value=PRIORITY_LABELS[snap.priority],
+                    hint="tracking first: σ_C tuned only in the redundant directions, the tip stays on the target; "
+                    "weighted: the paper's eq 6, compliance weighed against tracking (it can pull the tip off)",
                 )
                 lo, hi = GAIN_RANGES["threshold"]
                 self.num_thr = g.add_number(
@@ -352,6 +360,8 @@ class Viewer:
         rev = {v: k for k, v in COMPLIANCE_LABELS.items()}
         self.cb_aware.on_update(guarded(lambda e: s.set_mode(stability_aware=bool(self.cb_aware.value), wait=False)))
         self.dd_comp.on_update(guarded(lambda e: s.set_mode(compliance=rev[self.dd_comp.value], wait=False)))
+        rev_p = {v: k for k, v in PRIORITY_LABELS.items()}
+        self.dd_priority.on_update(guarded(lambda e: s.set_mode(priority=rev_p[self.dd_priority.value], wait=False)))
         self.num_thr.on_update(guarded(lambda e: s.set_mode(threshold=float(self.num_thr.value), wait=False)))
         self.dd_preset.on_update(guarded(lambda e: s.set_preset(self.dd_preset.value, wait=False)))
         self.dd_rate.on_update(
@@ -677,6 +687,7 @@ class Viewer:
             "aware": snap.stability_aware,
             "resync": snap.auto_resync,
             "comp": COMPLIANCE_LABELS[snap.compliance],
+            "priority": PRIORITY_LABELS[snap.priority],
             "thr": snap.threshold,
             "preset": snap.preset,
             "rate": rate_label(snap.gains.dt),
@@ -687,6 +698,7 @@ class Viewer:
             "aware": self.cb_aware,
             "resync": self.cb_resync,
             "comp": self.dd_comp,
+            "priority": self.dd_priority,
             "thr": self.num_thr,
             "preset": self.dd_preset,
             "rate": self.dd_rate,

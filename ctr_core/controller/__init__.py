@@ -5,6 +5,7 @@ objectives.py  each objective of eq 5 as an Objective(H, c): tracking, damping, 
                the joint-limit weight (eqs 7–20)
 gradients.py   ∇S and ∇σ_C by centred differences (§2.2.4)
 wdls.py        eq 6 assembled (with the joint limits as a constraint), eqs 23–24: evaluate_model + law
+priority.py    beyond the paper: tracking first, σ_C tuned in the tracking null space (MODE_PRIORITY)
 guard.py       what one Euler step may do: rate limits, no step into instability, no overshoot
 reach.py       settling, reach and the saddle escape over several periods
 """
@@ -22,7 +23,9 @@ from .objectives import (
 from .wdls import (
     MODE_COMPLIANCE,
     MODE_PAPER_LIMITS,
+    MODE_PRIORITY,
     MODE_STABILITY,
+    PRIORITIES,
     Evaluation,
     StepInfo,
     StepResult,
@@ -50,6 +53,8 @@ __all__ = [
     "MODE_STABILITY",
     "MODE_COMPLIANCE",
     "MODE_PAPER_LIMITS",
+    "MODE_PRIORITY",
+    "PRIORITIES",
     "damping_weight",
     "joint_limit_gradient",
     "joint_limit_weight",

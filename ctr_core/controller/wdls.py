@@ -34,11 +34,14 @@ from .objectives import (
     tracking,
     tracking_velocity,
 )
+from .priority import null_space_compliance
 
 MODE_STABILITY = 1  # instability avoidance objective on (eqs 15–16)
 MODE_COMPLIANCE = 2  # stiffness tuning objective on (eqs 19–20)
 MODE_PAPER_LIMITS = 4  # eq 13 taken literally: the barrier weight acts whichever way a joint moves
+MODE_PRIORITY = 8  # tracking first: the compliance objective in the tracking null space (priority.py), not eq 6's sum
 LIMIT_EPS = 1e-9  # [m] an exposed length this close to a limit is at it
+PRIORITIES = ("weighted", "tracking")  # how compliance meets tracking: eq 6's sum, or tracking first (MODE_PRIORITY)
 
 
 class Evaluation(NamedTuple):
@@ -75,6 +78,7 @@ class StepInfo(NamedTuple):
     limits_relaxed: int  # bit i: r_i's eq-13 barrier relaxed (the joint moves away from its limit)
     limits_locked: int  # bit i: r_i locked at its limit (an active constraint)
     alpha: np.ndarray  # (N,) actuator angles [rad]
+    compliance_hold: int  # MODE_PRIORITY: priority.HOLD_* (what stops the tuning; 0 while it tunes or off)
 
 
 @njit(cache=True)
@@ -180,6 +184,7 @@ def law(ev, q, p_des, g, limits, mode):
     m = 2 * n
     want_S = (mode & MODE_STABILITY) != 0
     want_C = (mode & MODE_COMPLIANCE) != 0
+    prio = want_C and (mode & MODE_PRIORITY) != 0
     xd, ne = tracking_velocity(ev.tip, p_des, g)
     track = tracking(ev.J, xd, g)
     M = track.H + damping(n, g).H
@@ -192,14 +197,19 @@ def law(ev, q, p_des, g, limits, mode):
         obj = stability(ws, ev.grad_S, g)
         M += obj.H
         rhs_s = obj.c
-    if want_C:
+    if want_C and not prio:
         obj = compliance(ev.grad_sigma_c, g)
         M += obj.H
         rhs_c = obj.c
     dJ = joint_limit_gradient(q, limits)
     qr, qs, qc, relaxed, locked = solve_with_limits(
-        M, dJ, q, limits, g, track.c, rhs_s, rhs_c, want_S, want_C, (mode & MODE_PAPER_LIMITS) != 0
+        M, dJ, q, limits, g, track.c, rhs_s, rhs_c, want_S, want_C and not prio, (mode & MODE_PAPER_LIMITS) != 0
     )
+    hold = 0
+    if prio:
+        qc, hold = null_space_compliance(
+            ev.J, ev.grad_sigma_c, ev.sigma_c, ev.grad_S, ev.S, ne, q, limits, dJ, qr + qs, g, want_S
+        )
     qdot = qr + qs + qc
     info = StepInfo(
         ev.tip,
@@ -218,6 +228,7 @@ def law(ev, q, p_des, g, limits, mode):
         relaxed,
         locked,
         ev.alpha,
+        hold,
     )
     return qdot, info
 
@@ -241,6 +252,7 @@ def _invalid_info(n):
         0,
         0,
         np.full(n, np.nan),
+        0,
     )
 
 
@@ -278,10 +290,14 @@ def step(
     limits: JointLimits | None = None,
     stability_aware: bool = True,
     compliance: bool = False,
+    priority: str = "weighted",
     max_step: float = DEFAULT_STEP,
     steps=None,
 ) -> StepResult:
-    """Python entry to :func:`wdls_step` (validates its inputs; raises ValueError on bad ones)."""
+    """Python entry to :func:`wdls_step` (validates its inputs; raises ValueError on bad ones).  ``priority``:
+    "weighted" (eq 6, the paper) or "tracking" (compliance in the tracking null space, priority.py)."""
+    if priority not in PRIORITIES:
+        raise ValueError(f"priority must be one of {PRIORITIES}, got {priority!r}")
     from ..joints import BAD_SHAPE, check_joints, pose_error
     from ..tubes import LEN, as_tube_set
 
@@ -294,7 +310,11 @@ def step(
     tg = np.asarray(target, dtype=np.float64)
     if tg.shape != (3,) or not np.all(np.isfinite(tg)):
         raise ValueError(f"target must be 3 finite numbers in metres, got {target!r}")
-    mode = (MODE_STABILITY if stability_aware else 0) | (MODE_COMPLIANCE if compliance else 0)
+    mode = (
+        (MODE_STABILITY if stability_aware else 0)
+        | (MODE_COMPLIANCE if compliance else 0)
+        | (MODE_PRIORITY if priority == "tracking" else 0)
+    )
     st_in = np.empty(0, np.int64) if steps is None else np.asarray(steps, np.int64)
     code, qdot, info, st = wdls_step(ts.params, qa, tg, gains.to_array(), limits.to_array(), mode, max_step, st_in)
     if code != 0:
