@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 import time
@@ -175,10 +176,21 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, compliance {args.compliance}"
     )
     s = res.summary
+    if math.isfinite(s["mean_model_error_mm"]):
+        errors = (
+            f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
+            f"{s['mean_physical_error_mm']:.3f} mm after the approach"
+        )
+    else:  # the approach (the tip within 2 mm of the target) never ended: no tracking phase to average
+        errors = (
+            f"the tip never came within 2 mm of the target (final model error {s['final_model_error_mm']:.3f} mm, "
+            f"physical {s['final_physical_error_mm']:.3f} mm)"
+        )
+    sigma = (
+        f", final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N" if math.isfinite(s["final_sigma_c_mm_per_n"]) else ""
+    )
     print(
-        f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, "
-        f"mean model error {s['mean_model_error_mm']:.3f} mm, mean physical error "
-        f"{s['mean_physical_error_mm']:.3f} mm, final sigma_C {s['final_sigma_c_mm_per_n']:.2f} mm/N"
+        f"{s['steps']} steps in {s['wall_time_s']:.2f} s: {s['snaps']} snap(s), min S {s['min_stability']:.4f}, {errors}{sigma}"
     )
     if not s["reachable"]:
         print(f"the target is out of reach: the robot settled {s['out_of_reach_mm']:.3f} mm from it")

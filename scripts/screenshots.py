@@ -7,8 +7,11 @@
 - ``screenshot-plots.png``: the Plots tab after an unaware torus that snaps (snap markers, S*, errors in µm/mm);
 - ``screenshot-maps.png``: the Maps tab (colour bars, degrees, S* contour, the robot and its trail);
 - ``screenshot-table4.png``: the first view of the Table 4 robot;
-- ``screenshot-load.png``: the Table 4 robot at §4.2's (50, 0, 100) mm with 50 g hung on its tip (the bent
-  physical robot, the unloaded model as the ghost, the load arrow, the deflection beside C_f·f in the readout);
+- ``screenshot-load.png``: the Table 4 robot at §4.2's (50, 0, 100) mm with 50 g hung 4 mm from its tip, as the
+  paper hung it (the bent physical robot, the unloaded model as the ghost, the load arrow from its point, the
+  Tip load folder, the tip's deflection beside C_f·f in the readout);
+- ``screenshot-tuning.png``: the Table 3 robot maximising σ_C at (18, 0, 55) mm with tracking first: the tip on
+  the target, the notice naming what stopped the tuning;
 - ``screenshot-scene.png``: a scene mesh beside the Table 3 robot's tip, in contact (red), with the clearance;
 - ``screenshot-editor.png``: the Tubes tab after Check (valid; the Table 3 set can snap, where and how low S goes);
 - ``screenshot-replay.png``: the replay of the session above: the timeline, and the plots' replay-time markers.
@@ -36,7 +39,7 @@ from browser import browser_page, open_viewer, wait_until  # noqa: E402
 from app.live.server import App  # noqa: E402
 from app.obstacles import SceneMesh  # noqa: E402
 
-SHOTS = ("view", "plots", "maps", "table4", "load", "scene", "editor", "replay")
+SHOTS = ("view", "plots", "maps", "table4", "load", "tuning", "scene", "editor", "replay")
 
 
 def compile_panel(out: str) -> int:
@@ -120,15 +123,26 @@ def main(argv=None) -> int:
             wait_until(lambda: s.kernels.status == "ready", 300)
             s.set_target(np.array([50.0, 0.0, 100.0]) * 1e-3)
             wait_until(lambda: s.snapshot().error_physical < 1e-4, 30)
-            s.set_load(mass_g=50, gravity="-y")
+            s.set_load(mass_g=50, gravity="-y", at_from_tip=4e-3)
             wait_until(lambda: s.snapshot().load_deflection is not None, 10)
+            page.get_by_text("Tip load", exact=True).click()  # open the folder: mass, gravity, from the tip
+            page.get_by_label("From the tip (mm)").fill("4")
+            page.keyboard.press("Enter")
             page.get_by_role("button", name="Reset view").click()
             page.mouse.move(300, 900)
             time.sleep(4.0)
             page.screenshot(path=os.path.join(args.out, "screenshot-load.png"))
 
             s.set_load(force=(0.0, 0.0, 0.0))
+            page.get_by_text("Tip load", exact=True).click()
             s.set_preset("table3")
+            s.set_target(np.array([18.0, 0.0, 55.0]) * 1e-3)
+            wait_until(lambda: s.snapshot().error_physical < 1e-4, 30)
+            s.set_mode(compliance="max")
+            wait_until(lambda: s.snapshot().compliance_hold != 0, 60)
+            time.sleep(2.0)
+            page.screenshot(path=os.path.join(args.out, "screenshot-tuning.png"))
+            s.set_mode(compliance="off")
             s.set_target(np.array([0.0, -30.0, 45.0]) * 1e-3)
             wait_until(lambda: s.snapshot().error_physical < 1e-4, 30)
             tip = s.snapshot().tip_physical

@@ -69,6 +69,8 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
                 assert wait_until(lambda: _readout_t_tip(page)[0] == round(float(t_log[-1]), 2), 10)
                 seen.append(_readout_t_tip(page))
                 assert c.put("/api/replay", json={"speed": 3.0}).status_code == 422
+                r = c.post("/api/target", json={"x": 1.0, "y": 0.0, "z": 50.0})  # a live command: read-only, in JSON
+                assert r.status_code == 405 and "read-only" in r.json()["detail"] and r.json()["replay"] is True
             row = page.get_by_text("Time (s)").first.locator("xpath=../../..")
             box = row.locator("input.mantine-NumberInput-input")  # the timeline's number box: typed, then Enter
             # the page's box has the end time first: typed before it arrived, the text would be replaced by it

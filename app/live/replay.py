@@ -520,6 +520,18 @@ def replay_api(session: ReplaySession, viewer_url: str, access):
             session.set_playing(r.playing)
         return session.state()
 
+    @api.api_route("/api/{rest:path}", methods=["POST", "PUT", "PATCH", "DELETE"], include_in_schema=False)
+    def read_only(rest: str):
+        """Every command of the live API (target, mode, gains, load, …): a replay changes nothing, and says so."""
+        return JSONResponse(
+            status_code=405,
+            content={
+                "detail": f"this server replays the recording {session.name}: it is read-only, so /api/{rest} "
+                "is refused; PUT /api/replay sets the replay time, play/pause and speed",
+                "replay": True,
+            },
+        )
+
     api.add_middleware(AccessGuard, access=access)
     return api
 

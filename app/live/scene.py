@@ -23,6 +23,8 @@ PLATE_HALF = 0.02  # m: the base plate is 40 mm square
 FRAME_DISTANCE = 1.5  # camera distance in robot extents (the robot fills about half of the view)
 FRAME_MIN = 0.04  # m: the smallest extent framed
 GIZMO_SCALE = 0.3  # of the framed extent
+REACH_EPISODE_S = 1.0  # an out-of-reach episode ends when the target has been reachable this long (or moved)
+REACH_NEW_TARGET_M = 1e-3  # … or the target has moved this far since the notice
 CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)
 CUE_MARGIN = 1.0  # S within this of S* (or of 0) is "near"
 MARK_COLOUR = (25, 25, 30)
@@ -50,6 +52,8 @@ class RobotScene:
         self._drag_noticed = False
         self._reach_noticed = False
         self._hold_noticed = 0  # the σ_C-tuning bound last announced (priority.HOLD_*)
+        self._reach_back_at = None  # when the target became reachable again in an out-of-reach episode
+        self._reach_target = None  # the target of the last out-of-reach notice
         self._faces = tube_faces()
         self._n_snaps_drawn = 0
         self._snap_handles: list = []
@@ -413,8 +417,13 @@ class RobotScene:
             self._target_ball_colour = colour
         if not snap.reachable:
             self._reach_marker.position = tuple(snap.tip_model)
-            if not self._reach_noticed:
+            self._reach_back_at = None
+            moved = (
+                self._reach_target is not None and np.linalg.norm(snap.target - self._reach_target) > REACH_NEW_TARGET_M
+            )
+            if not self._reach_noticed or moved:
                 self._reach_noticed = True
+                self._reach_target = np.array(snap.target, dtype=np.float64)
                 self._notify(
                     None,
                     "Out of reach",
@@ -422,8 +431,12 @@ class RobotScene:
                     f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got",
                     "yellow",
                 )
-        else:
-            self._reach_noticed = False
+        elif self._reach_noticed:  # the episode ends once the target has stayed reachable for REACH_EPISODE_S
+            now = time.monotonic()
+            if self._reach_back_at is None:
+                self._reach_back_at = now
+            elif now - self._reach_back_at >= REACH_EPISODE_S:
+                self._reach_noticed = False
         if self._reach_marker.visible == snap.reachable:
             self._reach_marker.visible = not snap.reachable
 

@@ -512,7 +512,7 @@ class Viewer:
         if self.api_port is None:
             return "<div>Exports are served by the API (ctr-teleop serve).</div>"
         links = [
-            ("log.parquet", "Parquet (compact, columnar: pandas, pyarrow, polars)"),
+            ("log.parquet", "Parquet (compact, columnar: pyarrow, installed here; pandas or polars if you have them)"),
             ("log.csv", "CSV (metadata lines, header, a row per step)"),
             ("log.json", "JSON (columnar)"),
             ("log.mcap", "MCAP (Foxglove, ROS 2 tools)"),
