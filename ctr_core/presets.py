@@ -56,6 +56,23 @@ def limits(name: str) -> JointLimits:
     return _entry(name)[1]
 
 
+def adopt(tubes: TubeSet, joint_limits: JointLimits) -> str:
+    """The preset name a robot read from a file or the API goes by: its own name if that is free or already means
+    this very robot (a shipped preset's file applied unedited is that preset), else a new label made from it
+    ("table3 (edited)", "table3 (edited 2)", …).  The robot is what counts; a name is only a label."""
+    base = tubes.name or "robot"
+    label, k = base, 1
+    while label in _CACHE or label in _SHIPPED:
+        known_tubes, known_limits = _entry(label)
+        if tuple(known_tubes) == tuple(tubes) and known_limits == joint_limits:
+            return label
+        k += 1
+        label = f"{base} (edited)" if k == 2 else f"{base} (edited {k - 1})"
+    if label != tubes.name:
+        tubes = TubeSet(tuple(tubes), label)
+    return register(tubes, joint_limits)
+
+
 def register(tubes: TubeSet, joint_limits: JointLimits) -> str:
     """Make a tube set (from a file or the API) a preset of this process under its name; returns the name.  A
     shipped preset's name is refused; registering a name again replaces that set."""

@@ -138,6 +138,24 @@ def test_bad_text_and_files(tmp_path):
         presets.register(ts, lim)
 
 
+def test_a_robot_is_adopted_by_what_it_is_and_a_name_is_only_a_label():
+    """The shipped table3 file, unedited, is table3; edited, it is a new robot under a label made from the name (the
+    Tubes tab's Apply of the pre-filled robot used to be refused with "name 'table3' taken"); the same edit again
+    is that same label, another edit another label."""
+    shipped = (presets.FOLDER / "table3.toml").read_text()
+    ts, lim = tubefile.parse(shipped, "toml")
+    assert presets.adopt(ts, lim) == "table3"
+    edited = shipped.replace("curvature_per_m = 30.0", "curvature_per_m = 25.0", 1)
+    assert edited != shipped
+    ts2, lim2 = tubefile.parse(edited, "toml")
+    name = presets.adopt(ts2, lim2)
+    assert name == "table3 (edited)" and tuple(presets.get(name)) == tuple(ts2)
+    assert presets.get("table3").tubes[0].curvature == 30.0  # the shipped preset is untouched
+    assert presets.adopt(*tubefile.parse(edited, "toml")) == name
+    again = shipped.replace("curvature_per_m = 30.0", "curvature_per_m = 20.0", 1)
+    assert presets.adopt(*tubefile.parse(again, "toml")) == "table3 (edited 2)"
+
+
 @pytest.mark.parametrize("n", [2, 3, 4, 6])
 def test_two_to_six_tubes_run_closed_loop_and_live(tmp_path, n):
     path = tmp_path / f"robot{n}.json"

@@ -34,7 +34,7 @@ def preset_key(preset: str) -> str:
     """The preset name for ``preset``: a name, or a tube file's path (loaded and registered under its name)."""
     tubes = presets.get(preset)  # ValueError (a TubeFileError names the tube and the field) if it cannot be
     if preset.lower().endswith((".toml", ".json")):
-        return presets.register(tubes, presets.limits(preset))
+        return presets.adopt(tubes, presets.limits(preset))
     return preset
 
 
@@ -216,13 +216,13 @@ class Session:
         source: str = "apply_robot",
         name: str = "the tube set",
     ) -> str:
-        """Drive the robot a tube file's text describes (ctr_core/tubefile.py): registered under its name, the
-        robot restarts at home, in a new session log unless not ``new_log`` (PUT /api/robot keeps the log).
+        """Drive the robot a tube file's text describes (ctr_core/tubefile.py): under its name, or a label made
+        from it where that name means another robot (presets.adopt), the robot restarts at home, in a new session log unless not ``new_log`` (PUT /api/robot keeps the log).
         Returns the name; ValueError (the tube and the field; ``name`` is what the message calls the text) for a
         bad file, recorded as a refusal by ``source``."""
         try:
             tubes, limits = tubefile.parse(text, fmt, name)
-            preset = presets.register(tubes, limits)
+            preset = presets.adopt(tubes, limits)
         except ValueError as exc:
             self.refused(source, str(exc))
             raise
