@@ -448,7 +448,7 @@ class RobotScene:
             self._notify(
                 None,
                 f"σ_C {word}: {HOLD_NAMES[hold]}",
-                f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N with the tip held on the target; "
+                "the tip stays on the target; "
                 + {
                     HOLD_LIMIT: "a tube is at its travel limit",
                     HOLD_STABILITY: "going further would take S closer to S* than instability avoidance allows",
