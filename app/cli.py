@@ -39,10 +39,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  C_f (mm/N)    =\n{st.compliance_force * 1e3}")
     print(f"  dalpha/dpsi_L =\n{st.dalpha_dpsi}")
     print(f"  position Jacobian (mm/rad | mm/mm) =\n{st.jacobian[:3] * np.r_[np.full(n, 1e3), np.ones(n)]}")
-    print(
-        f"  backbone: {len(st.backbone)} nodes; first solve took {dt * 1e3:.1f} ms (includes compilation "
-        f"on a cold cache)"
-    )
+    compiled = " (it compiled the kernels: a first run on this machine only)" if dt > 1.0 else ""
+    print(f"  backbone: {len(st.backbone)} nodes; the solve took {dt * 1e3:.1f} ms{compiled}")
     # the two-tube snap in one sweep: S along a relative rotation of tube 2 (paper Fig. 5 direction)
     print("  S along a rotation of tube 2 (tubes 1, 3 fixed):")
     for deg in range(0, 181, 30):
@@ -362,7 +360,7 @@ def _engine_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__)
+    p = argparse.ArgumentParser(prog="ctr-teleop", description=__doc__.replace("``", ""))
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="solve one pose headless and print what the model computes")
     _robot_options(d)
