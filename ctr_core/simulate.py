@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from . import logschema
-from .controller.gains import G_AC, G_DT, G_FDA, G_FDL, Gains
+from .controller.gains import G_AC, G_DT, G_FDA, G_FDL, G_THR, Gains
 from .controller.guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
 from .controller.reach import Monitor
 from .controller.wdls import (
@@ -161,6 +161,7 @@ def control_period(
         cache.put(P, qn, mode, g, max_step, ev_next if at_next else None)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info.error))
+        monitor.explain(info, float(g[G_THR]), stability_aware)
     return qn, info, snap, flags
 
 
@@ -334,6 +335,7 @@ def simulate(
         _fill_sigma_c(P, log["q_physical"], log["sigma_c_physical"], max_step)
     summary = _summarise(log, plant.events, done, wall, gains, failure)
     summary["landing_retries"] = plant.landing_retries
+    summary["held_by"] = monitor.held_by  # what holds the robot short of a target it may reach another way
     config = {
         "tubes": ts.name,
         "stability_aware": stability_aware,

@@ -106,6 +106,24 @@ def test_out_of_reach_settles_still_and_says_so(table3, point_mm):
     assert s["reachable"] is False and s["snaps"] == 0
     assert s["out_of_reach_mm"] == pytest.approx(s["final_model_error_mm"])
     assert s["out_of_reach_mm"] > 0.5
+    if point_mm != (60, 60, 0):  # (60, 60, 0) is farther than any backbone: certainly out of reach
+        assert s["held_by"] == "" or "stability barrier" in s["held_by"]
+    else:
+        assert s["held_by"] == ""
+
+
+def test_a_robot_held_by_the_stability_barrier_is_not_called_out_of_reach(table3):
+    """(18, 0, 55) mm is reached at S* = 0 and 1; at S* = 2 the barrier holds the robot 24.7 mm short of it (S
+    2.17 at the end): that is said as what it is, not as the target's being out of reach."""
+    from ctr_core.controller import Gains
+
+    reached = simulate(table3, Regulation((18e-3, 0.0, 55e-3), 10.0), gains=Gains(threshold=1.0))
+    assert reached.summary["reachable"] and reached.summary["held_by"] == ""
+    held = simulate(table3, Regulation((18e-3, 0.0, 55e-3), 10.0), gains=Gains(threshold=2.0))
+    s = held.summary
+    assert not s["reachable"] and s["out_of_reach_mm"] > 1.0
+    assert s["held_by"].startswith("the stability barrier (S = ") and "S* = 2)" in s["held_by"]
+    assert held.log["stability"][-1] >= 2.0
 
 
 def test_cli_summary_reports_reach(tmp_path):
@@ -142,6 +160,10 @@ def test_reach_is_in_the_state_and_every_log_row(sess):
     run(sess, 2.0)
     s = sess.snapshot()
     assert not s.reachable and s.out_of_reach == pytest.approx(s.error_model)
+    assert s.held_by == ""  # certainly out of reach: nothing holds it, the backbone is too short
+    from app.live.api import state_json
+
+    assert state_json(sess)["held_by"] is None
     cols, rows = log_rows(sess)
     assert rows[-1, cols.index("reachable")] == 0
     assert np.float32(rows[-1, cols.index("out_of_reach")]) == np.float32(s.error_model)  # float32 (app/live/log.py)

@@ -296,6 +296,7 @@ def _state(session: Session) -> dict:
         "coincident": s.coincident,
         "reachable": s.reachable,
         "out_of_reach_mm": s.out_of_reach * 1e3,
+        "held_by": s.held_by or None,
         "snapping": s.snapping,
         "held": s.held,
         "auto_resync": s.auto_resync,

@@ -424,13 +424,22 @@ class RobotScene:
             if not self._reach_noticed or moved:
                 self._reach_noticed = True
                 self._reach_target = np.array(snap.target, dtype=np.float64)
-                self._notify(
-                    None,
-                    "Out of reach",
-                    f"the robot cannot get closer than "
-                    f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got",
-                    "yellow",
-                )
+                if snap.held_by:  # a trap, not the robot's reach (ctr_core/controller/reach.py)
+                    self._notify(
+                        None,
+                        "Held short of the target",
+                        f"{snap.out_of_reach * 1e3:.1f} mm short, held by {snap.held_by}; the target may be "
+                        "reachable another way: Home drives back",
+                        "yellow",
+                    )
+                else:
+                    self._notify(
+                        None,
+                        "Out of reach",
+                        f"the robot cannot get closer than "
+                        f"{snap.out_of_reach * 1e3:.1f} mm to this target; amber marker: where it got",
+                        "yellow",
+                    )
         elif self._reach_noticed:  # the episode ends once the target has stayed reachable for REACH_EPISODE_S
             now = time.monotonic()
             if self._reach_back_at is None:

@@ -65,6 +65,7 @@ class Snapshot:
     log_rows: int
     reachable: bool = True
     out_of_reach: float = 0.0  # [m] the model's remaining error when the target is out of reach, else 0
+    held_by: str = ""  # what holds the robot short of a target it may reach another way (controller/reach.py)
     snapping: bool = False  # a snap in transit (the plant's landing search is running)
     guard: int = 0  # the step guard's flags of the last step (ctr_core/controller/guard.py)
     auto_resync: bool = False
@@ -220,6 +221,7 @@ class SnapshotBuilder:
             log_rows=log.rows,
             reachable=R.monitor.reachable,
             out_of_reach=R.monitor.out_of_reach,
+            held_by=R.monitor.held_by,
             snapping=R.plant.snapping,
             guard=R.guard,
             auto_resync=R.auto_resync,

@@ -749,7 +749,12 @@ class Viewer:
         ]
         if snap.last_error:
             lines.append(f"<b>{esc(snap.last_error)}</b>")
-        if not snap.reachable:
+        if not snap.reachable and snap.held_by:
+            lines.append(
+                f"<b>held {snap.out_of_reach * 1e3:.2f} mm short of the target</b> by {esc(snap.held_by)}: it may be "
+                "reachable another way (Home drives back)"
+            )
+        elif not snap.reachable:
             lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
         if snap.snapping:
             lines.append("<b>snapping</b> (the robot is in transit)")

@@ -6,6 +6,11 @@ farther from the base than the longest possible backbone (Σ r_max: the arc leng
 Σ r).  Then ``reachable`` is False and ``out_of_reach`` is the model's remaining error [m]; the robot stays where
 it settled, the closest point the controller can get to.  Reach is re-judged as soon as the robot moves again.
 
+**Held, not out of reach.**  A robot can settle short of a target it could reach another way: held between the
+stability barrier of eq 15 (the stability part of the rate cancels tracking's: φ_s of eq 24 well above 0) and a
+joint limit the law pushes into.  :meth:`Monitor.explain` says so (``held_by``: "the stability barrier (S = …,
+S* = …) and r_1's limit") instead of calling the target out of reach; Home drives back.
+
 **Saddle escape.**  At the home pose (all ψ_L = 0) the tubes curve in one plane, and a target in that plane is a
 critical point of the tracking error ½‖e‖² over ψ_L: by symmetry the law (eq 6) commands no rotation and the robot
 settles short of a target that a rotated configuration reaches.  Before a settled robot is declared out of reach,
@@ -37,6 +42,7 @@ KICK = 0.05  # [rad] saddle-escape displacement of ψ_L (also the Hessian's diff
 MAX_KICKS = 3  # saddle escapes per target
 PROBE = math.radians(20.0)  # [rad] rotation along an escape direction at which aware mode compares S
 TARGET_MOVED = 1e-4  # [m] a target that moved more than this is a new target
+HELD_PHI = 0.25  # φ_s (eq 24) above which a settled robot is held by the stability barrier, not by its reach
 
 
 @dataclass
@@ -51,6 +57,8 @@ class Monitor:
     tested: bool = False  # the present settled state was already found to be no saddle
     reachable: bool = True
     out_of_reach: float = 0.0  # [m]
+    certain: bool = False  # the target is farther than any backbone reaches
+    held_by: str = ""  # what holds a settled robot short of a target that is not certainly out of reach ("": none)
     _target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
@@ -117,4 +125,24 @@ class Monitor:
         certain = math.sqrt(target[0] * target[0] + target[1] * target[1] + target[2] * target[2]) > self.reach_max
         settled_away = self.still > self.window and error > REACH_TOL  # one period after escape() had its look
         self.reachable = not (certain or settled_away)
+        self.certain = certain
         self.out_of_reach = float(error) if not self.reachable else 0.0
+        if self.reachable:
+            self.held_by = ""
+
+    def explain(self, info, threshold: float, aware: bool) -> None:
+        """After :meth:`observe`: what holds the settled robot short of its target (``held_by``), from the law's
+        StepInfo at q — the stability barrier (aware, φ_s > HELD_PHI) and the joints locked at a limit.  Empty when
+        the target is reachable, certainly out of reach, or nothing but the robot's reach holds it."""
+        if self.reachable or self.certain:
+            self.held_by = ""
+            return
+        n = info.alpha.shape[0]
+        parts = []
+        phi = max(float(info.phi_rotation), float(info.phi_translation))
+        if aware and phi > HELD_PHI:
+            parts.append(f"the stability barrier (S = {float(info.S):.3f}, S* = {threshold:g})")
+        locked = [f"r_{i + 1}'s limit" for i in range(n) if (int(info.limits_locked) >> i) & 1]
+        if parts and locked:  # a limit alone is where the robot's reach ends; with the barrier it is a trap
+            parts.append(" and ".join(locked))
+        self.held_by = " and ".join(parts)
