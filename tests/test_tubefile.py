@@ -216,3 +216,24 @@ def test_put_robot_switches_the_live_robot(app):
     refused = [e for e in app.session.log.events() if e["kind"] == "refused"]
     assert refused and refused[-1]["what"] == "PUT /api/robot"
     httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
+
+
+def test_a_robot_the_model_cannot_solve_at_home_is_refused_and_changes_nothing(sess):
+    """6 tubes of curvature 1e4 /m: inside every documented range, but the model gives no finite tip at home.
+    Applying it is refused with the reason; the robot being driven, the log and the state stay as they were."""
+    from app.live.api import state_json
+
+    run = run_steps
+    d = robot(6, "curly")
+    for t in d["tube"]:
+        t["curvature_per_m"] = 1e4
+    run(sess, 2)
+    rows = sess.log.rows
+    with pytest.raises(ValueError, match="cannot be solved at home"):
+        sess.apply_robot(json.dumps(d), "json")
+    assert "curly" not in presets.names()
+    run(sess, 2)
+    snap = sess.snapshot()
+    assert snap.preset == "table3" and np.isfinite(snap.error_model) and np.isfinite(snap.stability)
+    assert sess.log.rows == rows + 2 and state_json(sess)["preset"] == "table3"
+    assert any(e["kind"] == "refused" and "cannot be solved at home" in e["reason"] for e in sess.log.events())

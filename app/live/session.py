@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 from ctr_core import presets, solve, tubefile
 from ctr_core.controller import OPERATOR_GAINS, Gains
 from ctr_core.kinematics import DEFAULT_STEP
@@ -30,10 +32,31 @@ from .startup import Kernels
 GAIN_NAMES = OPERATOR_GAINS  # the Table 1 gains the GUI and API expose (ctr_core/controller/gains.py)
 
 
+def solvable_at_home(tubes, limits) -> None:
+    """ValueError unless the robot's model gives a finite tip, S and Jacobian at home (ψ_L = 0, r at home): a
+    tube file within every documented range can still describe a robot the model cannot integrate (6 tubes of
+    curvature 1e4 /m), and such a robot is refused before it replaces the one being driven."""
+    q = home(tubes.n, limits)
+    try:
+        st = solve(tubes, q, compliance=False, backbone=False)
+        finite = np.all(np.isfinite(st.tip_position)) and np.isfinite(st.stability) and np.all(np.isfinite(st.jacobian))
+    except ValueError as exc:
+        raise ValueError(
+            f"this robot cannot be solved at home (r = {(q[tubes.n :] * 1e3).round(2).tolist()} mm): {exc}"
+        ) from None
+    if not finite:
+        raise ValueError(
+            f"this robot cannot be solved at home (r = {(q[tubes.n :] * 1e3).round(2).tolist()} mm): its model gives "
+            "non-finite values (S, tip or Jacobian); its curvatures are too high for the model's 2 mm RK4 step or its "
+            "tubes cannot bend together"
+        )
+
+
 def preset_key(preset: str) -> str:
     """The preset name for ``preset``: a name, or a tube file's path (loaded and registered under its name)."""
     tubes = presets.get(preset)  # ValueError (a TubeFileError names the tube and the field) if it cannot be
     if preset.lower().endswith((".toml", ".json")):
+        solvable_at_home(tubes, presets.limits(preset))
         return presets.adopt(tubes, presets.limits(preset))
     return preset
 
@@ -222,6 +245,7 @@ class Session:
         bad file, recorded as a refusal by ``source``."""
         try:
             tubes, limits = tubefile.parse(text, fmt, name)
+            solvable_at_home(tubes, limits)
             preset = presets.adopt(tubes, limits)
         except ValueError as exc:
             self.refused(source, str(exc))
