@@ -133,6 +133,10 @@ def parse(text: str, fmt: str, source: str = "tube set") -> tuple[TubeSet, Joint
         data = tomllib.loads(text) if fmt == "toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise TubeFileError(f"{source}: not valid {fmt.upper()}: {exc}") from None
+    except RecursionError:  # thousands of nested arrays or tables: the parser's recursion ends, not the server
+        raise TubeFileError(
+            f"{source}: nested too deeply to read; a tube file is a name and a list of tube tables"
+        ) from None
     return from_dict(data, source)
 
 

@@ -127,6 +127,9 @@ def test_bad_text_and_files(tmp_path):
         tubefile.parse("name = ", "toml", "x.toml")
     with pytest.raises(TubeFileError, match="not valid JSON"):
         tubefile.parse("{", "json", "x.json")
+    for fmt, deep in (("json", "[" * 25_000 + "]" * 25_000), ("toml", "a = " + "[" * 25_000 + "]" * 25_000)):
+        with pytest.raises(TubeFileError, match="nested too deeply"):  # under 64 kB; was a RecursionError (500)
+            tubefile.parse(deep, fmt)
     with pytest.raises(TubeFileError, match="larger than 64 kB"):
         tubefile.parse("#" * 70_000, "toml")
     with pytest.raises(TubeFileError, match="ends in .toml or .json"):
