@@ -169,6 +169,13 @@ def test_a_served_app_reports_clearance_and_contact_and_logs_them(tmp_path):
         assert "scene" in events and events.count("contact") >= 1 and events.count("contact_end") >= 1
         col = app.session.log.table().column("clearance").to_numpy()
         assert np.isfinite(col[-1]) and np.nanmin(col) < 0 < np.nanmax(col)
+        with httpx.Client(base_url=app.api_url, timeout=10.0) as c:  # in contact again, then the scene removed
+            c.post("/api/target", json={"x": tip[0] * 1e3 + 4.0, "y": tip[1] * 1e3, "z": tip[2] * 1e3})
+            assert wait_until(lambda: c.get("/api/state").json()["contact"], 20)
+        app.session.clearance.set_scene(None)
+        ends = [e for e in app.session.log.events() if e["kind"] == "contact_end"]
+        assert ends[-1]["reason"] == "the scene was removed" and ends[-1]["scene"] == "wall.stl"
+        assert [e["kind"] for e in app.session.log.events()].count("contact") == len(ends)  # every contact ended
     finally:
         app.stop()
 

@@ -35,13 +35,20 @@ class ClearanceMonitor:
             self.set_scene(scene)
 
     def set_scene(self, scene: SceneMesh | None) -> None:
-        """Place a scene (None: remove it); recorded as a ``scene`` event."""
+        """Place a scene (None: remove it); recorded as a ``scene`` event.  A contact in progress ends with the
+        scene it was with (a ``contact_end`` event, ``reason``: the scene was removed or replaced)."""
         with self._lock:
+            old, ended = self.scene, self.latest
             self.scene = scene
             self.latest = None
             self.value_m = math.nan
             self.version += 1
         t = self.session.snapshot().time_s
+        if ended is not None and ended.contact:
+            self.session.log.event(
+                "contact_end", t, scene=None if old is None else old.name,
+                reason="the scene was removed" if scene is None else "the scene was replaced",
+            )  # fmt: skip
         if scene is None:
             self.session.log.event("scene", t, scene=None)
         else:
