@@ -33,6 +33,7 @@ TUBE_RANGES = {
     "youngs_modulus": (1e6, 1e13, "Pa"),
     "poisson_ratio": (0.0, 0.499, ""),
 }
+TUBE_UNITS = {k: unit or "1" for k, (_lo, _hi, unit) in TUBE_RANGES.items()}  # the SI unit of each Tube field
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from ctr_core.controller.reach import Monitor
 from ctr_core.plant import LAND_BUDGET, Plant
 from ctr_core.simulate import COMPLIANCE_MODES, ModelCache, home, reach_limit
 from ctr_core.trajectories import Regulation, Torus
+from ctr_core.tubes import TUBE_UNITS
 
 TARGET_LIMIT = 1.0  # m: targets are accepted within ± this on each axis (far beyond any CTR's reach; the API's schema)
 
@@ -350,6 +351,7 @@ class SetPreset(Command):
             "preset": self.preset,
             "new_log": self.new_log,
             "tubes": [asdict(t) for t in (self.tubes or presets.get(self.preset)).tubes],
+            "tube_units": TUBE_UNITS,
         }
 
 

@@ -26,7 +26,7 @@ from ctr_core.kinematics import WANT_COMPLIANCE, kernel
 from ctr_core.kinematics.loaded import LOAD_MAX_ITER, LOAD_TOL, loaded_equilibrium
 from ctr_core.plant import LANDING_RULE
 from ctr_core.simulate import COMPLIANCE_MODES, control_period
-from ctr_core.tubes import LEN
+from ctr_core.tubes import LEN, TUBE_UNITS
 
 from .commands import Command, Robot
 from .log import SessionLog
@@ -618,6 +618,7 @@ class ControlLoop:
             "version": __version__,
             "preset": R.preset,
             "tubes": [dict(asdict(t)) for t in R.tubes.tubes],
+            "tube_units": TUBE_UNITS,
             "gains": asdict(R.gains),
             "r_min_m": list(R.limits.r_min),
             "r_max_m": list(R.limits.r_max),
@@ -626,7 +627,9 @@ class ControlLoop:
             "landing_rule": LANDING_RULE,
         }
         self.log = SessionLog(self.sessions_dir, meta, R.tubes.n)
-        self.log.event("start", R.time, preset=R.preset, tubes=meta["tubes"], gains=meta["gains"])
+        self.log.event(
+            "start", R.time, preset=R.preset, tubes=meta["tubes"], tube_units=TUBE_UNITS, gains=meta["gains"]
+        )
 
     def publish(self) -> None:
         self._published = time.perf_counter()
