@@ -27,8 +27,10 @@ def _scene():
     return sc, notices
 
 
-def _snap(reachable, target=(0.0, 0.0, 0.05), **kw):
-    return SimpleNamespace(reachable=reachable, target=np.array(target), tip_model=np.zeros(3), out_of_reach=2e-3, **kw)
+def _snap(reachable, target=(0.0, 0.0, 0.05), held_by="", **kw):
+    return SimpleNamespace(
+        reachable=reachable, target=np.array(target), tip_model=np.zeros(3), out_of_reach=2e-3, held_by=held_by, **kw
+    )
 
 
 def test_a_wavering_reach_flag_gives_one_notice_and_a_new_episode_another(monkeypatch):
@@ -46,6 +48,9 @@ def test_a_wavering_reach_flag_gives_one_notice_and_a_new_episode_another(monkey
     assert len(notices) == 2
     S.RobotScene._draw_reach(sc, _snap(False, target=(0.0, 0.0, 0.06)))  # another target out of reach: a new one
     assert len(notices) == 3
+    sc, notices = _scene()  # held by the barrier: said as what it is
+    S.RobotScene._draw_reach(sc, _snap(False, held_by="the stability barrier (S = 2.168, S* = 2)"))
+    assert notices == ["Held short of the target"]
 
 
 def test_each_tuning_bound_is_announced_once():
