@@ -729,18 +729,23 @@ class Viewer:
             f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else ""
         )
         traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
-        S, thr = snap.stability_physical, snap.threshold
-        colour = cue_colour(S, thr)
-        if colour == CUE_DANGER:
-            cue = " — <b>below S* or at 0: instability</b>" if S < thr or S <= 0 else ""
-        elif colour == CUE_NEAR:
-            cue = " — <b>near " + ("0: the robot may snap" if S < CUE_MARGIN else "S*") + "</b>"
-        else:
-            cue = ""
-        rgb = hex_colour(colour)
+        thr = snap.threshold
+
+        def s_part(label: str, S: float) -> str:
+            """One robot's S, in the colour of its own cue, with its words (the model and the physical robot
+            differ after an unaware snap: each says which it is)."""
+            colour = cue_colour(S, thr)
+            if colour == CUE_DANGER:
+                cue = " <b>below S* or at 0: instability</b>" if S < thr or S <= 0 else ""
+            elif colour == CUE_NEAR:
+                cue = " <b>near " + ("0: may snap" if S < CUE_MARGIN else "S*") + "</b>"
+            else:
+                cue = ""
+            return f'<span style="color:{hex_colour(colour)}">● {label} S = {S:.3f}{cue}</span>'
+
         lines = [
             f"t = {snap.time_s:.2f} s · {esc(traj)} · {mode}{' · <b>paused</b>' if snap.paused else ''}",
-            f'<span style="color:{rgb}">● S = {snap.stability:.3f} (S* = {thr:g}) · physical S = {S:.3f}{cue}</span>',
+            f"{s_part('model', snap.stability)} · {s_part('physical', snap.stability_physical)} (S* = {thr:g})",
             f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N",
             f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm",
             "tip: " + ", ".join(f"{v * 1e3:.3f}" for v in snap.tip_physical) + " mm",
