@@ -129,7 +129,8 @@ def test_each_export_downloads_and_reads_back(live, tmp_path, fmt):
 def _legend_t(page) -> list[float]:
     """Hover the middle of each plot and read the simulation time its legend shows for the cursor."""
     out = []
-    for plot in page.locator(".uplot").all():
+    for i in range(page.locator(".uplot").count()):
+        plot = page.locator(".uplot").nth(i)  # located afresh: viser re-creates a plot whose series change
         plot.scroll_into_view_if_needed()
         box = plot.locator(".u-over").bounding_box()
         page.mouse.move(box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
