@@ -106,8 +106,8 @@ def null_space_compliance(J, grad_sigma, sigma_c, grad_S, S, error, q, limits, d
     v = c * w_inv  # the compliance objective's own rate (a diagonal solve)
     held = HELD_RATE * abs(sigma_c)  # [m/N per s]
     free = np.ones(m, dtype=np.bool_)
-    unbounded = abs(_rate(grad_sigma, _project(J, w_inv, v, free)))  # σ_C's rate with the projection alone
     qc = _project(J, w_inv, v, free)
+    unbounded = abs(_rate(grad_sigma, qc))  # σ_C's rate with the projection alone (before qc is scaled in place)
     for _ in range(n):  # lock the joints q̇_c pushes into their limits, and project again without them
         changed = False
         for i in range(n):
