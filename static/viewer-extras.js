@@ -7,6 +7,11 @@
 // 2. Keyboard teleoperation of the target: ←/→ move it along x, ↑/↓ along y, PageUp/PageDown along z (advance /
 //    retract), by STEP_MM per press (Shift ×5, Alt ×0.2); held keys repeat.  These keys never reach the camera.
 //    Keys are ignored while a field has focus.  Presses become POST /api/target/nudge requests (one at a time; presses made meanwhile add up).
+// 3. A plot shown again after its tab was hidden spans its data again.  viser's plot keeps the x range relative
+//    to the data between updates; in a hidden tab the chart is 0 px wide, its range drifts with every update and
+//    stays wrong once shown (the Plots tab kept drawing its first second).  Each plot the server sends is its
+//    whole window, so the first time a chart is seen wide again its x range is set to the data's.  It reads the
+//    charts from viser's `window.__viserTestpoints.uplots`; tests/test_browser.py fails if that moves.
 (() => {
   "use strict";
   const cfg = window.__CTR_TELEOP__ || {};
@@ -176,4 +181,21 @@
     },
     true,
   );
+
+  // ------------------------------------------------------------------ 3. plots shown again span their data
+  const wasHidden = new Set(); // uuids of the charts seen 0 px wide
+  setInterval(() => {
+    const charts = (window.__viserTestpoints || {}).uplots || {};
+    for (const [uuid, { chart }] of Object.entries(charts)) {
+      if (!chart || chart.width === 0) {
+        wasHidden.add(uuid);
+        continue;
+      }
+      if (!wasHidden.has(uuid)) continue;
+      wasHidden.delete(uuid);
+      const x = chart.data && chart.data[0];
+      if (x && x.length > 1 && x[x.length - 1] > x[0]) chart.setScale("x", { min: x[0], max: x[x.length - 1] });
+      window.__ctrPlotResets = (window.__ctrPlotResets || 0) + 1;
+    }
+  }, 200);
 })();

@@ -139,15 +139,15 @@ def _legend_t(page) -> list[float]:
     return out
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known bug, found and left open this stop (issue 24's note): on this machine since 19:00 a Plots tab "
-    "opened for the first time after 5 s keeps drawing the first ~1.3 s although the server sends current data "
-    "(md_plots and plot_s.data are current); it fails so at the commit whose clean-clone CI passed it at 18:36",
-)
 def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
     app, page, _ = live
-    assert wait_until(lambda: app.session.snapshot().time_s > 5.0, 30)
+    page.get_by_role("tab", name="Plots").click()  # shown once early, then hidden while the session goes on:
+    page.get_by_label("Window").wait_for(timeout=10000)  # a hidden chart is 0 px wide and its x range drifted
+    page.get_by_role("tab", name="Control").click()  # (static/viewer-extras.js, part 3)
+    t_hidden = app.session.snapshot().time_s
+    assert wait_until(lambda: app.session.snapshot().time_s > max(5.0, t_hidden + 4.0), 30)
+    charts = page.evaluate("() => Object.keys((window.__viserTestpoints || {}).uplots || {}).length")
+    assert charts == 3, "viser's window.__viserTestpoints.uplots (the charts viewer-extras.js re-spans) moved"
     for _ in range(2):
         page.get_by_role("tab", name="Plots").click()
         page.get_by_label("Window").wait_for(timeout=10000)
@@ -155,8 +155,9 @@ def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
         now = app.session.snapshot().time_s
         ts = _legend_t(page)
         assert len(ts) == 3
+        lo = max(0.0, now - 60.0)
         for t in ts:  # the middle of the last-60-s window, in simulation time (not seconds since the page opened)
-            assert max(0.0, now - 60.0) - 1.0 < t < now + 1.0 and t > 1.0, (t, now)
+            assert abs(t - 0.5 * (lo + now)) < 0.15 * (now - lo) + 1.0 and t > 1.0, (t, now)
         page.get_by_role("tab", name="Control").click()
         time.sleep(1.0)
     assert app.viewer.history.n > 100

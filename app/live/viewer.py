@@ -12,6 +12,7 @@ import collections
 import html
 import threading
 import time
+import traceback
 
 import numpy as np
 import viser
@@ -76,6 +77,7 @@ class Viewer:
         self.port = self.server.get_port()
         self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps(pool=getattr(session, "pool", None), kernels=getattr(session, "kernels", None))
+        self._render_errors: set[str] = set()
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._syncing = False
         self._synced: dict = {}
@@ -568,8 +570,10 @@ class Viewer:
                 if now - last_maps >= 1.0 / HEATMAP_HZ:
                     self._render_maps(snap)
                     last_maps = now
-            except Exception as exc:  # never let a drawing problem stop the view
-                print(f"ctr-teleop: render error: {exc!r}")
+            except Exception as exc:  # never let a drawing problem stop the view; its traceback once
+                said = repr(exc) in self._render_errors
+                self._render_errors.add(repr(exc))
+                print(f"ctr-teleop: render error: {exc!r}" + ("" if said else "\n" + traceback.format_exc()))
             next_t += period
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
             if time.perf_counter() - next_t > 1.0:
