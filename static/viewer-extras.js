@@ -12,6 +12,8 @@
 //    stays wrong once shown (the Plots tab kept drawing its first second).  Each plot the server sends is its
 //    whole window, so the first time a chart is seen wide again its x range is set to the data's.  It reads the
 //    charts from viser's `window.__viserTestpoints.uplots`; tests/test_browser.py fails if that moves.
+// 4. A file chosen again is uploaded again: a file input whose value is unchanged fires no "change", so after
+//    each choice (once viser's own handler has the file) its value is cleared.
 (() => {
   "use strict";
   const cfg = window.__CTR_TELEOP__ || {};
@@ -198,4 +200,14 @@
       window.__ctrPlotResets = (window.__ctrPlotResets || 0) + 1;
     }
   }, 200);
+
+  // ------------------------------------------------------------------ 4. the same file can be chosen again
+  window.addEventListener(
+    "change",
+    (e) => {
+      const el = e.target;
+      if (el instanceof HTMLInputElement && el.type === "file") setTimeout(() => (el.value = ""), 0);
+    },
+    true,
+  );
 })();

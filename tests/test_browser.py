@@ -457,3 +457,22 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     np.testing.assert_allclose(r0, [0.02, 0.02, 0.02], atol=1e-7)
     app.session.set_preset("table3")
     page.get_by_role("tab", name="Control").click()
+
+
+def test_an_empty_scene_file_is_refused_each_time_it_is_chosen(live, tmp_path):
+    """The same file chosen twice is uploaded twice (static/viewer-extras.js part 4), and an empty one is refused
+    with its reason each time; the guard keeps no state for an upload without parts."""
+    app, page, _ = live
+    page.get_by_role("tab", name="Control").click()
+    empty = tmp_path / "empty.stl"
+    empty.write_bytes(b"")
+
+    def refusals():
+        return [e for e in app.session.log.events() if e["kind"] == "refused" and "empty.stl" in e["reason"]]
+
+    for k in (1, 2):
+        page.locator("input[type=file]").first.set_input_files(str(empty))
+        assert wait_until(lambda: len(refusals()) == k, 15), refusals()
+    assert "holds no triangles" in refusals()[-1]["reason"]
+    assert page.get_by_text("holds no triangles").count() >= 1
+    assert app.guard._transfers == {}

@@ -177,7 +177,8 @@ class ClientGuard:
             return f"file larger than {UPLOAD_LIMIT // 2**20} MB"
         if not 0 <= m.part_count <= m.size_bytes // 1 + 1 or len(self._transfers) >= 8:
             return "malformed upload, or too many at once"
-        self._transfers[m.transfer_uuid] = [client_id, m.size_bytes, 0, m.part_count]
+        if m.part_count > 0:  # an empty file has no parts: viser finishes it at once, nothing to follow
+            self._transfers[m.transfer_uuid] = [client_id, m.size_bytes, 0, m.part_count]
         return None
 
     def _upload_part(self, client_id, m) -> str | None:
