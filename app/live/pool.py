@@ -31,6 +31,9 @@ class Busy(RuntimeError):
 
 
 def _init() -> None:
+    from .memory import settle_allocators
+
+    settle_allocators()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the terminal's whole group: the server stops us
     try:
         os.nice(NICE)

@@ -447,6 +447,9 @@ class _Sender:
 def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> None:
     """The control process: load the kernels, make the robot and its log, run the loop in this main thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops us (Ctrl-C reaches the whole group)
+    from .memory import settle_allocators
+
+    settle_allocators()
     try:  # every thread of this process (sender, log writer) above the server and the browsers: one that holds
         # the interpreter lock the control thread waits for must not be preempted; the loop's own thread asks
         # for a higher priority still (loop.ControlLoop._raise_priority)

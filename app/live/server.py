@@ -19,6 +19,7 @@ from .api import make_api
 from .client_guard import ClientGuard
 from .commands import LIVE_DT
 from .log import LogUnwritable, check_sessions_dir
+from .memory import settle_allocators
 from .session import Session
 from .startup import SERVER_FAMILIES, Kernels, StartPanel, Switch, starting_api
 from .viewer import Viewer, make_server
@@ -26,19 +27,6 @@ from .viewer import Viewer, make_server
 
 class StartError(RuntimeError):
     """The server cannot start (a port in use, a sessions folder that cannot take logs); nothing was created."""
-
-
-def _fixed_mmap_threshold(threshold: int = 128 * 1024) -> None:
-    """glibc: serve every allocation above ``threshold`` bytes from its own mmap, returned to the system when
-    freed.  By default glibc raises that threshold after the first large free, and the exports' pieces (MBs,
-    made and freed every export) then fragment the heap: a 10-minute soak grew 44 MB a minute.  Elsewhere: nothing."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-3, threshold)  # M_MMAP_THRESHOLD (setting it also stops glibc adjusting it)
-    except (OSError, AttributeError):
-        pass
 
 
 class App:
@@ -123,7 +111,7 @@ class App:
     def start(self, wait: bool = True) -> App:
         """Open both ports and compile the kernels; the loop runs once they are loaded.  ``wait``: return only
         then (StartError if it cannot); else at once (``ready`` is set when the loop runs)."""
-        _fixed_mmap_threshold()
+        settle_allocators()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
         self._panel = StartPanel(self.server, self.kernels)
         if not self._api.start():

@@ -78,6 +78,7 @@ class Viewer:
         self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps(pool=getattr(session, "pool", None), kernels=getattr(session, "kernels", None))
         self._render_errors: set[str] = set()
+        self.render_races = 0  # frames cut short by viser's thread race (see _render_loop)
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self._syncing = False
         self._synced: dict = {}
@@ -571,9 +572,14 @@ class Viewer:
                     self._render_maps(snap)
                     last_maps = now
             except Exception as exc:  # never let a drawing problem stop the view; its traceback once
-                said = repr(exc) in self._render_errors
-                self._render_errors.add(repr(exc))
-                print(f"ctr-teleop: render error: {exc!r}" + ("" if said else "\n" + traceback.format_exc()))
+                if isinstance(exc, RuntimeError) and "deque mutated" in str(exc):
+                    # viser sets an asyncio.Event from this thread (_async_message_buffer.push), a race with its
+                    # event loop now and then: the message is buffered and goes out with the next frame's
+                    self.render_races += 1
+                else:
+                    said = repr(exc) in self._render_errors
+                    self._render_errors.add(repr(exc))
+                    print(f"ctr-teleop: render error: {exc!r}" + ("" if said else "\n" + traceback.format_exc()))
             next_t += period
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
             if time.perf_counter() - next_t > 1.0:

@@ -1,0 +1,32 @@
+"""Allocators that give memory back: every process of `serve` (server, control loop, work pool) calls
+:func:`settle_allocators` first.
+
+- glibc serves every allocation above 128 kB from its own mmap, returned to the system when freed.  By default
+  glibc raises that threshold after the first large free, and the exports' pieces (MBs, made and freed every
+  export) then fragment the heap: a 10-minute soak grew 44 MB a minute.
+- at most two glibc arenas: each thread that allocates under contention otherwise gets an arena of its own
+  (up to 8 per core), each fragmenting on its own; the server has some 13 threads.
+- pyarrow allocates from the system allocator (so the two settings above apply to it), not from its bundled
+  mimalloc, which kept every export's buffers: a whole-session export's peak grows with the session.
+
+Measured with `bench/soak.py` (the README's Benchmarks section).  Elsewhere than glibc: nothing changes.
+"""
+
+from __future__ import annotations
+
+M_ARENA_MAX = -8
+M_MMAP_THRESHOLD = -3
+
+
+def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(M_MMAP_THRESHOLD, threshold)  # setting it also stops glibc adjusting it
+        libc.mallopt(M_ARENA_MAX, arenas)
+    except (OSError, AttributeError):
+        pass
+    import pyarrow as pa
+
+    pa.set_memory_pool(pa.system_memory_pool())
