@@ -205,6 +205,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    if not args.loop_thread:  # the control process imports and loads its kernels beside the server's imports
+        from .live.prestart import prestart
+
+        prestart()
     from ctr_core import presets
 
     from .live.server import StartError, serve

@@ -266,6 +266,27 @@ def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_acro
     assert not lp._proc.is_alive() and lp._proc.exitcode == 0
 
 
+def test_a_control_process_started_before_the_imports_becomes_the_loop(tmp_path):
+    """`serve` starts the control process first (app/live/prestart.py); the Session's LoopProcess takes that one
+    (the same pid), sends it its robot, and it runs the loop as a child started by the Session would."""
+    from app.live import prestart
+    from app.live.session import Session
+
+    prestart.prestart()
+    early = prestart._waiting
+    assert early is not None and early.proc.is_alive()
+    s = Session("table3", tmp_path, process=True)
+    s.start()
+    try:
+        assert s._loop._proc is early.proc and prestart.take() is None  # taken, and only once
+        s.set_target([5e-3, -25e-3, 50e-3])
+        np.testing.assert_allclose(s.snapshot().target, [5e-3, -25e-3, 50e-3])
+        assert wait_until(lambda: s.snapshot().step > 10, 10) and s.running
+    finally:
+        s.stop()
+    assert not early.proc.is_alive() and early.proc.exitcode == 0
+
+
 def test_the_state_is_strict_json_before_the_loop_has_stepped(sess):
     """A loop with no steps yet has NaN statistics (the control process's first quarter second): the state the
     API answers with holds null there, never NaN (which would make every answer a 422)."""

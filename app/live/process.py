@@ -34,13 +34,14 @@ from types import SimpleNamespace
 from ctr_core import presets
 
 from . import loop as _loop
+from . import prestart
 from .commands import TARGET_LIMIT, Robot
 from .log import LogReading, arrow_schema, read_events, session_parts
 from .loop import QUEUED, WITHDRAWN, ControlLoop, _Pending
 
 START_TIMEOUT_S = 300.0  # the control process loads its kernels (compiled by the server's startup) and starts
 STOP_TIMEOUT_S = 15.0
-SLOTS = 4096  # command slots, used round robin
+SLOTS = prestart.SLOTS  # command slots, used round robin
 STATS_EVERY_S = 0.25  # the loop's statistics come with the snapshots this often
 CHILD_PRIORITY = 5  # SCHED_FIFO priority of the control process's threads (its loop thread asks for 10)
 
@@ -67,17 +68,24 @@ class LoopProcess:
     statistics, problems), with the loop running in the child.  ``robot`` is a read-only view for validation."""
 
     def __init__(self, robot_args: dict, sessions_dir, max_step: float, kernels: tuple = ()):
-        ctx = multiprocessing.get_context("spawn")
-        cmd_r, self._cmd = ctx.Pipe(duplex=False)
-        self._out, out_w = ctx.Pipe(duplex=False)
-        self._slots = ctx.Array("b", SLOTS, lock=True)
-        self._proc = ctx.Process(
-            target=child_main,
-            args=(cmd_r, out_w, self._slots, robot_args, str(sessions_dir), max_step, tuple(kernels)),
-            name="ctr-control",
-            daemon=True,
-        )
-        self._proc.start()
+        early = prestart.take()  # started by `serve` before its imports (app/live/prestart.py)
+        if early is not None:
+            cmd_r, self._cmd, self._out, out_w, self._slots, self._proc = (
+                early.cmd_r, early.cmd, early.out, early.out_w, early.slots, early.proc,
+            )  # fmt: skip
+            self._cmd.send(("init", robot_args, str(sessions_dir), max_step, tuple(kernels)))
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            cmd_r, self._cmd = ctx.Pipe(duplex=False)
+            self._out, out_w = ctx.Pipe(duplex=False)
+            self._slots = ctx.Array("b", SLOTS, lock=True)
+            self._proc = ctx.Process(
+                target=child_main,
+                args=(cmd_r, out_w, self._slots, robot_args, str(sessions_dir), max_step, tuple(kernels)),
+                name="ctr-control",
+                daemon=True,
+            )
+            self._proc.start()
         cmd_r.close()
         out_w.close()
         self._send_lock = threading.Lock()
@@ -444,8 +452,11 @@ class _Sender:
                 return
 
 
-def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> None:
-    """The control process: load the kernels, make the robot and its log, run the loop in this main thread."""
+def child_main(cmd, out, slots, robot_args=None, sessions_dir=None, max_step=None, kernels=(), preload=()) -> None:
+    """The control process: load the kernels, make the robot and its log, run the loop in this main thread.
+
+    ``robot_args`` None: started early (app/live/prestart.py): load the ``preload`` families already compiled, then
+    wait for the first message, ("init", robot_args, sessions_dir, max_step, kernels)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops us (Ctrl-C reaches the whole group)
     from .memory import settle_allocators
 
@@ -456,8 +467,22 @@ def child_main(cmd, out, slots, robot_args, sessions_dir, max_step, kernels) -> 
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHILD_PRIORITY))
     except (AttributeError, PermissionError, OSError):
         pass
-    from ctr_core.warm import load_family
+    from ctr_core.warm import CORE_FAMILIES, load_family, stamped
 
+    if robot_args is None:
+        try:
+            for fam in CORE_FAMILIES:
+                if fam.name in preload and stamped(fam):  # a warm cache: load now, while the server imports
+                    load_family(fam)
+        except Exception:  # loaded again (or compiled) below, where a failure is reported
+            pass
+        try:
+            msg = cmd.recv()
+        except (EOFError, OSError):
+            return
+        if msg[0] != "init":
+            return
+        _, robot_args, sessions_dir, max_step, kernels = msg
     try:
         for fam in kernels:
             load_family(fam)
