@@ -4,6 +4,7 @@
 // 1. Number and text fields commit on Enter or when they lose focus, never while typing: keystrokes reach the
 //    field but not viser's handlers until then; Escape puts back the value in force.  The field is never clamped
 //    here: the server refuses a value out of range and sends the value in force back (app/live/client_guard.py).
+//    A number field left holding no number (typing "abc" leaves it empty) gets the value in force back.
 // 2. Keyboard teleoperation of the target: ←/→ move it along x, ↑/↓ along y, PageUp/PageDown along z (advance /
 //    retract), by STEP_MM per press (Shift ×5, Alt ×0.2); held keys repeat.  These keys never reach the camera.
 //    Keys are ignored while a field has focus.  Presses become POST /api/target/nudge requests (one at a time; presses made meanwhile add up).
@@ -31,9 +32,17 @@
     const setter = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
     setter.call(el, v);
   };
+  const isNumber = (el) => el.matches("input.mantine-NumberInput-input");
   const commit = (el) => {
     if (!pending.has(el)) return;
+    const before = pending.get(el);
     pending.delete(el);
+    const text = el.value.replace(/,/g, "").trim();
+    if (isNumber(el) && (text === "" || !Number.isFinite(Number(text)))) {
+      setNative(el, before); // not a number ("abc" leaves the field empty): the value in force is put back
+      window.__ctrRestored = (window.__ctrRestored || 0) + 1;
+      return;
+    }
     committing = true;
     try {
       el.dispatchEvent(new Event("input", { bubbles: true })); // viser now sees the final text, once

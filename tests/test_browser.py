@@ -209,6 +209,24 @@ def test_a_refused_value_leaves_the_value_in_force(live):
     app.session.set_mode(threshold=0.0)
 
 
+def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
+    app, page, _ = live
+    page.get_by_role("tab", name="Control").click()
+    app.session.set_mode(threshold=0.25)
+    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == "0.25", 10)
+    n0 = len(app.session.log.events())
+    for text in ("abc", ""):  # letters the field does not take, and a field cleared
+        f = _field(page, "Threshold S*")
+        page.keyboard.press("Delete")
+        page.keyboard.type(text)
+        page.keyboard.press("Tab")
+        assert wait_until(lambda: f.input_value() == "0.25", 10), f.input_value()
+    time.sleep(0.5)
+    assert app.session.snapshot().threshold == 0.25
+    assert not [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]  # nothing applied
+    app.session.set_mode(threshold=0.0)
+
+
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
