@@ -265,6 +265,7 @@ class Viewer:
                 aspect=2.0,
                 scales=sc,
                 axes=ax,
+                padding=PLOT_PADDING,
             )
             self.plot_e = g.add_uplot(
                 (x, x, x, x, *xs),
@@ -273,6 +274,7 @@ class Viewer:
                 aspect=2.0,
                 scales=sc,
                 axes=ax,
+                padding=PLOT_PADDING,
             )
             self._error_unit = "mm"
             self.plot_c = g.add_uplot(
@@ -283,10 +285,11 @@ class Viewer:
                     snaps("magenta"),
                     *cursor,
                 ),
-                title="Compliance σ_C (mm/N, log scale: it diverges at a snap)",
+                title="Compliance σ_C (mm/N, log scale)",  # no room for more: the tab is 365 px wide
                 aspect=2.0,
                 scales={**sc, "y": viser.uplot.Scale(distr=3, log=10)},
-                axes=ax,
+                axes=(ax[0], viser.uplot.Axis(ticks={"size": 4, "stroke": "#c8c8c8"})),  # short minor ticks
+                padding=PLOT_PADDING,
             )
             self.md_plots = g.add_markdown("")
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):
@@ -854,6 +857,9 @@ class Viewer:
             f"map at r = {np.round(m.r * 1e3, 1).tolist()} mm · {m.stable.mean() * 100:.0f} % stable · robot at "
             f"{', '.join(f'θ_{k}' for k in pair)} = {where}°" + (f" · held: {', '.join(held)}" if held else "")
         )
+
+
+PLOT_PADDING = (12, 24, 0, 0)  # px: top, right, bottom, left (the top tick's label is not cut by the title)
 
 
 def make_server(host: str, port: int, api_port: int | None) -> viser.ViserServer:
