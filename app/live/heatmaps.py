@@ -10,7 +10,6 @@ from __future__ import annotations
 import threading
 import time
 
-import matplotlib
 import numpy as np
 
 from ctr_core.maps import relative_angle_map, wrap
@@ -211,6 +210,8 @@ def _render(m, threshold: float, sigma_lims: tuple[float, float]) -> tuple[np.nd
     """The two map images (uint8 RGB, FIG_PX): the map pasted into the static axes and colour bar of
     :func:`_decor`, the stability boundary S = 0 (red) and the S* contour (white, dashed), as Fig. 5; and the
     axes' pixel box for the robot's dot and trail.  numpy only (no matplotlib per map)."""
+    import matplotlib  # here, in the work pool's process: the server never imports it
+
     lo, hi = sigma_lims
     out, box = [], None
     for kind in ("S", "sigma"):
