@@ -4,6 +4,8 @@ startup.py   the first seconds: both ports answer while the kernels compile (ctr
 commands.py  the Robot state and the Commands that change it (validated, frozen, applied in the loop)
 loop.py      ControlLoop: the real-time loop, the only writer of robot state; period timing; the session log
 process.py   the control loop in a process of its own (what `serve` runs): commands in, snapshots out
+prestart.py  that process started first, before the server's imports (a warm start's critical path)
+memory.py    allocators that give memory back, in every process of `serve`
 pool.py      the bounded process pool for expensive requests (tube checks, maps): 429 when full
 snapshot.py  Snapshot (what the robot is doing now) and its builder
 session.py   Session: the façade the GUI, API and scripts call
