@@ -9,10 +9,18 @@
 - pyarrow allocates from the system allocator (so the two settings above apply to it), not from its bundled
   mimalloc, which kept every export's buffers: a whole-session export's peak grows with the session.
 
+- :class:`Trimmer`: every few seconds, glibc gives back the free pages inside its heaps (``malloc_trim``).
+  Freed small and medium blocks (an export's pieces, a reconnecting tab's messages) otherwise stay in the heap
+  as holes that the next allocations do not fill: with exports and preset switches the server's heap held 15 MB
+  free after 3 minutes and its RSS grew 9 MB a minute.  The server trims; the control process
+  does not (a trim holds the allocator's lock for milliseconds, and the loop allocates).
+
 Measured with `bench/soak.py` (the README's Benchmarks section).  Elsewhere than glibc: nothing changes.
 """
 
 from __future__ import annotations
+
+import threading
 
 M_ARENA_MAX = -8
 M_MMAP_THRESHOLD = -3
@@ -30,3 +38,33 @@ def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
     import pyarrow as pa
 
     pa.set_memory_pool(pa.system_memory_pool())
+
+
+def trim() -> None:
+    """Give the free pages inside glibc's heaps back to the system (nothing elsewhere)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+class Trimmer:
+    """A daemon thread that calls :func:`trim` every ``every_s`` seconds until :meth:`stop`."""
+
+    def __init__(self, every_s: float = 5.0):
+        self.every_s = every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ctr-malloc-trim", daemon=True)
+
+    def start(self) -> "Trimmer":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every_s):
+            trim()

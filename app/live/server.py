@@ -19,7 +19,7 @@ from .api import make_api
 from .client_guard import ClientGuard
 from .commands import LIVE_DT
 from .log import LogUnwritable, check_sessions_dir
-from .memory import settle_allocators
+from .memory import Trimmer, settle_allocators
 from .session import Session
 from .startup import SERVER_FAMILIES, Kernels, StartPanel, Switch, starting_api
 from .viewer import Viewer, make_server
@@ -112,6 +112,7 @@ class App:
         """Open both ports and compile the kernels; the loop runs once they are loaded.  ``wait``: return only
         then (StartError if it cannot); else at once (``ready`` is set when the loop runs)."""
         settle_allocators()
+        self._trimmer = Trimmer().start()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
         self._panel = StartPanel(self.server, self.kernels)
         if not self._api.start():
@@ -171,6 +172,8 @@ class App:
     def stop(self) -> None:
         """Stop everything, at any moment (a compile in progress goes on in its worker and is cached)."""
         self._stopping.set()
+        if getattr(self, "_trimmer", None) is not None:
+            self._trimmer.stop()
         self.kernels.stop()
         if self._boot is not None and self._boot.is_alive():
             self._boot.join(30.0)
