@@ -58,7 +58,7 @@ class Trimmer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ctr-malloc-trim", daemon=True)
 
-    def start(self) -> "Trimmer":
+    def start(self) -> Trimmer:
         self._thread.start()
         return self
 
