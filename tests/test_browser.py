@@ -191,12 +191,17 @@ def test_threshold_typed_50_applies_once_and_only_on_enter(live):
     app.session.set_mode(threshold=0.0)
 
 
+def _threshold_in_force(app, page, value: float) -> int:
+    """S* set to ``value`` and shown in the Control tab's field; the number of events recorded so far."""
+    page.get_by_role("tab", name="Control").click()
+    app.session.set_mode(threshold=value)
+    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == f"{value:g}", 10)
+    return len(app.session.log.events())
+
+
 def test_a_refused_value_leaves_the_value_in_force(live):
     app, page, _ = live
-    page.get_by_role("tab", name="Control").click()
-    app.session.set_mode(threshold=0.25)
-    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == "0.25", 10)
-    n0 = len(app.session.log.events())
+    n0 = _threshold_in_force(app, page, 0.25)
     f = _field(page, "Threshold S*")
     page.keyboard.type("-3")
     page.keyboard.press("Tab")  # leaving the field commits it: out of range, refused, never clamped
@@ -211,10 +216,7 @@ def test_a_refused_value_leaves_the_value_in_force(live):
 
 def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
     app, page, _ = live
-    page.get_by_role("tab", name="Control").click()
-    app.session.set_mode(threshold=0.25)
-    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == "0.25", 10)
-    n0 = len(app.session.log.events())
+    n0 = _threshold_in_force(app, page, 0.25)
     for text in ("abc", ""):  # letters the field does not take, and a field cleared
         f = _field(page, "Threshold S*")
         page.keyboard.press("Delete")
