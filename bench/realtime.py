@@ -2,6 +2,7 @@
 ``wall_time`` column (when each control period started), so every figure can be checked against the log.
 
     python bench/realtime.py cold            # first start on an empty numba cache, then a warm start
+    python bench/realtime.py warm [--pairs 5]  # warm starts: control process first against the old order
     python bench/realtime.py first-minutes   # on an empty cache: ports, then the operator's first minutes
     python bench/realtime.py tabs [--seconds 60] [--tabs 2]   # 200 Hz, headless Chromium tabs, random operator
     python bench/realtime.py khz [--seconds 30] [--tabs 0]    # 1 kHz (dt = 1 ms)
@@ -47,7 +48,9 @@ def free_port() -> int:
 class Server:
     """``serve`` in a process of its own; ``api``: its API's base URL."""
 
-    def __init__(self, cache: str | None = None, extra=()):
+    def __init__(self, cache: str | None = None, extra=(), early: bool = True):
+        """``early`` False: ``serve`` as before app/live/prestart.py (the control process started by the Session,
+        after the server's imports): the same-run baseline of ``warm``."""
         self.api_port, self.view_port = free_port(), free_port()
         self.sessions = tempfile.mkdtemp(prefix="ctr-rt-")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -55,9 +58,15 @@ class Server:
             env["NUMBA_CACHE_DIR"] = cache
         self.out = tempfile.TemporaryFile("w+")
         self.t0 = time.monotonic()
+        argv = ["serve", "--port", str(self.view_port), "--api-port", str(self.api_port)]
+        argv += ["--sessions-dir", self.sessions, *extra]
+        if early:
+            cmd = [sys.executable, "-m", "app.cli", *argv]
+        else:
+            code = "import sys, app.live.prestart as p; p.prestart = lambda: None; from app.cli import main; "
+            cmd = [sys.executable, "-c", code + f"sys.exit(main({argv!r}))"]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(self.view_port), "--api-port", str(self.api_port)]
-            + ["--sessions-dir", self.sessions, *extra],
+            cmd,
             cwd=ROOT,
             env=env,
             stdout=self.out,
@@ -165,6 +174,28 @@ def cold(args) -> None:
                 s.stop()
     finally:
         shutil.rmtree(cache, ignore_errors=True)
+
+
+def warm(args) -> None:
+    """Warm starts (the numba cache of this checkout), interleaved: the control process started first (what
+    `serve` does) against started by the Session after the server's imports (the baseline)."""
+    out = {True: [], False: []}
+    for k in range(args.pairs):
+        for early in (False, True):
+            s = Server(early=early)
+            try:
+                ports = ports_answer(s)
+                running = s.wait_running(120)
+            finally:
+                s.stop()
+            out[early].append(running)
+            label = "control process first" if early else "baseline (after imports)"
+            print(f"  pair {k + 1}: {label}: ports {ports:.2f} s, loop running {running:.2f} s", flush=True)
+    a, b = np.median(out[False]), np.median(out[True])
+    print(
+        f"warm start, loop running: baseline median {a:.2f} s, control process first median {b:.2f} s "
+        f"({a / b:.2f}x; {args.pairs} interleaved pairs)"
+    )
 
 
 # ---------------------------------------------------------------------------------------------- first minutes
@@ -312,7 +343,8 @@ def checks(args) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["cold", "first-minutes", "tabs", "khz", "checks"])
+    ap.add_argument("what", choices=["cold", "warm", "first-minutes", "tabs", "khz", "checks"])
+    ap.add_argument("--pairs", type=int, default=5, help="warm: interleaved pairs")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--tabs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
@@ -320,6 +352,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.what == "cold":
         cold(args)
+    elif args.what == "warm":
+        warm(args)
     elif args.what == "first-minutes":
         first_minutes(args)
     elif args.what == "tabs":
