@@ -47,6 +47,24 @@ def test_cross_site_posts_are_refused_and_change_nothing(api, route, headers):
     assert not after["paused"] and after["trajectory"] == before["trajectory"]
 
 
+@pytest.mark.parametrize("route", ["/api/log.csv", "/api/log.json", "/api/log.parquet", "/api/events.json"])
+def test_cross_site_gets_of_exports_are_refused_before_anything_is_built(api, app, route, monkeypatch):
+    from app.live import export
+
+    built = []
+    for name in ("iter_csv", "iter_json", "parquet_bytes", "events_json"):
+        real = getattr(export, name)
+        monkeypatch.setattr(export, name, lambda *a, _real=real, **k: built.append(1) or _real(*a, **k))
+    for headers in ({"Origin": EVIL}, {"Sec-Fetch-Site": "cross-site"}):
+        r = api.get(route, headers=headers)
+        assert r.status_code == 403 and "cross-site" in r.json()["detail"]
+    assert built == []  # refused at the door: the server made nothing
+    for headers in ({}, {"Origin": app.viewer_url.rstrip("/")}, {"Sec-Fetch-Site": "same-site"}):
+        assert api.get(route, headers=headers).status_code == 200  # a script, the viewer's page, its links
+    assert len(built) == 3
+    assert api.get("/api/state", headers={"Origin": EVIL}).status_code == 200  # cheap reads stay readable
+
+
 def test_own_origins_and_plain_clients_pass(api, app):
     for origin in (app.api_url.rstrip("/"), app.viewer_url.rstrip("/"), None):
         h = {"Origin": origin} if origin else {}

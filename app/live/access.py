@@ -6,8 +6,9 @@ stop those pages from sending requests to us.  So every request is checked here,
 - **Host** (DNS rebinding): the ``Host`` header must name one of the served addresses, unless a token is in use.
 - **Origin** (cross-site requests, including ``no-cors`` fetches and form posts that need no preflight): a request
   that changes state (any method but GET/HEAD/OPTIONS) and the viewer's websocket handshake are refused when they
-  carry an ``Origin`` that is not one of ours (``null`` included) or ``Sec-Fetch-Site: cross-site``.  Clients that
-  are not browsers (curl, scripts) send no Origin and pass.
+  carry an ``Origin`` that is not one of ours (``null`` included) or ``Sec-Fetch-Site: cross-site``.  So is a GET
+  of an expensive resource (``EXPENSIVE``: the log's exports): a foreign page cannot read the answer, but its
+  request would make the server build it.  Clients that are not browsers (curl, scripts) send no Origin and pass.
 - **Token** (``--host`` beyond loopback): a random token printed at start; the API takes it as
   ``Authorization: Bearer <token>``, ``?token=<token>`` or the ``ctr_token`` cookie that ``GET /?token=`` sets.  The
   viewer's websocket takes the cookie (cookies are shared by all ports of a host), so the printed viewer link goes
@@ -27,6 +28,7 @@ from http.cookies import SimpleCookie
 from urllib.parse import parse_qs
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+EXPENSIVE = ("/api/log.", "/api/events.json")  # path prefixes of GETs that make the server build a file
 COOKIE = "ctr_token"
 MAX_BODY = 1 << 20  # bytes: every request body the API takes is a few hundred bytes
 
@@ -94,13 +96,13 @@ class Access:
         return f"http://{_netloc(self.names[0], port)}{path}"
 
     # ------------------------------------------------------------------ checks
-    def refusal(self, method: str, headers: dict[str, str], query: str = "") -> tuple[int, str] | None:
+    def refusal(self, method: str, headers: dict[str, str], query: str = "", path: str = "") -> tuple[int, str] | None:
         """(status, reason) when a request must be refused, else None.  ``headers``: lower-case names."""
         if self.token is None and headers.get("host", "").lower() not in self.hosts:
             return 400, f"Host {headers.get('host', '')!r} is not one this server serves (DNS rebinding?)"
         if method.upper() == "OPTIONS":  # a CORS preflight never carries the token; it changes nothing
             return None
-        if method.upper() not in SAFE_METHODS:
+        if method.upper() not in SAFE_METHODS or path.startswith(EXPENSIVE):
             why = self.cross_site(headers)
             if why:
                 return 403, why

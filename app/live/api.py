@@ -216,7 +216,8 @@ class AccessGuard:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope["headers"]}
-        bad = self.access.refusal(scope["method"], headers, scope.get("query_string", b"").decode("latin-1"))
+        query = scope.get("query_string", b"").decode("latin-1")
+        bad = self.access.refusal(scope["method"], headers, query, scope.get("path", ""))
         length = headers.get("content-length")
         if bad is None and length is not None:
             if not length.isdigit():
