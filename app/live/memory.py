@@ -20,21 +20,30 @@ Measured with `bench/soak.py` (the README's Benchmarks section).  Elsewhere than
 
 from __future__ import annotations
 
+import functools
 import threading
 
 M_ARENA_MAX = -8
 M_MMAP_THRESHOLD = -3
 
 
-def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
+@functools.cache
+def _glibc():
+    """glibc's allocator functions, or None elsewhere."""
     try:
         import ctypes
 
         libc = ctypes.CDLL("libc.so.6")
+        return libc if hasattr(libc, "mallopt") and hasattr(libc, "malloc_trim") else None
+    except OSError:
+        return None
+
+
+def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
+    libc = _glibc()
+    if libc is not None:
         libc.mallopt(M_MMAP_THRESHOLD, threshold)  # setting it also stops glibc adjusting it
         libc.mallopt(M_ARENA_MAX, arenas)
-    except (OSError, AttributeError):
-        pass
     import pyarrow as pa
 
     pa.set_memory_pool(pa.system_memory_pool())
@@ -42,12 +51,9 @@ def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
 
 def trim() -> None:
     """Give the free pages inside glibc's heaps back to the system (nothing elsewhere)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)
 
 
 class Trimmer:

@@ -5,6 +5,7 @@ imports the mechanics and, when a family of kernels is already compiled (stamped
 ctr_core/warm.py), loads it, while the server imports its view and API and opens its ports.  The first
 :class:`~app.live.process.LoopProcess` then :func:`take`\\ s this child and sends it its robot; anything not loaded
 yet (a first start: nothing is stamped until the compile workers finish) is loaded then, as before.
+A LoopProcess that finds none waiting (a Session made outside `serve`, a second one) starts one the same way.
 
 Measured by `bench/realtime.py cold` (warm start: loop running).  Light on purpose: this module imports only the
 standard library.
@@ -23,7 +24,8 @@ _waiting: Prestarted | None = None
 
 
 class Prestarted:
-    """A started control process waiting for its robot: its pipes, its command slots and the process."""
+    """A started control process waiting for its robot: its pipes, its command slots and the process.
+    ``families``: those it loads before the robot comes, if they are compiled already."""
 
     def __init__(self, families=CONTROL_FAMILIES):
         ctx = multiprocessing.get_context("spawn")

@@ -23,7 +23,6 @@ from __future__ import annotations
 import gc
 import itertools
 import json
-import multiprocessing
 import os
 import signal
 import threading
@@ -68,24 +67,12 @@ class LoopProcess:
     statistics, problems), with the loop running in the child.  ``robot`` is a read-only view for validation."""
 
     def __init__(self, robot_args: dict, sessions_dir, max_step: float, kernels: tuple = ()):
-        early = prestart.take()  # started by `serve` before its imports (app/live/prestart.py)
-        if early is not None:
-            cmd_r, self._cmd, self._out, out_w, self._slots, self._proc = (
-                early.cmd_r, early.cmd, early.out, early.out_w, early.slots, early.proc,
-            )  # fmt: skip
-            self._cmd.send(("init", robot_args, str(sessions_dir), max_step, tuple(kernels)))
-        else:
-            ctx = multiprocessing.get_context("spawn")
-            cmd_r, self._cmd = ctx.Pipe(duplex=False)
-            self._out, out_w = ctx.Pipe(duplex=False)
-            self._slots = ctx.Array("b", SLOTS, lock=True)
-            self._proc = ctx.Process(
-                target=child_main,
-                args=(cmd_r, out_w, self._slots, robot_args, str(sessions_dir), max_step, tuple(kernels)),
-                name="ctr-control",
-                daemon=True,
-            )
-            self._proc.start()
+        # the one started by `serve` before its imports (app/live/prestart.py), else one started now
+        child = prestart.take() or prestart.Prestarted(families=())
+        cmd_r, self._cmd, self._out, out_w, self._slots, self._proc = (
+            child.cmd_r, child.cmd, child.out, child.out_w, child.slots, child.proc,
+        )  # fmt: skip
+        self._cmd.send(("init", robot_args, str(sessions_dir), max_step, tuple(kernels)))
         cmd_r.close()
         out_w.close()
         self._send_lock = threading.Lock()
@@ -452,11 +439,10 @@ class _Sender:
                 return
 
 
-def child_main(cmd, out, slots, robot_args=None, sessions_dir=None, max_step=None, kernels=(), preload=()) -> None:
-    """The control process: load the kernels, make the robot and its log, run the loop in this main thread.
-
-    ``robot_args`` None: started early (app/live/prestart.py): load the ``preload`` families already compiled, then
-    wait for the first message, ("init", robot_args, sessions_dir, max_step, kernels)."""
+def child_main(cmd, out, slots, preload=()) -> None:
+    """The control process (started by app/live/prestart.py): load the ``preload`` families already compiled, wait
+    for the first message, ("init", robot_args, sessions_dir, max_step, kernels), load those kernels, make the
+    robot and its log, and run the loop in this main thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops us (Ctrl-C reaches the whole group)
     from .memory import settle_allocators
 
@@ -469,20 +455,19 @@ def child_main(cmd, out, slots, robot_args=None, sessions_dir=None, max_step=Non
         pass
     from ctr_core.warm import CORE_FAMILIES, load_family, stamped
 
-    if robot_args is None:
-        try:
-            for fam in CORE_FAMILIES:
-                if fam.name in preload and stamped(fam):  # a warm cache: load now, while the server imports
-                    load_family(fam)
-        except Exception:  # loaded again (or compiled) below, where a failure is reported
-            pass
-        try:
-            msg = cmd.recv()
-        except (EOFError, OSError):
-            return
-        if msg[0] != "init":
-            return
-        _, robot_args, sessions_dir, max_step, kernels = msg
+    try:
+        for fam in CORE_FAMILIES:
+            if fam.name in preload and stamped(fam):  # a warm cache: load now, while the server imports
+                load_family(fam)
+    except Exception:  # loaded again (or compiled) below, where a failure is reported
+        pass
+    try:
+        msg = cmd.recv()
+    except (EOFError, OSError):
+        return
+    if msg[0] != "init":
+        return
+    _, robot_args, sessions_dir, max_step, kernels = msg
     try:
         for fam in kernels:
             load_family(fam)

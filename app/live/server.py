@@ -99,6 +99,7 @@ class App:
         self.ready = threading.Event()  # the loop runs (or boot_error says why it cannot)
         self.boot_error: str | None = None
         self._stopping = threading.Event()
+        self._trimmer: Trimmer | None = None  # started with the server (start)
 
     @property
     def open_url(self) -> str:
@@ -172,7 +173,7 @@ class App:
     def stop(self) -> None:
         """Stop everything, at any moment (a compile in progress goes on in its worker and is cached)."""
         self._stopping.set()
-        if getattr(self, "_trimmer", None) is not None:
+        if self._trimmer is not None:
             self._trimmer.stop()
         self.kernels.stop()
         if self._boot is not None and self._boot.is_alive():
