@@ -218,7 +218,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         return serve(
             args.preset, args.host, args.port, args.api_port, args.sessions_dir, token=args.token, scene=scene,
-            dt=args.dt, process=not args.loop_thread,
+            dt=args.dt, process=not args.loop_thread, foxglove_port=args.foxglove_port,
         )  # fmt: skip
     except StartError as exc:  # a busy port, an unusable sessions folder: one line, exit code 2
         raise ValueError(str(exc)) from None
@@ -431,6 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, default=8080, help="viser 3D view port (default 8080)")
     v.add_argument("--api-port", type=int, default=8000, help="FastAPI port (default 8000)")
     v.add_argument("--sessions-dir", default="sessions", help="where session logs go (default ./sessions)")
+    v.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=None,
+        help="also serve the robot live to the Foxglove app on this port (app/live/bridge.py; off unless given; "
+        "same host and token rules as the other ports)",
+    )
     v.add_argument(
         "--loop-thread",
         action="store_true",

@@ -9,7 +9,8 @@ refused target, and a preset change every 10 minutes.  Every number logged comes
 
 Prints the size of the session folder (Parquet parts + events) beside the CSV journal the same rows made on their
 way (the previous log format: one CSV row of full float64 text per step, the same-run baseline), and the median
-export time of each format (CSV, Parquet, JSON, MCAP), each read back once to check its row count.
+export time of each format (CSV, Parquet, JSON, MCAP), each read back once to check its row count, and the MCAP
+file's size against the session folder's (issue 28's target: at most 2x).
 """
 
 from __future__ import annotations
@@ -128,7 +129,14 @@ def main(argv=None) -> int:
 
     def mcap_rows(b):
         summary = make_reader(io.BytesIO(b)).get_summary()
-        return summary.statistics.channel_message_counts[1]
+        tip = next(c.id for c in summary.channels.values() if c.topic == "/log/tip")
+        counts = summary.statistics.channel_message_counts
+        robot = next((counts[c.id] for c in summary.channels.values() if c.topic == "/robot"), 0)
+        print(
+            f"  MCAP {len(b) / 1e6:.1f} MB = {len(b) / (parquet + events):.2f}x the session folder on disk "
+            f"(target <= 2x); /robot frames {robot}"
+        )
+        return counts[tip]
 
     ok = [
         timed("csv", lambda: b"".join(export.iter_csv(log)), lambda b: read_csv(b)[2].shape[0]),

@@ -7,6 +7,7 @@
     python bench/realtime.py tabs [--seconds 60] [--tabs 2]   # 200 Hz, headless Chromium tabs, random operator
     python bench/realtime.py khz [--seconds 30] [--tabs 0]    # 1 kHz (dt = 1 ms)
     python bench/realtime.py checks          # eight concurrent tube checks of a 6-tube robot
+    python bench/realtime.py foxglove [--pairs 3] [--seconds 60]  # the Foxglove bridge with a client subscribed
 
 Each starts a real ``python -m app.cli serve`` on free ports with a temporary sessions folder.  ``cold``: seconds
 from the process start to both ports answering HTTP, to the loop running (/api/health "ok"), to every kernel
@@ -14,6 +15,9 @@ ready; the warm start in the same run is the baseline (a moving robot: the first
 the periods (start to start) from the log: p50, p99, max, the share over 1.5·dt (the health's "late") and over the
 issue's bounds, the steps made against those real time asked for, the slowest step's compute time, and the HTTP
 status counts (no 503 is the target); ``tabs`` and ``khz`` also run the same seconds with no tab as the baseline.
+``foxglove``: interleaved pairs of ``serve`` without the bridge (the baseline) and with ``--foxglove-port`` and a
+Foxglove client (tests/foxglove_client.py) subscribed to every channel; prints the server process's CPU (its own
+threads, not the control process: % of one core) beside the periods, and the frames the client received.
 """
 
 from __future__ import annotations
@@ -299,6 +303,67 @@ def tabs_bench(args, dt: float, bounds) -> None:
             s.stop()
 
 
+# ---------------------------------------------------------------------------------------------- Foxglove
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of one process's own threads (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def foxglove_bench(args) -> None:
+    from foxglove_client import FoxgloveClient
+
+    topics = ["/robot", "/tf", "/joint_states", "/stability", "/compliance", "/events"]
+    res: dict = {False: [], True: []}
+    for pair in range(args.pairs):
+        for bridge in (False, True):
+            port = free_port()
+            s = Server(None, ["--foxglove-port", str(port)] if bridge else [])
+            client, stop, th = None, threading.Event(), None
+            try:
+                s.wait_running()
+                time.sleep(3)
+                if bridge:
+                    client = FoxgloveClient(f"ws://127.0.0.1:{port}/")
+                    client.pump(5.0, until=lambda: len(client.channels) >= len(topics))
+                    client.subscribe(topics)
+
+                    def pump():
+                        while not stop.is_set():
+                            client.pump(0.5)
+
+                    th = threading.Thread(target=pump, daemon=True)
+                    th.start()
+                    time.sleep(2)
+                c0, w0 = process_cpu_s(s.proc.pid), time.monotonic()
+                p = run_operator(s, args.seconds, 0, args.seed + pair)
+                cpu = 100 * (process_cpu_s(s.proc.pid) - c0) / (time.monotonic() - w0)
+                stop.set()
+                if th is not None:
+                    th.join(5)
+                got = ""
+                if client is not None:
+                    robot = sum(1 for t, _, _ in client.received if t == "/robot")
+                    got = f"; client got {len(client.received)} messages, {robot / args.seconds:.1f} /robot frames/s"
+                late = float(np.mean(np.diff(p["wall"]) > 1.5 * 0.005) * 100)
+                res[bridge].append((cpu, late))
+                print(
+                    f"pair {pair + 1} {'bridge + client' if bridge else 'no bridge     '}: server CPU {cpu:5.1f} % of a "
+                    f"core; " + summarise(p["wall"], p["step"], 0.005, (7.5, 25.0)) + got,
+                    flush=True,
+                )
+            finally:
+                if client is not None:
+                    client.close()
+                s.stop()
+    a, b = np.array(res[False]), np.array(res[True])
+    print(
+        f"median server CPU: no bridge {np.median(a[:, 0]):.1f} %, bridge + client {np.median(b[:, 0]):.1f} % "
+        f"(+{np.median(b[:, 0]) - np.median(a[:, 0]):.1f} points of a core; target <= 2); late periods "
+        f"{np.median(a[:, 1]):.2f} % vs {np.median(b[:, 1]):.2f} %"
+    )
+
+
 # ---------------------------------------------------------------------------------------------- tube checks
 def checks(args) -> None:
     from test_tubefile import robot  # tests/test_tubefile.py: n nested tubes, shorter and more curved outward
@@ -343,8 +408,8 @@ def checks(args) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["cold", "warm", "first-minutes", "tabs", "khz", "checks"])
-    ap.add_argument("--pairs", type=int, default=5, help="warm: interleaved pairs")
+    ap.add_argument("what", choices=["cold", "warm", "first-minutes", "tabs", "khz", "checks", "foxglove"])
+    ap.add_argument("--pairs", type=int, default=5, help="warm, foxglove: interleaved pairs")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--tabs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
@@ -362,6 +427,8 @@ def main(argv=None) -> int:
         if args.tabs == 2 and "--tabs" not in (argv or sys.argv):
             args.tabs = 1
         tabs_bench(args, 0.001, (1.5, 2.0))
+    elif args.what == "foxglove":
+        foxglove_bench(args)
     else:
         checks(args)
     return 0

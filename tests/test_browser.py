@@ -99,11 +99,11 @@ def _read_export(fmt: str, data: bytes) -> int:
 
         reader = make_reader(io.BytesIO(data))
         topics = {ch.topic for ch in reader.get_summary().channels.values()}
-        assert topics == {"/joint_states", "/tip", "/stability", "/events"}
-        joints = [m for _, ch, m in reader.iter_messages(topics=["/joint_states"])]
-        q = np.frombuffer(joints[-1].data[4:], "<f8")  # CDR: 4-byte header, then psi_model_rad[3], r_model_m[3], ...
+        assert topics >= {"/log/step", "/events", "/robot", "/tf", "/joint_states", "/stability", "/compliance"}
+        steps = [m for _, ch, m in reader.iter_messages(topics=["/log/step"])]
+        q = np.frombuffer(steps[-1].data[12:36], "<f4")  # CDR header, time_s, then psi_model_rad[3], r_model_m[3]
         assert np.all(q[3:6] > 0) and np.all(q[3:6] < 0.041)  # exposed lengths in m
-        return len(joints)
+        return len(steps)
     j = json.loads(data)  # events.json
     kinds = {e["kind"] for e in j["events"]}
     assert "start" in kinds and "command" in kinds

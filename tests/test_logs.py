@@ -11,7 +11,7 @@ import pytest
 from conftest import run_steps
 from mcap.reader import make_reader
 
-from app.live import export
+from app.live import export, mcapfile
 from app.live import log as logmod
 from app.live.log import arrow_schema, fold_physical, read_session, unfold_physical
 from ctr_core.logschema import read_csv
@@ -122,26 +122,54 @@ def test_every_export_reads_back_to_the_same_numbers(sess):
     t = pq.read_table(io.BytesIO(export.parquet_bytes(sess.log)))
     assert t.equals(table.replace_schema_metadata(t.schema.metadata))
     assert json.loads(t.schema.metadata[b"ctr_teleop"])["preset"] == "table3"
-    # MCAP: every step on each numeric channel, in order, log time = simulation time
+    # MCAP (Foxglove's SDK writer): every step on /log/step, in order, log time = the step's wall clock, the
+    # simulation time in each message; the Foxglove channels at SCENE_HZ of simulation time
     reader = make_reader(io.BytesIO(export.mcap_bytes(sess.log)), validate_crcs=True)
     summary = reader.get_summary()
-    assert summary.statistics.channel_message_counts == {1: n, 2: n, 3: n, 4: len(sess.log.events())}
-    msgs = list(reader.iter_messages(topics=["/joint_states", "/tip", "/stability"], log_time_order=True))
-    by = {topic: [m for _, ch, m in msgs if ch.topic == topic] for topic in ("/joint_states", "/tip", "/stability")}
-    t_ns = np.round(table.column("time").to_numpy() * 1e9).astype(np.int64)
-    for topic, ms in by.items():
-        assert [m.log_time for m in ms] == t_ns.tolist() and [m.sequence for m in ms] == list(range(n))
-    q = np.array([np.frombuffer(m.data[4:], "<f8") for m in by["/joint_states"]])
-    np.testing.assert_array_equal(q[:, 6:9], np.column_stack([table.column(f"q_physical_psi{i}") for i in (1, 2, 3)]))
-    st = by["/stability"][-1].data
-    s_model, s_phys = np.frombuffer(st[4:20], "<f8")
-    assert s_model == np.float32(table.column("stability")[-1].as_py())
-    flags = np.array([np.frombuffer(m.data[-4:], "u1") for m in by["/stability"]])
-    np.testing.assert_array_equal(flags[:, 1], table.column("snap").to_numpy(zero_copy_only=False))
-    schema = next(s for s in summary.schemas.values() if s.name == "ctr_teleop/msg/JointStates")
-    assert schema.encoding == "ros2msg" and b"float64[3] psi_model_rad" in schema.data
+    counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
+    t = table.column("time").to_numpy()
+    frames = len(mcapfile.scene_rows(t))
+    assert counts == {
+        "/log/step": n, "/events": len(sess.log.events()),
+        "/robot": frames, "/tf": frames, "/joint_states": frames, "/stability": frames, "/compliance": frames,
+    }  # fmt: skip
+    assert 1 < frames < n / 10
+    steps = [m for _, ch, m in reader.iter_messages(topics=["/log/step"], log_time_order=True)]
+    wall_ns = np.round(table.column("wall_time").to_numpy() * 1e9).astype(np.int64)
+    assert wall_ns[0] > 1.7e18  # 2023 or later: the wall clock, not the simulation time
+    assert [m.log_time for m in steps] == wall_ns.tolist()
+    rec = np.frombuffer(b"".join(m.data for m in steps), mcapfile.payload_dtype(mcapfile.step_channel(3)))
+    np.testing.assert_array_equal(rec["t"], t)
+    fields = mcapfile.step_channel(3)["floats"]
+    for col in ("q_physical_psi1", "q_model_r3", "tip_physical_z", "stability", "sigma_c_physical", "threshold"):
+        np.testing.assert_array_equal(rec["f"][:, fields.index(col)], table.column(col).to_numpy())  # float32 both
+    np.testing.assert_array_equal(rec["b"][:, 1], table.column("snap").to_numpy(zero_copy_only=False))
+    schema = next(s for s in summary.schemas.values() if s.name == "ctr_teleop/msg/Step")
+    assert schema.encoding == "ros2msg" and schema.data.startswith(b"float64 time_s\nfloat32[3] psi_model_rad")
     events = [json.loads(m.data) for _, ch, m in reader.iter_messages(topics=["/events"])]
     assert [e["kind"] for e in events][0] == "start" and "snap" in {e["kind"] for e in events}
+    # the robot: a SceneUpdate whose first tube's line strip ends at the logged physical tip of its step
+    robots = [(m.log_time, m.data) for _, ch, m in reader.iter_messages(topics=["/robot"])]
+    k = int(np.searchsorted(wall_ns, robots[-1][0]))
+    su = _scene_update(robots[-1][1], summary)
+    tube1 = su.entities[0].lines[0]
+    end = tube1.points[-1]
+    tip = [table.column(f"tip_physical_{a}")[k].as_py() for a in "xyz"]
+    np.testing.assert_allclose([end.x, end.y, end.z], tip, atol=2e-6)  # re-solved from float32 joints
+    assert tube1.thickness == pytest.approx(sess.snapshot().outer_diameters[0])
+    ts = su.entities[0].timestamp
+    assert su.entities[0].frame_id == "base" and ts.seconds + ts.nanos * 1e-9 == pytest.approx(t[k], abs=1e-6)
+
+
+def _scene_update(data: bytes, summary):
+    """A /robot message decoded with the protobuf schema the file carries."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    schema = next(s for s in summary.schemas.values() if s.name == "foxglove.SceneUpdate")
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.SceneUpdate")).FromString(data)
 
 
 def test_an_empty_session_exports(sess):

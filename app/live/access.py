@@ -9,6 +9,8 @@ stop those pages from sending requests to us.  So every request is checked here,
   carry an ``Origin`` that is not one of ours (``null`` included) or ``Sec-Fetch-Site: cross-site``.  So is a GET
   of an expensive resource (``EXPENSIVE``: the log's exports): a foreign page cannot read the answer, but its
   request would make the server build it.  Clients that are not browsers (curl, scripts) send no Origin and pass.
+- The Foxglove bridge's port (``serve --foxglove-port``) follows the same rules at its WebSocket handshake
+  (:meth:`Access.foxglove_refusal`), with the Foxglove web app's origin accepted besides ours.
 - **Token** (``--host`` beyond loopback): a random token printed at start; the API takes it as
   ``Authorization: Bearer <token>``, ``?token=<token>`` or the ``ctr_token`` cookie that ``GET /?token=`` sets.  The
   viewer's websocket takes the cookie (cookies are shared by all ports of a host), so the printed viewer link goes
@@ -30,6 +32,7 @@ from urllib.parse import parse_qs
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 EXPENSIVE = ("/api/log.", "/api/events.json")  # path prefixes of GETs that make the server build a file
 COOKIE = "ctr_token"
+FOXGLOVE_ORIGINS = frozenset({"https://app.foxglove.dev"})  # the Foxglove web app (the bridge's port accepts it)
 MAX_BODY = 1 << 20  # bytes: every request body the API takes is a few hundred bytes
 
 
@@ -140,6 +143,19 @@ class Access:
         if COOKIE in cookie:
             given.append(cookie[COOKIE].value)
         return any(hmac.compare_digest(g.encode(), self.token.encode()) for g in given)
+
+    def foxglove_refusal(self, headers: dict[str, str], query: str = "") -> tuple[int, str] | None:
+        """(status, reason) when a handshake on the Foxglove bridge's port must be refused (app/live/bridge.py),
+        else None.  The viewer's rules, but the Foxglove web app's origin is accepted and a client without an
+        Origin (the Foxglove desktop app, scripts) passes as on the API; the token also as ``?token=``."""
+        if self.token is None and headers.get("host", "").lower() not in self.hosts:
+            return 400, f"Host {headers.get('host', '')!r} is not one this server serves (DNS rebinding?)"
+        origin = headers.get("origin")
+        if origin is not None and origin.lower() not in FOXGLOVE_ORIGINS and not self._origin_ok(origin, headers):
+            return 403, f"cross-site connection refused (Origin {origin!r})"
+        if not self.has_token(headers, query):
+            return 401, "this server asks for its token (printed at start): ws://host:port/?token=<token>"
+        return None
 
     def websocket_refusal(self, headers: dict[str, str]) -> str | None:
         """Why the viewer's websocket handshake must be refused (None: accept)."""

@@ -690,8 +690,9 @@ def make_api(session: Session, viewer_url: str | None, access: Access) -> FastAP
 
     @api.get("/api/log.mcap", response_class=Response, responses=_file("application/octet-stream", "MCAP file"))
     def log_mcap():
-        """The session as MCAP (Foxglove, ROS 2 tools): /joint_states, /tip, /stability and /events channels
-        (app/live/mcapfile.py)."""
+        """The session as MCAP, opened by Foxglove as the 3D robot (/robot, /tf, /joint_states, /stability,
+        /compliance at 10 Hz), every step on the ROS 2 channels /log/joint_states, /log/tip, /log/stability, and
+        /events; log time = the wall clock of each step (app/live/mcapfile.py)."""
         return _download(lambda: export.mcap_bytes(session.log), "application/octet-stream", "mcap")
 
     @api.get(

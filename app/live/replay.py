@@ -155,9 +155,11 @@ def _read_json(p: Path) -> ReplayLog:
 
 
 def _read_mcap(p: Path) -> ReplayLog:
+    """An MCAP export (app/live/mcapfile.py): its ``/log/step`` messages, one per recorded step.  The errors are
+    derived from the target and the tips; α and β are re-solved by the snapshot."""
     from mcap.reader import make_reader
 
-    from .mcapfile import channels
+    from .mcapfile import STEP_SCHEMA, payload_dtype, step_channel
 
     with open(p, "rb") as f:
         reader = make_reader(f)
@@ -168,28 +170,27 @@ def _read_mcap(p: Path) -> ReplayLog:
         if meta is None:
             raise ReplayError(f"{p.name}: an MCAP file without ctr-teleop's metadata")
         n = len(meta["tubes"])
-        chans = {c["topic"]: c for c in channels(n)}
-        payloads: dict = {t: [] for t in chans}
-        times: dict = {t: [] for t in chans}
-        events = []
-        for _schema, channel, message in reader.iter_messages():
-            if channel.topic in chans:
-                payloads[channel.topic].append(message.data)
-                times[channel.topic].append(message.log_time)
+        ch = step_channel(n)
+        dt = payload_dtype(ch)
+        payloads, times, events, text = [], [], [], None
+        for schema, channel, message in reader.iter_messages():
+            if schema is not None and schema.name == STEP_SCHEMA:
+                payloads.append(message.data[: dt.itemsize])
+                times.append(message.log_time)
+                text = schema.data.decode()
             elif channel.topic == "/events":
                 events.append(json.loads(message.data))
-    flat = {"time": np.asarray(times["/tip"], dtype=np.float64) * 1e-9}
-    for topic, ch in chans.items():
-        nf = len(ch["floats"])
-        buf = b"".join(d[4 : 4 + 8 * nf] for d in payloads[topic])
-        vals = np.frombuffer(buf, "<f8").reshape(-1, nf)
-        for i, nm in enumerate(ch["floats"]):
-            flat[nm] = vals[:, i]
-        nb = len(ch["bools"])
-        if nb:
-            bb = np.frombuffer(b"".join(d[4 + 8 * nf : 4 + 8 * nf + nb] for d in payloads[topic]), "u1").reshape(-1, nb)
-            for i, nm in enumerate(ch["bools"]):
-                flat[nm] = bb[:, i].astype(np.float64)
+    if payloads and text != ch["text"]:
+        raise ReplayError(f"{p.name}: its {STEP_SCHEMA} is not this version's (re-export it from the session folder)")
+    rec = np.frombuffer(b"".join(payloads), dt)
+    flat = {"time": rec["t"].astype(np.float64), "wall_time": np.asarray(times, dtype=np.float64) * 1e-9}
+    for i, nm in enumerate(ch["floats"]):
+        flat[nm] = rec["f"][:, i].astype(np.float64)
+    for i, nm in enumerate(ch["bools"]):
+        flat[nm] = rec["b"][:, i].astype(np.float64)
+    for which in ("model", "physical"):
+        d = np.column_stack([flat["target_" + a] - flat[f"tip_{which}_{a}"] for a in "xyz"]) if len(rec) else None
+        flat[f"error_{which}"] = np.linalg.norm(d, axis=1) if d is not None else np.zeros(0)
     return ReplayLog(meta, n, _from_flat(flat, meta), None, events)
 
 
@@ -244,6 +245,7 @@ class ReplaySession:
         self._wall = time.monotonic()
         self._lock = threading.Lock()
         self._cache: dict = {}
+        self._nan = np.full(len(log), np.nan)  # a column the log does not have
         self.snaps = self._snaps()
         self.kernels = _Stub(status="ready", seconds={})
         self.clearance = _Stub(
@@ -335,11 +337,11 @@ class ReplaySession:
         if hit is None:
             if len(self._cache) > 4096:
                 self._cache.clear()
-            st = solve(tubes, q)
+            st = solve(tubes, q, jacobian=False)  # the view needs no J
             shape = st
             if force is not None:
                 try:
-                    shape = solve(tubes, q, tip_force=force, load_from_tip=at)
+                    shape = solve(tubes, q, tip_force=force, load_from_tip=at, jacobian=False)
                 except ValueError:
                     shape = st  # it was lost live too: drawn unloaded
             hit = self._cache[key] = (st, shape)
@@ -347,12 +349,17 @@ class ReplaySession:
 
     def snapshot(self) -> Snapshot:
         t = self.time_now()
-        k = self.row_at(t)
+        return self.snapshot_at(self.row_at(t), t)
+
+    def snapshot_at(self, k: int, t: float | None = None) -> Snapshot:
+        """The Snapshot of recorded step k (re-solved from its joints), its snaps those up to time t [s] (default:
+        the step's own time)."""
         c = self.rlog.columns
+        t = float(c["time"][k]) if t is None else t
         preset = self.preset_at(k)
         tubes = presets.get(preset)
         n = tubes.n
-        nan = np.full(len(self.rlog), np.nan)
+        nan = self._nan
         col = lambda key: c.get(key, nan)  # noqa: E731
         qp, qm = c["q_physical"][k].astype(np.float64), c["q_model"][k].astype(np.float64)
         f = c["tip_force"][k] if "tip_force" in c and np.any(c["tip_force"][k] != 0) else None

@@ -34,6 +34,7 @@ TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach 
 TARGET_OUT = (250, 180, 0)
 ARROW_M_PER_N = 0.02  # the load arrow: 20 mm per newton (50 g ≈ 0.49 N ≈ 10 mm)
 ARROW_COLOUR = (200, 40, 160)
+ELLIPSOID_N = 0.5  # N: the compliance ellipsoid's default force (the viewer's field; the MCAP file's)
 SCENE_COLOUR = (190, 175, 160)
 CONTACT_COLOUR = (225, 60, 60)
 CLOSEST_COLOUR = (250, 160, 0)

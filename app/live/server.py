@@ -56,14 +56,20 @@ class App:
         dt: float | None = None,
         kernels: Kernels | None = None,
         process: bool = True,
+        foxglove_port: int | None = None,
     ):
         self.host = host
         self.nice = _raise_process_priority()
         port = port or free_port(host)
         api_port = api_port or free_port(host)
-        if port == api_port:
-            raise StartError(f"the 3D view and the API need two different ports (both are {port})")
-        for p, what, flag in ((port, "3D view", "--port"), (api_port, "API", "--api-port")):
+        if foxglove_port == 0:
+            foxglove_port = free_port(host)
+        ports = [(port, "3D view", "--port"), (api_port, "API", "--api-port")]
+        if foxglove_port is not None:
+            ports.append((foxglove_port, "Foxglove bridge", "--foxglove-port"))
+        if len({p for p, _, _ in ports}) < len(ports):
+            raise StartError(f"the 3D view, the API and the Foxglove bridge need different ports ({ports})")
+        for p, what, flag in ports:
             if not port_free(host, p):
                 raise StartError(
                     f"port {p} on {host} ({what}) is in use, by another ctr-teleop?  Choose another with {flag}"
@@ -79,7 +85,7 @@ class App:
         if dt is not None and not LIVE_DT[0] <= dt <= LIVE_DT[1]:
             raise StartError(f"--dt must be a control period in [{LIVE_DT[0]:g}, {LIVE_DT[1]:g}] s, got {dt:g}")
         self._args = dict(preset=preset, sessions_dir=sessions_dir, light=light, scene=scene, dt=dt, process=process)
-        self.access = Access.for_host(host, [port, api_port], token)
+        self.access = Access.for_host(host, [p for p, _, _ in ports], token)
         self.kernels = kernels if kernels is not None else Kernels(here=SERVER_FAMILIES if process else None)
         self.session: Session | None = None
         self.viewer: Viewer | None = None
@@ -100,6 +106,11 @@ class App:
         self.boot_error: str | None = None
         self._stopping = threading.Event()
         self._trimmer: Trimmer | None = None  # started with the server (start)
+        self.foxglove_port = foxglove_port
+        self.bridge = None  # the Foxglove bridge (app/live/bridge.py), with --foxglove-port
+
+    def _ellipsoid_force(self) -> float:
+        return self.viewer.scene.ellipsoid_force if self.viewer is not None else 0.0
 
     @property
     def open_url(self) -> str:
@@ -119,6 +130,16 @@ class App:
         if not self._api.start():
             self.stop()
             raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
+        if self.foxglove_port is not None:
+            from .bridge import Bridge
+
+            try:
+                self.bridge = Bridge(
+                    lambda: self.session, self.host, self.foxglove_port, self.access, self._ellipsoid_force
+                ).start()
+            except OSError as exc:
+                self.stop()
+                raise StartError(str(exc)) from None
         self.kernels.start()
         self._boot = threading.Thread(target=self._run_boot, name="ctr-boot", daemon=True)
         self._boot.start()
@@ -179,6 +200,8 @@ class App:
         if self._boot is not None and self._boot.is_alive():
             self._boot.join(30.0)
         self._api.stop()
+        if self.bridge is not None:
+            self.bridge.stop()
         if self.viewer is not None:
             self.viewer.stop()
         else:
@@ -253,11 +276,15 @@ def serve(
     scene=None,
     dt: float | None = None,
     process: bool = True,
+    foxglove_port: int | None = None,
 ) -> int:
     quit_ = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: background processes may ignore SIGINT
         signal.signal(sig, lambda *_: quit_.set())
-    app = App(preset, host, port, api_port, sessions_dir, token=token, scene=scene, dt=dt, process=process)
+    app = App(
+        preset, host, port, api_port, sessions_dir, token=token, scene=scene, dt=dt, process=process,
+        foxglove_port=foxglove_port,
+    )  # fmt: skip
     app.start(wait=False)
     if not is_loopback(host):
         print(
@@ -267,6 +294,10 @@ def serve(
         )
     print(f"  3D view : {app.open_url}", flush=True)
     print(f"  API     : {app.api_url}  (docs {app.api_url}docs)", flush=True)
+    if app.bridge is not None:
+        q = "" if app.access.token is None else f"?token={app.access.token}"
+        ws = f"ws://{app.access.url(app.bridge.port, '/')[7:]}{q}"
+        print(f"  Foxglove: {ws}  (Foxglove app: Open connection → Foxglove WebSocket)", flush=True)
     if app.access.token is not None:
         print(f"  token   : {app.access.token}  (API: Authorization: Bearer <token>)", flush=True)
     t0 = time.monotonic()

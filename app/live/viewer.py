@@ -30,7 +30,7 @@ from .heatmaps import FIG_PX, Heatmaps, axis_angles
 from .plots import WINDOWS, PlotHistory, length_unit
 from .pool import Busy
 from .replay import SPEEDS as REPLAY_SPEEDS
-from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, TUBE_COLOURS, RobotScene, cue_colour
+from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, ELLIPSOID_N, TUBE_COLOURS, RobotScene, cue_colour
 from .session import GAIN_NAMES, Session
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
@@ -186,7 +186,7 @@ class Viewer:
                     False,
                     hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
                 )
-                self.num_force = g.add_number("Ellipsoid force (N)", 0.5, min=0.01, max=10.0, step=0.05)
+                self.num_force = g.add_number("Ellipsoid force (N)", ELLIPSOID_N, min=0.01, max=10.0, step=0.05)
             with g.add_folder("Tip load", expand_by_default=False):
                 self.num_mass = g.add_number("Mass (g)", 50.0, min=0.0, max=500.0, step=1.0)
                 self.num_load_at = g.add_number(
