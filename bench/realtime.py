@@ -359,8 +359,9 @@ def foxglove_bench(args) -> None:
     a, b = np.array(res[False]), np.array(res[True])
     print(
         f"median server CPU: no bridge {np.median(a[:, 0]):.1f} %, bridge + client {np.median(b[:, 0]):.1f} % "
-        f"(+{np.median(b[:, 0]) - np.median(a[:, 0]):.1f} points of a core; target <= 2); late periods "
-        f"{np.median(a[:, 1]):.2f} % vs {np.median(b[:, 1]):.2f} %"
+        f"(+{np.median(b[:, 0]) - np.median(a[:, 0]):.1f} points of a core; median of the pairs' differences "
+        f"+{np.median(b[:, 0] - a[:, 0]):.1f}; target <= 2); late periods {np.median(a[:, 1]):.2f} % vs "
+        f"{np.median(b[:, 1]):.2f} %"
     )
 
 

@@ -66,17 +66,22 @@ def draw(update, path: Path) -> None:
                 unit = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
                 e = centre + (unit * size / 2) @ _rotation(sp.pose.orientation).T
                 ax.plot_wireframe(e[..., 0], e[..., 1], e[..., 2], color=c[:3], alpha=0.35, linewidth=0.5)
+                pts.append(e.reshape(-1, 3))
             else:
                 ax.scatter(*centre, color=c, s=60, depthshade=False)
     allp = np.vstack(pts)
-    mid, half = allp.mean(0), max(np.ptp(allp, 0).max() / 2, 20.0)
-    ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half), zlim=(0, 2 * half))
+    mid, half = (allp.min(0) + allp.max(0)) / 2, max(np.ptp(allp, 0).max() / 2, 20.0)
+    ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half))
+    ax.set(zlim=(min(0.0, mid[2] - half), max(2 * half, mid[2] + half)))
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_zlabel("z (mm)")
     ax.set_box_aspect((1, 1, 1))
     ax.view_init(elev=18, azim=-60)
-    ax.set_title("one /robot message (foxglove.SceneUpdate) as a client received it\n(drawn with matplotlib)")
+    ax.set_title(
+        "one /robot message (foxglove.SceneUpdate) as a client received it\n(drawn with matplotlib; the compliance "
+        "ellipsoid at 0.5 N)"
+    )
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

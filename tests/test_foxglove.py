@@ -142,6 +142,7 @@ def test_the_scene_mesh_and_the_ellipsoid_are_drawn_to_scale():
     su = _decoded(fm.scene_entity(box, 1.5))
     tri = su.entities[0].triangles[0]
     assert su.entities[0].id == "scene" and [(p.x, p.y) for p in tri.points] == [(0, 0), (0.01, 0), (0, 0.01)]
+    assert list(tri.indices) == [0, 1, 2]
     C = np.diag([2e-3, 1e-3, 5e-4])  # m/N
     R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90° about z
     snap = SimpleNamespace(time_s=0.0, compliance_f=R @ C @ R.T, tip_physical=np.array([0, 0, 0.05]))

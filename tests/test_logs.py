@@ -106,6 +106,9 @@ def test_refusals_are_rate_limited_so_a_client_cannot_fill_the_disk(sess):
 
 
 def test_every_export_reads_back_to_the_same_numbers(sess):
+    sess.set_mode(compliance="max")  # the MCAP file draws the compliance ellipsoid while σ_C is tuned
+    run_steps(sess, 40)
+    sess.set_mode(compliance="off")
     _snapped(sess)
     table = sess.log.table()
     n = table.num_rows
@@ -157,6 +160,8 @@ def test_every_export_reads_back_to_the_same_numbers(sess):
     tip = [table.column(f"tip_physical_{a}")[k].as_py() for a in "xyz"]
     np.testing.assert_allclose([end.x, end.y, end.z], tip, atol=2e-6)  # re-solved from float32 joints
     assert tube1.thickness == pytest.approx(sess.snapshot().outer_diameters[0])
+    ids = [{e.id for e in _scene_update(d, summary).entities} for _, d in robots]
+    assert "compliance" in ids[1] and "compliance" not in ids[-1]  # while compliance "max" ran, and after
     ts = su.entities[0].timestamp
     assert su.entities[0].frame_id == "base" and ts.seconds + ts.nanos * 1e-9 == pytest.approx(t[k], abs=1e-6)
 

@@ -154,8 +154,9 @@ def test_a_served_app_reports_clearance_and_contact_and_logs_them(tmp_path):
     box.export(path)
     # a wall 4 mm thick whose −x face is 3 mm beside the tip at home, at the tip's height
     scene = SceneMesh.load(path, offset_mm=(tip[0] * 1e3 + 3.0 + 5.0, tip[1] * 1e3, tip[2] * 1e3))
-    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s", scene=scene).start()
+    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s", scene=scene, foxglove_port=0).start()
     try:
+        _the_foxglove_client_gets_the_scene(app, scene)
         with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
             st = wait_until(lambda: (j := c.get("/api/state").json())["clearance_mm"] is not None and j, 10)
             assert st["scene"]["scene"] == "wall.stl" and not st["contact"]
@@ -178,6 +179,24 @@ def test_a_served_app_reports_clearance_and_contact_and_logs_them(tmp_path):
         assert [e["kind"] for e in app.session.log.events()].count("contact") == len(ends)  # every contact ended
     finally:
         app.stop()
+
+
+def _the_foxglove_client_gets_the_scene(app, scene):
+    """A Foxglove client subscribing to /robot gets the scene mesh (app/live/bridge.py), in metres, by index."""
+    from foxglove_client import FoxgloveClient
+
+    c = FoxgloveClient(f"ws://127.0.0.1:{app.bridge.port}/")
+    try:
+        c.pump(5.0, until=lambda: "/robot" in {ch["topic"] for ch in c.channels.values()})
+        c.subscribe(["/robot"])
+        c.pump(5.0, until=lambda: any(e.id == "scene" for _, m in c.messages("/robot") for e in m.entities))
+        ent = next(e for _, m in c.messages("/robot") for e in m.entities if e.id == "scene")
+        tri = ent.triangles[0]
+        got = np.array([[p.x, p.y, p.z] for p in tri.points])
+        np.testing.assert_allclose(got, scene.vertices, atol=1e-12)
+        assert len(tri.indices) == 3 * len(scene.faces) == 36
+    finally:
+        c.close()
 
 
 def test_simulate_with_a_scene_logs_the_clearance_of_every_step(tmp_path, capsys):

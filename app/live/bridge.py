@@ -271,11 +271,13 @@ class Bridge:
 
     def _events(self, snap) -> None:
         """``/events``: the lines appended to the session's events.jsonl since the last frame."""
-        if snap.log_path != self._events_log:  # the first frame, or a new log: from its end (events as they happen)
+        if snap.log_path != self._events_log:  # the first frame: from the end (events as they happen); a new log
+            first = self._events_log is None  # (a preset change that starts one): from its first line
             self._events_log = snap.log_path
             self._events_path, self._events_rest = Path(snap.log_path) / "events.jsonl", b""
-            self._events_offset = _size(self._events_path)
-            return
+            self._events_offset = _size(self._events_path) if first else 0
+            if first:
+                return
         if _size(self._events_path) <= self._events_offset:
             return
         try:

@@ -251,11 +251,11 @@ def scene_entity(mesh, time_s: float) -> SceneUpdate:
         return SceneUpdate(
             deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.MatchingId, id="scene")]
         )
-    v = np.asarray(mesh.vertices, np.float64)
-    f = np.asarray(mesh.faces, np.int64).ravel()
+    v = np.asarray(mesh.vertices, np.float64).tolist()
     tri = TriangleListPrimitive(
-        pose=Pose(orientation=Quaternion(w=1.0)),
-        points=[_point(p) for p in v[f]],
+        pose=POSE,
+        points=[Point3(x=x, y=y, z=z) for x, y, z in v],
+        indices=np.asarray(mesh.faces, np.int64).ravel().tolist(),  # shared vertices, each triangle by index
         color=_colour(SCENE_COLOUR[:3], SCENE_COLOUR[3]),
     )
     return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=FRAME, id="scene", triangles=[tri])])

@@ -29,6 +29,7 @@ from foxglove.channels import FrameTransformsChannel, JointStatesChannel, SceneU
 from foxglove.mcap import MCAPWriteOptions
 
 from . import fgmessages as fm
+from .scene import ELLIPSOID_N
 
 SCENE_HZ = 10.0  # /robot, /tf, /joint_states, /stability, /compliance per second of simulation time
 CDR_LE = b"\x00\x01\x00\x00"  # CDR encapsulation header, little-endian
@@ -147,7 +148,7 @@ class _Writer:
         self.events = _json("/events", EVENTS_SCHEMA, ctx)
 
     def scene(self, snap, t_ns: int) -> None:
-        force = fm.ELLIPSOID_N if snap.compliance != "off" else 0.0  # the ellipsoid while σ_C is tuned
+        force = ELLIPSOID_N if snap.compliance != "off" else 0.0  # the ellipsoid while σ_C is tuned
         self.robot.log(fm.scene_update(snap, force), log_time=t_ns)
         self.tf.log(fm.frame_transforms(snap), log_time=t_ns)
         self.joints.log(fm.joint_states(snap.time_s, snap.q_physical, snap.q_model, snap.n), log_time=t_ns)
