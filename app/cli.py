@@ -352,6 +352,35 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_workspace(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ctr_core import presets
+
+    from .studies.workspace import run
+
+    tubes, limits = presets.get(args.preset), presets.limits(args.preset)
+    name = Path(args.preset).stem if args.tubes else args.preset
+    s = run(
+        tubes, limits, args.out, name=name, threshold=args.threshold, cell_mm=args.cell, angles=args.angles,
+        lengths=args.lengths, traditional=args.traditional, cluster=args.cluster, workers=args.workers,
+        serial=args.serial, progress=not args.no_progress,
+    )  # fmt: skip
+    a = s["area_mm2"]
+    print(
+        f"workspace of {name} at S* = {args.threshold:g}: reachable {a['reachable']:.0f} mm², stable "
+        f"{a['stable']:.0f} mm², connected {a['connected']:.0f} mm² (solved in {s['solve_seconds']:.1f} s)"
+    )
+    if "traditional" in s:
+        t = s["traditional"]
+        print(
+            f"traditional design (κ × {t['curvature_scale_c']:.3f}): connected {t['area_mm2']['connected']:.0f} mm²;"
+            f" connected volume ratio {s['connected_volume_ratio']:.2f}"
+        )
+    print(f"wrote {args.out}/cells.parquet, summary.json, workspace.png, report.md")
+    return 0
+
+
 def _engine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cluster",
@@ -405,6 +434,25 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", required=True, help="results folder (parts/, summary.csv, report.md, plots)")
     _engine_options(w)
     w.set_defaults(func=cmd_sweep)
+
+    ws = sub.add_parser(
+        "workspace",
+        help="the (R, z) workspace: reachable, stable, connected to home through S >= S*, the sigma_C range there",
+    )
+    _robot_options(ws)
+    ws.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
+    ws.add_argument("--cell", type=float, default=2.0, help="(R, z) cell size [mm] (default 2)")
+    ws.add_argument("--angles", type=int, default=None, help="grid points per relative tip angle (default 36)")
+    ws.add_argument("--lengths", type=int, default=None, help="grid points per exposed length (default 10)")
+    ws.add_argument(
+        "--traditional",
+        action="store_true",
+        help="also the traditional design: every precurvature scaled by the largest c <= 1 that cannot snap",
+    )
+    ws.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
+    ws.add_argument("--out", required=True)
+    _engine_options(ws)
+    ws.set_defaults(func=cmd_workspace)
 
     m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
     m.add_argument("kind", choices=("stability", "compliance", "workspace"))

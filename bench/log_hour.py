@@ -129,7 +129,7 @@ def main(argv=None) -> int:
 
     def mcap_rows(b):
         summary = make_reader(io.BytesIO(b)).get_summary()
-        tip = next(c.id for c in summary.channels.values() if c.topic == "/log/tip")
+        tip = next(c.id for c in summary.channels.values() if c.topic == "/log/step")
         counts = summary.statistics.channel_message_counts
         robot = next((counts[c.id] for c in summary.channels.values() if c.topic == "/robot"), 0)
         print(
