@@ -381,6 +381,22 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_design(args: argparse.Namespace) -> int:
+    from ctr_core import presets
+
+    from .studies.design import run
+
+    rows = run(
+        presets.get(args.preset), presets.limits(args.preset), args.vary, args.out, samples=args.samples,
+        seed=args.seed, objective=args.objective, threshold=args.threshold, cluster=args.cluster,
+        workers=args.workers, serial=args.serial, progress=not args.no_progress,
+    )  # fmt: skip
+    failed = sum(1 for r in rows if "error" in r)
+    print(f"design: {len(rows)} designs ({failed} could not be made) in {rows[0]['seconds_total']:.0f} s -> "
+          f"{args.out}/report.md, designs.csv, best-1.toml …")  # fmt: skip
+    return 0
+
+
 def _engine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cluster",
@@ -453,6 +469,18 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--out", required=True)
     _engine_options(ws)
     ws.set_defaults(func=cmd_workspace)
+
+    dz = sub.add_parser("design", help="tube designs searched on Dask, scored by their connected workspace")
+    _robot_options(dz)
+    dz.add_argument("--vary", action="append", required=True, metavar="NAME=LO:HI", help="a tube parameter to vary")
+    dz.add_argument("--samples", type=int, default=None, help="random designs within the ranges")
+    dz.add_argument("--seed", type=int, default=0)
+    dz.add_argument("--objective", choices=("connected_volume", "sigma_range", "both"), default="connected_volume")
+    dz.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
+    dz.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
+    dz.add_argument("--out", required=True)
+    _engine_options(dz)
+    dz.set_defaults(func=cmd_design)
 
     m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
     m.add_argument("kind", choices=("stability", "compliance", "workspace"))

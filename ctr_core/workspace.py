@@ -122,7 +122,9 @@ def _block(P, r_block, thetas, threshold, h_max):
             for i in range(n - 1, 0, -1):  # the last tube's angle fastest (C order)
                 q[i] = thetas[rest % A]
                 rest //= A
-            sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), steps, 1e-6)
+            # one solve with σ_C (S and the tip come with it): cheaper than a stability solve and a second one
+            # for the stable configurations once more than half are stable (bench/workspace.py)
+            sol = kernel(P, q, h_max, 0.0, np.int64(WANT_COMPLIANCE), steps, 1e-6)
             if sol.code != 0:
                 continue
             p = sol.tip_position
@@ -133,9 +135,7 @@ def _block(P, r_block, thetas, threshold, h_max):
             R[a, k] = math.sqrt(p[0] * p[0] + p[1] * p[1])
             z[a, k] = p[2]
             if sol.min_det > 0.0 and sol.S >= threshold:
-                c = kernel(P, q, h_max, 0.0, np.int64(WANT_COMPLIANCE), steps, 1e-6)
-                if c.code == 0:
-                    sig[a, k] = c.sigma_c
+                sig[a, k] = sol.sigma_c
     return S, sig, R, z, ok
 
 

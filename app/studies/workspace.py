@@ -21,6 +21,7 @@ import hashlib
 import json
 import math
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -51,12 +52,11 @@ def _key(tubes, grid, threshold) -> str:
     return hashlib.sha256(desc.encode()).hexdigest()[:16]
 
 
-def solve_grid(tubes, grid, threshold, folder: Path, cluster=None, workers=None, serial=False, progress=True):
-    """Every configuration of ``grid``, chunk by chunk (resumed from ``folder``): the stacked solve_block arrays,
-    the seconds spent solving and the number of chunks solved now (not resumed)."""
+def solve_grid(tubes, grid, threshold, folder: Path, client=None, progress=True):
+    """Every configuration of ``grid``, chunk by chunk (resumed from ``folder``), on the Dask ``client`` (None:
+    in this process): the stacked solve_block arrays, the seconds the tasks took and the chunks solved now."""
     folder.mkdir(parents=True, exist_ok=True)
     key = _key(tubes, grid, threshold)
-    (folder / "grid.json").write_text(json.dumps({"key": key, "shape": list(grid.shape)}))
     combos = grid.r_combos()
     per = max(1, CHUNK_CONFIGS // len(grid.thetas) ** (grid.n - 1))
     spans = [(a, min(a + per, len(combos))) for a in range(0, len(combos), per)]
@@ -78,16 +78,18 @@ def solve_grid(tubes, grid, threshold, folder: Path, cluster=None, workers=None,
 
     def take(k, res):
         parts[k] = res
-        np.savez(folder / f"{key}-{k:05d}.npz", **res)
+        tmp = folder / f"{key}-{k:05d}.tmp.npz"
+        np.savez(tmp, **res)
+        tmp.rename(folder / f"{key}-{k:05d}.npz")  # complete or absent
 
     t0 = time.perf_counter()
-    if serial:
-        for k, task in todo:
+    if client is None:
+        for _, task in todo:
             take(*solve_chunk(task))
             if bar is not None:
                 bar.update()
     elif todo:
-        from .engine import TaskFailed, engine, run_tasks
+        from .engine import TaskFailed, run_tasks
 
         failures = []
 
@@ -97,17 +99,26 @@ def solve_grid(tubes, grid, threshold, folder: Path, cluster=None, workers=None,
             else:
                 take(*res)
 
-        with engine(cluster, workers) as client:
-            run_tasks(client, solve_chunk, iter(todo), on_result, progress=(bar.update if bar is not None else None))
+        run_tasks(client, solve_chunk, iter(todo), on_result, progress=(bar.update if bar is not None else None))
         if failures:
             raise RuntimeError(f"{len(failures)} workspace chunk(s) failed: {failures[0]}")
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
-    out = {
-        name: np.concatenate([parts[k][name] for k in range(len(spans))]) for name in ("S", "sigma_c", "R", "z", "ok")
-    }
+    out = {name: np.concatenate([parts[k][name] for k in range(len(spans))]) for name in KEYS}
     return out, seconds, len(todo)
+
+
+@contextmanager
+def compute_engine(cluster=None, workers=None, serial=False):
+    """A Dask client (embedded cluster or ``cluster``), or None with ``serial``."""
+    if serial:
+        yield None
+        return
+    from .engine import engine
+
+    with engine(cluster, workers) as client:
+        yield client
 
 
 def figures(ws, n: int) -> dict:
@@ -150,35 +161,38 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     grid = W.grid_for(tubes, limits, angles or W.ANGLES, lengths or W.LENGTHS)
     t0 = time.perf_counter()
-    arrays, solve_s, solved = solve_grid(tubes, grid, threshold, out / "chunks", cluster, workers, serial, progress)
-    ws = W.classify(grid, *(arrays[k] for k in KEYS), threshold, cell_mm * 1e-3, tubes=tubes)
-    summary = {
-        "robot": name,
-        "tubes": [t.__dict__ for t in tubes.tubes],
-        "r_min_m": list(limits.r_min),
-        "r_max_m": list(limits.r_max),
-        "threshold": threshold,
-        "cell_mm": cell_mm,
-        "grid": {"angles": len(grid.thetas), "lengths": grid.r_axes.shape[1], "configurations": grid.size},
-        **figures(ws, grid.n),
-        "solve_seconds": solve_s,
-        "chunks_solved_now": solved,
-    }
-    trad_ws = None
-    if traditional:
-        t1 = time.perf_counter()
-        c = W.traditional_scale(tubes, limits)
-        trad = W.scaled(tubes, c)
-        arr2, solve2, _ = solve_grid(trad, grid, threshold, out / "chunks", cluster, workers, serial, progress)
-        trad_ws = W.classify(grid, *(arr2[k] for k in KEYS), threshold, cell_mm * 1e-3, tubes=trad)
-        summary["traditional"] = {
-            "curvature_scale_c": c,
-            "scale_seconds": time.perf_counter() - t1 - solve2,
-            "solve_seconds": solve2,
-            **figures(trad_ws, grid.n),
+    with compute_engine(cluster, workers, serial) as client:
+        engine_s = time.perf_counter() - t0
+        arrays, solve_s, solved = solve_grid(tubes, grid, threshold, out / "chunks", client, progress)
+        ws = W.classify(grid, *(arrays[k] for k in KEYS), threshold, cell_mm * 1e-3, tubes=tubes)
+        summary = {
+            "robot": name,
+            "tubes": [t.__dict__ for t in tubes.tubes],
+            "r_min_m": list(limits.r_min),
+            "r_max_m": list(limits.r_max),
+            "threshold": threshold,
+            "cell_mm": cell_mm,
+            "grid": {"angles": len(grid.thetas), "lengths": grid.r_axes.shape[1], "configurations": grid.size},
+            **figures(ws, grid.n),
+            "engine_start_seconds": engine_s,
+            "solve_seconds": solve_s,
+            "chunks_solved_now": solved,
         }
-        conn, tconn = summary["volume_mm3"]["connected"], summary["traditional"]["volume_mm3"]["connected"]
-        summary["connected_volume_ratio"] = conn / tconn if tconn > 0 else None
+        trad_ws = None
+        if traditional:
+            t1 = time.perf_counter()
+            c = W.traditional_scale(tubes, limits)
+            trad = W.scaled(tubes, c)
+            arr2, solve2, _ = solve_grid(trad, grid, threshold, out / "chunks", client, progress)
+            trad_ws = W.classify(grid, *(arr2[k] for k in KEYS), threshold, cell_mm * 1e-3, tubes=trad)
+            summary["traditional"] = {
+                "curvature_scale_c": c,
+                "scale_seconds": time.perf_counter() - t1 - solve2,
+                "solve_seconds": solve2,
+                **figures(trad_ws, grid.n),
+            }
+            conn, tconn = summary["volume_mm3"]["connected"], summary["traditional"]["volume_mm3"]["connected"]
+            summary["connected_volume_ratio"] = conn / tconn if tconn > 0 else None
     summary["seconds"] = time.perf_counter() - t0
     write_cells(ws, grid.n, out / "cells.parquet")
     draw(ws, trad_ws, summary, out / "workspace.png")
