@@ -164,7 +164,7 @@ def to_dict(tubes: TubeSet, limits: JointLimits) -> dict:
 
 def dumps(tubes: TubeSet, limits: JointLimits) -> str:
     """The TOML text of a tube set (what :func:`parse` reads back to the same numbers)."""
-    lines = [f"name = {json.dumps(tubes.name)}", ""]
+    lines = [f"name = {json.dumps(tubes.name or 'robot')}", ""]  # TOML has no null
     for t, lo, hi in zip(tubes.tubes, limits.r_min, limits.r_max):
         si = {**{f: getattr(t, f) for f in TUBE_RANGES}, "r_min": lo, "r_max": hi}
         lines.append("[[tube]]")

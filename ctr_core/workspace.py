@@ -213,14 +213,24 @@ class Workspace:
     def z_centres(self) -> np.ndarray:
         return self.z0 + (np.arange(self.reachable.shape[1]) + 0.5) * self.cell
 
+    def weights(self, cls: str) -> np.ndarray:
+        """(nR, nz): 1 for a cell of the class inside it, ½ for one on its edge (a 4-neighbour outside): the
+        boundary runs through an edge cell, which a class's region covers half of on average.  So the areas
+        converge with the cell as h² rather than h (counting edge cells whole adds half a cell per cell of
+        boundary); at R = 0 the axis is no edge."""
+        m = getattr(self, cls)
+        pad = np.pad(m, 1, constant_values=False)
+        pad[0, 1:-1] = m[0]  # R < 0 mirrors R > 0: not an edge
+        inner = pad[:-2, 1:-1] & pad[2:, 1:-1] & pad[1:-1, :-2] & pad[1:-1, 2:]
+        return np.where(m, np.where(inner, 1.0, 0.5), 0.0)
+
     def area(self, cls: str) -> float:
-        """Area [m²] of the cells of a class (reachable, stable, connected) in the (R, z) half-plane."""
-        return float(getattr(self, cls).sum()) * self.cell**2
+        """Area [m²] of a class (reachable, stable, connected) in the (R, z) half-plane (:meth:`weights`)."""
+        return float(self.weights(cls).sum()) * self.cell**2
 
     def volume(self, cls: str) -> float:
-        """Volume [m³] swept by the class's cells about z (Pappus: 2π R_centre per cell area)."""
-        mask = getattr(self, cls)
-        return float(np.sum(mask * (2 * math.pi * self.R_centres[:, None]))) * self.cell**2
+        """Volume [m³] the class sweeps about z (Pappus: 2π R_centre per cell, :meth:`weights`)."""
+        return float(np.sum(self.weights(cls) * (2 * math.pi * self.R_centres[:, None]))) * self.cell**2
 
 
 @njit(cache=True, nogil=True)

@@ -60,8 +60,10 @@ def test_classes_nest_and_the_sigma_range_is_over_connected_configurations(coars
     both = ws.connected
     assert np.all(ws.sigma_min[both] <= ws.sigma_max[both]) and np.all(ws.sigma_min[both] > 0)
     assert ws.area("reachable") > ws.area("stable")  # Table 3 snaps: some of its workspace only unstably
-    # Pappus: a volume is the areas' sum of 2π R_centre
-    assert ws.volume("stable") == pytest.approx(2 * math.pi * np.sum(ws.stable * ws.R_centres[:, None]) * ws.cell**2)
+    # Pappus: a volume is the areas' sum of 2π R_centre; edge cells count half, inner ones whole
+    w = ws.weights("stable")
+    assert set(np.unique(w)) <= {0.0, 0.5, 1.0} and (w == 1).sum() > (w == 0.5).sum() > 0
+    assert ws.volume("stable") == pytest.approx(2 * math.pi * np.sum(w * ws.R_centres[:, None]) * ws.cell**2)
 
 
 def test_connectivity_wraps_the_angles_and_stops_at_unstable_walls():
@@ -109,9 +111,69 @@ def test_the_command_writes_its_files_and_resumes(tmp_path, capsys):
         "witness_r1",
     } <= set(t.column_names)
     conn = np.asarray(t.column("connected"))
-    assert conn.sum() * 25 == pytest.approx(first["area_mm2"]["connected"])
+    assert conn.sum() * 25 * 0.5 <= first["area_mm2"]["connected"] <= conn.sum() * 25  # edge cells count half
     assert "connected" in (tmp_path / "report.md").read_text()
     assert main(args) == 0  # resumed: nothing solved again, the same figures
     again = json.loads((tmp_path / "summary.json").read_text())
     assert again["chunks_solved_now"] == 0 and again["area_mm2"] == first["area_mm2"]
     assert main([*args, "--cell", "-1"]) == 2 and "cell" in capsys.readouterr().err
+
+
+def test_design_ranks_designs_by_their_connected_workspace_on_dask(tmp_path):
+    from app.cli import main
+    from ctr_core import tubefile
+
+    args = ["design", "--vary", "curvature3=5,20", "--objective", "connected_volume", "--workers", "2"]
+    assert main([*args, "--no-progress", "--out", str(tmp_path)]) == 0
+    rows = (tmp_path / "designs.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("design,curvature3,connected_volume_mm3")
+    report = (tmp_path / "report.md").read_text()
+    assert "| 1 |" in report and "| 2 |" in report
+    vols = {float(r.split(",")[1]): float(r.split(",")[2]) for r in rows[1:]}
+    best, _ = tubefile.load(tmp_path / "best-1.toml")
+    assert best.tubes[2].curvature == pytest.approx(max(vols, key=vols.get))  # the file is the top-ranked design
+    assert all(v > 0 for v in vols.values())
+
+
+def test_the_live_workspace_view_shows_the_tip_and_goes_there_without_a_snap(app):
+    from browser import wait_until
+
+    from app.live.workspace_view import PX, image
+
+    v = app.viewer.workspace
+    assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"
+    d = v.data
+    assert (d["classes"] == 3).any() and d["threshold"] == app.session.snapshot().threshold
+    snaps = len(app.session.snapshot().snaps)
+    v.num_R.value, v.num_z.value = 35.0, 70.0
+    v._go(None)  # what the button does
+    target = v.target_for(35.0, 70.0, 0.0)
+    assert wait_until(lambda: np.linalg.norm(app.session.snapshot().target[[2]] - target[[2]]) < 1e-9, 5)
+    assert math.hypot(*app.session.snapshot().target[:2]) == pytest.approx(math.hypot(*target[:2]))
+    assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
+    s = app.session.snapshot()
+    assert len(s.snaps) == snaps and s.stability_aware  # arrived without a snap, instability avoidance on
+    img = image(d["classes"], d["cell"], d["z0"], s.tip_physical)
+    assert img.shape == (d["classes"].shape[1] * PX, d["classes"].shape[0] * PX, 3)
+    assert (img == 0).all(axis=2).sum() >= PX * PX  # the tip's black square is drawn
+
+
+def test_the_area_of_a_known_region_converges_with_the_cell():
+    # the half-disk R² + (z − 60 mm)² ≤ (30 mm)², marked as samples would mark it (every cell it touches): the
+    # estimate (edge cells half) at 2 and 1 mm within 2 % of each other and 3 % of π r²/2; whole cells are not
+    exact = math.pi * 0.03**2 / 2
+    est, raw = [], []
+    for cell in (2e-3, 1e-3):
+        nR, nz = int(0.04 / cell), int(0.12 / cell)
+        Rc = (np.arange(nR) + 0.5) * cell
+        zc = (np.arange(nz) + 0.5) * cell
+        dz = np.maximum(np.abs(zc[None, :] - 0.06) - cell / 2, 0)
+        mask = np.hypot(np.maximum(Rc[:, None] - cell / 2, 0), dz) <= 0.03
+        nan = np.full(mask.shape, np.nan)
+        ws = W.Workspace(
+            cell, 0.0, 0.0, mask, mask, mask, nan, nan, np.full(mask.shape + (6,), np.nan), nan, True, 0, 0, 0
+        )
+        est.append(ws.area("connected"))
+        raw.append(mask.sum() * cell**2)
+    assert est[0] == pytest.approx(est[1], rel=0.02) and all(abs(a / exact - 1) < 0.03 for a in est)
+    assert raw[0] / raw[1] - 1 > 0.02

@@ -32,6 +32,7 @@ from .pool import Busy
 from .replay import SPEEDS as REPLAY_SPEEDS
 from .scene import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, ELLIPSOID_N, TUBE_COLOURS, RobotScene, cue_colour
 from .session import GAIN_NAMES, Session
+from .workspace_view import WorkspaceView
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
 RENDER_HZ = 30.0
@@ -330,6 +331,7 @@ class Viewer:
             self.img_s = g.add_image(blank, label="S (truncated to 0…1)", format="jpeg")
             self.img_c = g.add_image(blank, label="σ_C (log scale, stable region)", format="jpeg")
             self.md_maps = g.add_markdown("computing…")
+            self.workspace = None if getattr(self.session, "replay", False) else WorkspaceView(g, s, self._notify)
         with tabs.add_tab("Tubes", viser.Icon.TOOLS):
             g.add_markdown(
                 "The robot as a tube file (TOML, innermost tube first, units in the keys; `--tubes` and "
@@ -573,6 +575,8 @@ class Viewer:
                 now = time.perf_counter()
                 if now - last_maps >= 1.0 / HEATMAP_HZ:
                     self._render_maps(snap)
+                    if self.workspace is not None:
+                        self.workspace.update(snap)
                     last_maps = now
             except Exception as exc:  # never let a drawing problem stop the view; its traceback once
                 if isinstance(exc, RuntimeError) and "deque mutated" in str(exc):

@@ -36,8 +36,10 @@ def designs(base, vary: list[str], samples: int | None, seed: int) -> tuple[list
     bad = [nm for nm in names if not _TUBE_RE.match(nm)]
     if bad:
         raise ValueError(f"design varies tube parameters only (curvatureK, straight_lengthK, lengthK), not {bad}")
+    from ctr_core.tubes import TubeSet
+
     sets = []
-    for case in cases:
+    for k, case in enumerate(cases):
         tubes = base
         for key, value in case.items():
             m = _TUBE_RE.match(key)
@@ -46,7 +48,7 @@ def designs(base, vary: list[str], samples: int | None, seed: int) -> tuple[list
             if not 0 <= i < tubes.n:
                 raise ValueError(f"{key}: there is no tube {i + 1}")
             tubes = tubes.replace(i, **{attr: float(value) * scale})
-        sets.append(tubes)
+        sets.append(TubeSet(tubes.tubes, f"{base.name or 'robot'} design {k + 1}"))
     return names, cases, sets
 
 
