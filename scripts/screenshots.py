@@ -16,6 +16,9 @@
 - ``screenshot-editor.png``: the Tubes tab after Check (valid; the Table 3 set can snap, where and how low S goes);
 - ``screenshot-replay.png``: the replay of the session above: the timeline, and the plots' replay-time markers.
 
+``--workspace`` takes only ``screenshot-workspace.png``: the Maps tab's workspace view after "Go there" to
+(R, z) = (35, 70) mm: the classes, the tip's cell, the line of text.
+
 ``--compile-panel`` takes only ``screenshot-compile.png``: a first start (``serve`` on an empty numba cache, a new
 temporary folder), the 3D view 20 s in, while the kernels compile.
 """
@@ -70,13 +73,48 @@ def compile_panel(out: str) -> int:
     return 0
 
 
+def workspace_shot(out: str) -> int:
+    app = App(port=0, api_port=0, sessions_dir=tempfile.mkdtemp(prefix="ctr-shots-")).start()
+    s = app.session
+    try:
+        with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo", (1600, 1000)) as cm:
+            _, page = cm
+            open_viewer(app, cm)
+            v = app.viewer.workspace
+            wait_until(lambda: v.data is not None, 180)
+            page.get_by_role("tab", name="Maps").click()
+            snaps = len(s.snapshot().snaps)
+            for label, value in (("Go to R (mm)", "35"), ("Go to z (mm)", "70")):
+                page.get_by_label(label).fill(value)
+                page.keyboard.press("Enter")
+            page.get_by_role("button", name="Go there (stability-aware)").click()
+            wait_until(lambda: s.snapshot().error_physical < 0.2e-3 and s.snapshot().time_s > 2, 30)
+            time.sleep(2.0)
+            page.get_by_role("button", name="Go there (stability-aware)").scroll_into_view_if_needed()
+            page.mouse.move(300, 900)
+            time.sleep(1.5)
+            page.screenshot(path=os.path.join(out, "screenshot-workspace.png"))
+            snap = s.snapshot()
+            print(
+                f"Go there: tip {np.round(snap.tip_physical * 1e3, 2).tolist()} mm (R = "
+                f"{np.hypot(*snap.tip_physical[:2]) * 1e3:.1f} mm), error {snap.error_physical * 1e3:.3f} mm, "
+                f"snaps {len(snap.snaps) - snaps}"
+            )
+    finally:
+        app.stop()
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default=os.path.join(ROOT, "static"))
     ap.add_argument("--compile-panel", action="store_true", help="only the first start's compile panel")
+    ap.add_argument("--workspace", action="store_true", help="only the Maps tab's workspace view")
     args = ap.parse_args(argv)
     if args.compile_panel:
         return compile_panel(args.out)
+    if args.workspace:
+        return workspace_shot(args.out)
     app = App(port=0, api_port=0, sessions_dir=tempfile.mkdtemp(prefix="ctr-shots-")).start()
     s = app.session
     try:

@@ -269,7 +269,8 @@ def report(s: dict) -> str:
         f"# Workspace of {s['robot']} at S* = {s['threshold']:g}",
         "",
         f"Grid: {s['grid']['angles']} points per relative tip angle, {s['grid']['lengths']} per exposed length "
-        f"({s['grid']['configurations']:,} configurations, {s['configurations']:,} valid); cells of "
+        f"({s['grid']['configurations']:,} configurations; {s['configurations']:,} valid ones solved with the "
+        "grid's gaps filled); cells of "
         f"{s['cell_mm']:g} mm.",
         "",
         "| class | area (mm²) | volume swept about z (mm³) |",
