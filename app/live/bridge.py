@@ -31,40 +31,16 @@ from urllib.parse import urlsplit
 
 import foxglove
 import numpy as np
-from foxglove import Channel, Context, Schema
-from foxglove.channels import FrameTransformsChannel, JointStatesChannel, SceneUpdateChannel
+from foxglove import Context
 from foxglove.websocket import Capability, ServerListener, StatusLevel
 
 from . import fgmessages as fm
 from .access import Access
 
 RATE_HZ = 30.0  # the 3D view's rate (viewer.RENDER_HZ)
-EVENTS_SCHEMA = {"title": "ctr_teleop.Event", "type": "object"}  # one line of events.jsonl (app/live/log.py)
 TARGET_TOPIC = "/target"
 HANDSHAKE_TIMEOUT_S = 10.0
 HANDSHAKE_LIMIT = 16 << 10  # bytes of request head
-
-
-class Channels:
-    """The bridge's channels on their own SDK Context (nothing else of the process logs to them)."""
-
-    def __init__(self, ctx: Context):
-        self.robot = SceneUpdateChannel("/robot", context=ctx)
-        self.tf = FrameTransformsChannel("/tf", context=ctx)
-        self.joints = JointStatesChannel("/joint_states", context=ctx)
-        self.stability = json_channel("/stability", fm.STABILITY_SCHEMA, ctx)
-        self.compliance = json_channel("/compliance", fm.COMPLIANCE_SCHEMA, ctx)
-        self.events = json_channel("/events", EVENTS_SCHEMA, ctx)
-
-
-def json_channel(topic: str, schema: dict, ctx: Context) -> Channel:
-    """A JSON channel whose schema is named by its title (as the Foxglove app lists it)."""
-    return Channel(
-        topic,
-        schema=Schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()),
-        message_encoding="json",
-        context=ctx,
-    )
 
 
 class _Listener(ServerListener):
@@ -132,7 +108,7 @@ class Bridge:
         self._ellipsoid_force = ellipsoid_force
         self.rate_hz = rate_hz
         self.ctx = Context()
-        self.ch = Channels(self.ctx)
+        self.ch = fm.Channels(self.ctx)
         self._subs: dict[str, int] = {}
         self._lock = threading.Lock()
         self._resend_scene = False

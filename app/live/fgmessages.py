@@ -24,6 +24,8 @@ import json
 import math
 
 import numpy as np
+from foxglove import Channel, Schema
+from foxglove.channels import FrameTransformsChannel, JointStatesChannel, SceneUpdateChannel
 from foxglove.messages import (
     Color,
     FrameTransform,
@@ -86,6 +88,32 @@ COMPLIANCE_SCHEMA = _json_schema(
         "hold": "number",  # ctr_core/controller/priority.py HOLD_*: what stops σ_C tuning (0: tuning or off)
     },
 )
+
+
+EVENTS_SCHEMA = {"title": "ctr_teleop.Event", "type": "object"}  # one line of events.jsonl (app/live/log.py)
+
+
+def json_channel(topic: str, schema: dict, ctx) -> Channel:
+    """A JSON channel on the SDK Context ``ctx`` whose schema is named by its title (as Foxglove lists it)."""
+    return Channel(
+        topic,
+        schema=Schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()),
+        message_encoding="json",
+        context=ctx,
+    )
+
+
+class Channels:
+    """The Foxglove channels of the module docstring on an SDK Context of their own (the live bridge's, or one
+    MCAP file's): nothing else of the process logs to them."""
+
+    def __init__(self, ctx):
+        self.robot = SceneUpdateChannel("/robot", context=ctx)
+        self.tf = FrameTransformsChannel("/tf", context=ctx)
+        self.joints = JointStatesChannel("/joint_states", context=ctx)
+        self.stability = json_channel("/stability", STABILITY_SCHEMA, ctx)
+        self.compliance = json_channel("/compliance", COMPLIANCE_SCHEMA, ctx)
+        self.events = json_channel("/events", EVENTS_SCHEMA, ctx)
 
 
 def stamp(t: float) -> Timestamp:

@@ -25,7 +25,6 @@ from datetime import datetime
 import numpy as np
 import pyarrow as pa
 from foxglove import Channel, Context, Schema, open_mcap
-from foxglove.channels import FrameTransformsChannel, JointStatesChannel, SceneUpdateChannel
 from foxglove.mcap import MCAPWriteOptions
 
 from . import fgmessages as fm
@@ -33,7 +32,6 @@ from .scene import ELLIPSOID_N
 
 SCENE_HZ = 10.0  # /robot, /tf, /joint_states, /stability, /compliance per second of simulation time
 CDR_LE = b"\x00\x01\x00\x00"  # CDR encapsulation header, little-endian
-EVENTS_SCHEMA = {"title": "ctr_teleop.Event", "type": "object"}
 STEP_TOPIC, STEP_SCHEMA = "/log/step", "ctr_teleop/msg/Step"
 # Message indexes (16 bytes per message, uncompressed: 14 % of a file) only spare a reader the decompression of
 # a 1 MiB chunk it seeks into; the chunk indexes that Foxglove and the mcap reader seek with stay.
@@ -129,10 +127,11 @@ def scene_rows(time_s: np.ndarray, hz: float = SCENE_HZ) -> np.ndarray:
     return np.unique(np.r_[rows, len(time_s) - 1])
 
 
-class _Writer:
-    """The channels of one file on a Context of their own."""
+class _Writer(fm.Channels):
+    """The channels of one file on a Context of their own: the Foxglove ones and the per-step channel."""
 
     def __init__(self, ctx: Context, n: int):
+        super().__init__(ctx)
         ch = step_channel(n)
         self.step = Channel(
             ch["topic"],
@@ -140,12 +139,6 @@ class _Writer:
             message_encoding="cdr",
             context=ctx,
         )
-        self.robot = SceneUpdateChannel("/robot", context=ctx)
-        self.tf = FrameTransformsChannel("/tf", context=ctx)
-        self.joints = JointStatesChannel("/joint_states", context=ctx)
-        self.stability = _json("/stability", fm.STABILITY_SCHEMA, ctx)
-        self.compliance = _json("/compliance", fm.COMPLIANCE_SCHEMA, ctx)
-        self.events = _json("/events", EVENTS_SCHEMA, ctx)
 
     def scene(self, snap, t_ns: int) -> None:
         force = ELLIPSOID_N if snap.compliance != "off" else 0.0  # the ellipsoid while σ_C is tuned
@@ -154,15 +147,6 @@ class _Writer:
         self.joints.log(fm.joint_states(snap.time_s, snap.q_physical, snap.q_model, snap.n), log_time=t_ns)
         self.stability.log(fm.dumps(fm.stability(snap)), log_time=t_ns)
         self.compliance.log(fm.dumps(fm.compliance(snap)), log_time=t_ns)
-
-
-def _json(topic: str, schema: dict, ctx: Context) -> Channel:
-    return Channel(
-        topic,
-        schema=Schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()),
-        message_encoding="json",
-        context=ctx,
-    )
 
 
 def write_session(f, table: pa.Table, events: list[dict], metadata: dict, n: int, scene_hz: float = SCENE_HZ) -> None:
