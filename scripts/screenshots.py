@@ -81,8 +81,9 @@ def workspace_shot(out: str) -> int:
             _, page = cm
             open_viewer(app, cm)
             v = app.viewer.workspace
-            wait_until(lambda: v.data is not None, 180)
             page.get_by_role("tab", name="Maps").click()
+            page.get_by_role("button", name="Compute the workspace").click()
+            wait_until(lambda: v.data is not None, 180)
             snaps = len(s.snapshot().snaps)
             for label, value in (("Go to R (mm)", "35"), ("Go to z (mm)", "70")):
                 page.get_by_label(label).fill(value)

@@ -141,6 +141,8 @@ def test_the_live_workspace_view_shows_the_tip_and_goes_there_without_a_snap(app
     from app.live.workspace_view import PX, image
 
     v = app.viewer.workspace
+    assert v.data is None and not v.asked  # nothing is computed unasked
+    v.ask()  # what the Compute button does
     assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"
     d = v.data
     assert (d["classes"] == 3).any() and d["threshold"] == app.session.snapshot().threshold

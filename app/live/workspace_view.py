@@ -1,8 +1,10 @@
 """The Maps tab's workspace: the current robot's (R, z) classes (ctr_core/workspace.py) with the tip on them, and
 "Go there", which drives the tip to a chosen cell through the stability-aware controller.
 
-The classes are computed in the server's work pool (app/live/pool.py) on a coarse grid (:data:`LIVE`), once per
-robot and S*; the image (cells drawn with numpy, R right, z up) is redrawn when the tip changes cell.  "Go there"
+The classes are computed in the background, in the server's work pool (app/live/pool.py), on a coarse grid
+(:data:`LIVE`), when the operator asks (**Compute the workspace**: a few seconds of a core, which the start of a
+session should not spend unasked, and which would hold up the Fig. 5 maps behind it), and again for a new robot or
+S* once asked; the image (cells drawn with numpy, R right, z up) is redrawn when the tip changes cell.  "Go there"
 takes the connected cell nearest to the asked (R, z), and sets the target to its witness's tip turned about z to
 the robot's present azimuth (the workspace is the same at every azimuth), with instability avoidance on.
 """
@@ -15,6 +17,7 @@ import threading
 import numpy as np
 
 LIVE = {"angles": 24, "lengths": 6, "cell_mm": 3.0}
+MAX_TUBES = 3  # four tubes on the live grid would be 18 million configurations, minutes of the work pool
 PX = 6  # pixels per cell
 COLOURS = {  # RGB: not reachable, only unstably, stable not connected, connected
     0: (255, 255, 255),
@@ -77,17 +80,33 @@ class WorkspaceView:
         )
         blank = np.full((PX * 10, PX * 10, 3), 255, np.uint8)
         self.img = gui.add_image(blank, label="workspace (R right, z up)", format="png")
+        self.btn_compute = gui.add_button("Compute the workspace", hint="a few seconds in the background")
         self.num_R = gui.add_number("Go to R (mm)", 20.0, min=0.0, max=500.0, step=1.0)
         self.num_z = gui.add_number("Go to z (mm)", 60.0, min=-500.0, max=1000.0, step=1.0)
         self.btn_go = gui.add_button("Go there (stability-aware)", hint="the connected cell nearest to (R, z)")
-        self.md = gui.add_markdown("computing…")
+        self.md = gui.add_markdown("")
+        self.asked = False  # computed only once the operator asks (then kept up to date)
+        self.btn_compute.on_click(lambda e: self.ask())
         self.btn_go.on_click(lambda e: self._go(e.client))
+
+    def ask(self) -> None:
+        """What the Compute button does: compute now, and again for a new robot or S*."""
+        self.asked = True
+        self._key = None
+        self.md.content = "computing the workspace…"
 
     def update(self, snap) -> None:
         """From the render thread: start a computation for a new robot or S*, draw when something changed."""
         from ctr_core import presets
 
+        if not self.asked:
+            return
         key = (snap.preset, round(float(snap.threshold), 6))
+        if snap.n > MAX_TUBES:
+            if self._key != key:
+                self._key, self.data, self._drawn = key, None, None
+                self.md.content = f"The workspace view covers robots of two and three tubes; this one has {snap.n}."
+            return
         with self._lock:
             if key != self._key and (self._future is None or self._future.done()):
                 self._key = key
