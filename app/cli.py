@@ -254,7 +254,7 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
     _robot_options(s)
     s.add_argument("--trajectory", choices=("torus", "regulate"), default="torus")
     s.add_argument("--controller", choices=("unaware", "aware"), default="aware")
-    s.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
+    s.add_argument("--threshold", type=float, default=0.0, help=THRESHOLD_HELP)
     s.add_argument("--compliance", choices=("off", "max", "min"), default="off")
     s.add_argument(
         "--priority",
@@ -397,6 +397,16 @@ def cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+THRESHOLD_HELP = "stability threshold S* (default 0)"
+
+
+def _grid_study_options(p: argparse.ArgumentParser) -> None:
+    """What `map`, `workspace` and `design` share: --serial, --out and the engine's options."""
+    p.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
+    p.add_argument("--out", required=True)
+    _engine_options(p)
+
+
 def _engine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cluster",
@@ -456,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the (R, z) workspace: reachable, stable, connected to home through S >= S*, the sigma_C range there",
     )
     _robot_options(ws)
-    ws.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
+    ws.add_argument("--threshold", type=float, default=0.0, help=THRESHOLD_HELP)
     ws.add_argument("--cell", type=float, default=2.0, help="(R, z) cell size [mm] (default 2)")
     ws.add_argument("--angles", type=int, default=None, help="grid points per relative tip angle (default 36)")
     ws.add_argument("--lengths", type=int, default=None, help="grid points per exposed length (default 10)")
@@ -465,9 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also the traditional design: every precurvature scaled by the largest c <= 1 that cannot snap",
     )
-    ws.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
-    ws.add_argument("--out", required=True)
-    _engine_options(ws)
+    _grid_study_options(ws)
     ws.set_defaults(func=cmd_workspace)
 
     dz = sub.add_parser("design", help="tube designs searched on Dask, scored by their connected workspace")
@@ -476,10 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     dz.add_argument("--samples", type=int, default=None, help="random designs within the ranges")
     dz.add_argument("--seed", type=int, default=0)
     dz.add_argument("--objective", choices=("connected_volume", "sigma_range", "both"), default="connected_volume")
-    dz.add_argument("--threshold", type=float, default=0.0, help="stability threshold S* (default 0)")
-    dz.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
-    dz.add_argument("--out", required=True)
-    _engine_options(dz)
+    dz.add_argument("--threshold", type=float, default=0.0, help=THRESHOLD_HELP)
+    _grid_study_options(dz)
     dz.set_defaults(func=cmd_design)
 
     m = sub.add_parser("map", help="large S / sigma_C / workspace maps in chunks on Dask")
@@ -496,9 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--bins", type=int, default=60, help="R bins (z gets twice as many) for the workspace")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--chunk", type=int, default=20_000, help="solves per task")
-    m.add_argument("--serial", action="store_true", help="compute in this process, without Dask")
-    m.add_argument("--out", required=True)
-    _engine_options(m)
+    _grid_study_options(m)
     m.set_defaults(func=cmd_map)
 
     v = sub.add_parser("serve", help="the browser teleoperation simulator (viser 3D view + FastAPI)")

@@ -200,10 +200,11 @@ class Workspace:
     sigma_max: np.ndarray
     witness: np.ndarray  # (nR, nz, 2N) the stable configuration with the highest S (NaN: not stable)
     witness_S: np.ndarray  # (nR, nz)
-    home_connected: bool  # home itself is stable (else nothing is connected)
+    home_stable: bool  # home itself is stable (else nothing is connected)
     configurations: int  # valid configurations solved
     stable_configurations: int
     connected_configurations: int
+    witness_Rz: np.ndarray | None = None  # (nR, nz, 2) [m] the witness's tip (R, z) (NaN: not stable)
 
     @property
     def R_centres(self) -> np.ndarray:
@@ -387,9 +388,11 @@ def classify(
     best = np.flatnonzero(stable & (S == wS[np.maximum(ci, 0)]))  # the stable configurations of each cell's top S
     cells_of, first = np.unique(ci[best], return_index=True)
     witness = np.full((cells, 2 * n), np.nan)
+    witness_Rz = np.full((cells, 2), np.nan)
     size = grid.size
     for c, k in zip(cells_of, best[first]):
         witness[c] = grid.q_of(k) if k < size else Q[k - size]
+        witness_Rz[c] = R[k], z[k]
     wS[~np.isfinite(wS)] = np.nan
     shape2 = (nR, nz)
     return Workspace(
@@ -403,10 +406,11 @@ def classify(
         sigma_max=smax.reshape(shape2),
         witness=witness.reshape(nR, nz, 2 * n),
         witness_S=wS.reshape(shape2),
-        home_connected=bool(stable[start]),
+        home_stable=bool(stable[start]),
         configurations=int(ok.sum()),
         stable_configurations=int(stable.sum()),
         connected_configurations=int(connected.sum()),
+        witness_Rz=witness_Rz.reshape(nR, nz, 2),
     )
 
 

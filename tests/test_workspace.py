@@ -48,6 +48,7 @@ def test_every_witness_checks_out_by_an_independent_solve(coarse):
         R = math.hypot(p[0], p[1])
         assert i * ws.cell - 1e-6 <= R <= (i + 1) * ws.cell + 1e-6
         assert ws.z0 + j * ws.cell - 1e-6 <= p[2] <= ws.z0 + (j + 1) * ws.cell + 1e-6
+        np.testing.assert_allclose(ws.witness_Rz[i, j], [R, p[2]], atol=2e-6)  # the grid's float32 tip
         S = _reference_S(ts, q)
         assert S >= THRESHOLD and S == pytest.approx(ws.witness_S[i, j], rel=2e-3)  # float32 S on the grid
 
@@ -55,7 +56,7 @@ def test_every_witness_checks_out_by_an_independent_solve(coarse):
 def test_classes_nest_and_the_sigma_range_is_over_connected_configurations(coarse):
     _, g, out, ws = coarse
     assert np.all(ws.connected <= ws.stable) and np.all(ws.stable <= ws.reachable)
-    assert ws.home_connected and ws.connected.any()
+    assert ws.home_stable and ws.connected.any()
     assert np.all(np.isnan(ws.sigma_min[~ws.connected]))
     both = ws.connected
     assert np.all(ws.sigma_min[both] <= ws.sigma_max[both]) and np.all(ws.sigma_min[both] > 0)

@@ -235,14 +235,7 @@ class Bridge:
             if resend or not fm.same(self._robot_key, key):  # an unchanged robot is not sent again (entities persist)
                 self.ch.robot.log(fm.scene_update(snap, force))
                 self._robot_key = key
-        if self._wants("/tf"):
-            self.ch.tf.log(fm.frame_transforms(snap))
-        if self._wants("/joint_states"):
-            self.ch.joints.log(fm.joint_states(snap.time_s, snap.q_physical, snap.q_model, snap.n))
-        if self._wants("/stability"):
-            self.ch.stability.log(fm.dumps(fm.stability(snap)))
-        if self._wants("/compliance"):
-            self.ch.compliance.log(fm.dumps(fm.compliance(snap)))
+        self.ch.log_state(snap, self._wants)
         self.published += 1
 
     def _events(self, snap) -> None:

@@ -115,6 +115,19 @@ class Channels:
         self.compliance = json_channel("/compliance", COMPLIANCE_SCHEMA, ctx)
         self.events = json_channel("/events", EVENTS_SCHEMA, ctx)
 
+    def log_state(self, snap, wants=lambda topic: True, log_time: int | None = None) -> None:
+        """``/tf``, ``/joint_states``, ``/stability`` and ``/compliance`` of one snapshot, those ``wants(topic)``
+        asks for (the bridge: the subscribed ones), at ``log_time`` [ns] (None: now)."""
+        kw = {} if log_time is None else {"log_time": log_time}
+        for topic, channel, make in (
+            ("/tf", self.tf, lambda: frame_transforms(snap)),
+            ("/joint_states", self.joints, lambda: joint_states(snap.time_s, snap.q_physical, snap.q_model, snap.n)),
+            ("/stability", self.stability, lambda: dumps(stability(snap))),
+            ("/compliance", self.compliance, lambda: dumps(compliance(snap))),
+        ):
+            if wants(topic):
+                channel.log(make(), **kw)
+
 
 def stamp(t: float) -> Timestamp:
     """A message timestamp of a non-negative time [s]."""
@@ -128,10 +141,6 @@ def _colour(rgb, a: float = 1.0) -> Color:
 
 
 POSE = Pose(orientation=Quaternion(w=1.0))
-
-
-def _point(p) -> Point3:
-    return Point3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
 
 def _sphere(centre, diameters, rgb, a: float = 1.0, orientation: Quaternion | None = None) -> SpherePrimitive:

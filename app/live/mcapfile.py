@@ -143,10 +143,7 @@ class _Writer(fm.Channels):
     def scene(self, snap, t_ns: int) -> None:
         force = ELLIPSOID_N if snap.compliance != "off" else 0.0  # the ellipsoid while σ_C is tuned
         self.robot.log(fm.scene_update(snap, force), log_time=t_ns)
-        self.tf.log(fm.frame_transforms(snap), log_time=t_ns)
-        self.joints.log(fm.joint_states(snap.time_s, snap.q_physical, snap.q_model, snap.n), log_time=t_ns)
-        self.stability.log(fm.dumps(fm.stability(snap)), log_time=t_ns)
-        self.compliance.log(fm.dumps(fm.compliance(snap)), log_time=t_ns)
+        self.log_state(snap, log_time=t_ns)
 
 
 def write_session(f, table: pa.Table, events: list[dict], metadata: dict, n: int, scene_hz: float = SCENE_HZ) -> None:

@@ -28,20 +28,17 @@ COLOURS = {  # RGB: not reachable, only unstably, stable not connected, connecte
 
 
 def compute(tubes, limits, threshold: float) -> dict:
-    """The live workspace (module-level: it runs in a pool worker): the classes and each cell's witness tip [m]."""
+    """The live workspace (module-level: it runs in a pool worker): the classes and each cell's witness tip (R, z)
+    [m]."""
     from ctr_core import workspace as W
-    from ctr_core.kinematics.state import solve
 
     grid = W.grid_for(tubes, limits, LIVE["angles"], LIVE["lengths"])
     out = W.solve_block(tubes, grid.r_combos(), grid.thetas, threshold)
     ws = W.classify(
         grid, *(out[k] for k in ("S", "sigma_c", "R", "z", "ok")), threshold, LIVE["cell_mm"] * 1e-3, tubes=tubes
     )
-    tips = np.full(ws.witness.shape[:2] + (3,), np.nan)
-    for i, j in np.argwhere(ws.connected):
-        tips[i, j] = solve(tubes, ws.witness[i, j], jacobian=False, compliance=False, backbone=False).tip_position
     cls = np.where(ws.connected, 3, np.where(ws.stable, 2, np.where(ws.reachable, 1, 0))).astype(np.uint8)
-    return {"classes": cls, "cell": ws.cell, "z0": ws.z0, "tips": tips, "threshold": threshold,
+    return {"classes": cls, "cell": ws.cell, "z0": ws.z0, "tips": ws.witness_Rz, "threshold": threshold,
             "connected_mm2": ws.area("connected") * 1e6}  # fmt: skip
 
 
@@ -154,9 +151,8 @@ class WorkspaceView:
         c = d["cell"]
         centres = np.c_[(ij[:, 0] + 0.5) * c, d["z0"] + (ij[:, 1] + 0.5) * c]
         k = int(np.argmin(np.hypot(centres[:, 0] - R_mm * 1e-3, centres[:, 1] - z_mm * 1e-3)))
-        tip = d["tips"][ij[k, 0], ij[k, 1]]
-        r = math.hypot(tip[0], tip[1])
-        return np.array([r * math.cos(azimuth), r * math.sin(azimuth), tip[2]])
+        r, z = d["tips"][ij[k, 0], ij[k, 1]]
+        return np.array([r * math.cos(azimuth), r * math.sin(azimuth), z])
 
     def _go(self, client) -> None:
         snap = self.session.snapshot()

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .workspace import KEYS, compute_engine, solve_grid
+from .workspace import KEYS, compute_engine, figures, solve_grid
 
 OBJECTIVES = ("connected_volume", "sigma_range", "both")
 COARSE = {"angles": 24, "lengths": 6, "cell_mm": 4.0}
@@ -53,13 +53,11 @@ def designs(base, vary: list[str], samples: int | None, seed: int) -> tuple[list
 
 
 def score(ws) -> dict:
-    vol = ws.volume("connected") * 1e9
+    fig = figures(ws)
     ratio = np.log10(ws.sigma_max / ws.sigma_min)[ws.connected & np.isfinite(ws.sigma_min) & (ws.sigma_min > 0)]
     return {
-        "connected_volume_mm3": vol,
-        "connected_area_mm2": ws.area("connected") * 1e6,
-        "stable_area_mm2": ws.area("stable") * 1e6,
-        "reachable_area_mm2": ws.area("reachable") * 1e6,
+        "connected_volume_mm3": fig["volume_mm3"]["connected"],
+        **{f"{c}_area_mm2": fig["area_mm2"][c] for c in ("connected", "stable", "reachable")},
         "sigma_range_log10": float(np.median(ratio)) if ratio.size else 0.0,
     }
 

@@ -29,6 +29,7 @@ import numpy as np
 CELL_MM = 2.0
 CHUNK_CONFIGS = 30_000  # configurations per Dask task (about a second of one core)
 KEYS = ("S", "sigma_c", "R", "z", "ok")
+CLASSES = ("reachable", "stable", "connected")
 
 
 def solve_chunk(task) -> tuple:
@@ -121,16 +122,15 @@ def compute_engine(cluster=None, workers=None, serial=False):
         yield client
 
 
-def figures(ws, n: int) -> dict:
+def figures(ws) -> dict:
     """The areas [mm²] and volumes [mm³] of each class, and the counts."""
-    classes = ("reachable", "stable", "connected")
     return {
-        "area_mm2": {c: ws.area(c) * 1e6 for c in classes},
-        "volume_mm3": {c: ws.volume(c) * 1e9 for c in classes},
+        "area_mm2": {c: ws.area(c) * 1e6 for c in CLASSES},
+        "volume_mm3": {c: ws.volume(c) * 1e9 for c in CLASSES},
         "configurations": ws.configurations,
         "stable_configurations": ws.stable_configurations,
         "connected_configurations": ws.connected_configurations,
-        "home_stable": ws.home_connected,
+        "home_stable": ws.home_stable,
     }
 
 
@@ -173,7 +173,7 @@ def run(
             "threshold": threshold,
             "cell_mm": cell_mm,
             "grid": {"angles": len(grid.thetas), "lengths": grid.r_axes.shape[1], "configurations": grid.size},
-            **figures(ws, grid.n),
+            **figures(ws),
             "engine_start_seconds": engine_s,
             "solve_seconds": solve_s,
             "chunks_solved_now": solved,
@@ -189,7 +189,7 @@ def run(
                 "curvature_scale_c": c,
                 "scale_seconds": time.perf_counter() - t1 - solve2,
                 "solve_seconds": solve2,
-                **figures(trad_ws, grid.n),
+                **figures(trad_ws),
             }
             conn, tconn = summary["volume_mm3"]["connected"], summary["traditional"]["volume_mm3"]["connected"]
             summary["connected_volume_ratio"] = conn / tconn if tconn > 0 else None
@@ -263,8 +263,14 @@ def draw(ws, trad, summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _classes_table(fig: dict) -> list[str]:
+    """A report's table of the areas and volumes of each class (a ``figures`` dict)."""
+    rows = ["| class | area (mm²) | volume swept about z (mm³) |", "|---|---|---|"]
+    return rows + [f"| {c} | {fig['area_mm2'][c]:.0f} | {fig['volume_mm3'][c]:.0f} |" for c in CLASSES]
+
+
 def report(s: dict) -> str:
-    a, v = s["area_mm2"], s["volume_mm3"]
+    v = s["volume_mm3"]
     lines = [
         f"# Workspace of {s['robot']} at S* = {s['threshold']:g}",
         "",
@@ -273,11 +279,8 @@ def report(s: dict) -> str:
         "grid's gaps filled); cells of "
         f"{s['cell_mm']:g} mm.",
         "",
-        "| class | area (mm²) | volume swept about z (mm³) |",
-        "|---|---|---|",
+        *_classes_table(s),
     ]
-    for c in ("reachable", "stable", "connected"):
-        lines.append(f"| {c} | {a[c]:.0f} | {v[c]:.0f} |")
     t = s.get("traditional")
     if t:
         lines += [
@@ -285,11 +288,8 @@ def report(s: dict) -> str:
             f"Traditional design: the same tubes with every precurvature × c = {t['curvature_scale_c']:.3f}, the "
             "largest scale at which no configuration in the joint range is unstable.",
             "",
-            "| class | area (mm²) | volume (mm³) |",
-            "|---|---|---|",
+            *_classes_table(t),
         ]
-        for c in ("reachable", "stable", "connected"):
-            lines.append(f"| {c} | {t['area_mm2'][c]:.0f} | {t['volume_mm3'][c]:.0f} |")
         ratio = s.get("connected_volume_ratio")
         lines += [
             "",
