@@ -98,14 +98,15 @@ def test_a_target_published_on_target_moves_the_robot_and_refusals_are_events(fo
         assert _wait(lambda: np.linalg.norm(fox.session.snapshot().tip_physical - goal) < 0.5e-3)
         np.testing.assert_allclose(fox.session.snapshot().target, goal)
         c.publish(cid, b"not json")
+        c.publish(cid, b"[" * 100_000)  # nested deeper than Python's JSON parser recurses
         c.publish(cid, {"x": float("nan"), "y": 0.0, "z": 0.05})
         c.publish(cid, {"x": 5.0, "y": 0.0, "z": 0.05})  # outside the accepted box, as POST /api/target refuses it
-        c.pump(2.0, until=lambda: len(c.status) >= 3)
-        assert len(c.status) >= 3 and all(s["level"] == 1 for s in c.status)  # warnings
+        c.pump(2.0, until=lambda: len(c.status) >= 4)
+        assert len(c.status) >= 4 and all(s["level"] == 1 for s in c.status)  # warnings
         reasons = [
             e["reason"] for e in fox.session.log.events() if e["kind"] == "refused" and "target" in e.get("what", "")
         ]
-        assert any("not JSON" in r for r in reasons) and any("finite" in r for r in reasons)
+        assert sum("not JSON" in r for r in reasons) >= 2 and any("finite" in r for r in reasons)
         assert any("outside the accepted box" in r for r in reasons)
         c.pump(1.0)
         live = [m["reason"] for _, m in c.messages("/events") if m.get("kind") == "refused"]

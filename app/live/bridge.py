@@ -76,7 +76,7 @@ def parse_point3(encoding: str, data: bytes) -> np.ndarray:
         raise ValueError(f"{TARGET_TOPIC} takes JSON (foxglove.Point3 in metres), not {encoding!r}")
     try:
         msg = json.loads(data)
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:  # RecursionError: JSON nested too deep
         raise ValueError(f"not JSON ({exc})") from None
     if not isinstance(msg, dict) or not all(k in msg for k in "xyz"):
         raise ValueError(f'{TARGET_TOPIC} takes {{"x": .., "y": .., "z": ..}} in metres (foxglove.Point3)')
