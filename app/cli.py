@@ -83,7 +83,7 @@ def _scene_of(args):
     """The SceneMesh the flags describe, or None (a bad file: SceneError, one line)."""
     if getattr(args, "scene", None) is None:
         return None
-    from .obstacles import SceneMesh
+    from app.obstacles import SceneMesh
 
     return SceneMesh.load(args.scene, args.scene_units, args.scene_offset, args.scene_rotate)
 
@@ -168,7 +168,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ctr_core.logschema import strict_json
 
     (out / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, allow_nan=False))
-    from .paper import plotting
+    from app.paper import plotting
 
     plotting.run_overview(
         res, out / "overview.png", f"{args.preset}, {args.trajectory}, {args.controller}, compliance {args.compliance}"
@@ -206,12 +206,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     if not args.loop_thread:  # the control process imports and loads its kernels beside the server's imports
-        from .live.prestart import prestart
+        from app.live.control.prestart import prestart
 
         prestart()
+    from app.live.server import StartError, serve
     from ctr_core import presets
-
-    from .live.server import StartError, serve
 
     presets.get(args.preset)
     scene = _scene_of(args)
@@ -225,8 +224,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .live.replay import serve_replay
-    from .live.server import StartError
+    from app.live.replay.serve import serve_replay
+    from app.live.server import StartError
 
     try:
         return serve_replay(args.file, args.host, args.port, args.api_port, token=args.token)
@@ -235,7 +234,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .paper import reproduce
+    from app.paper import reproduce
 
     N = reproduce(args.out, progress_bar=not args.no_progress)
     print(f"reproduced in {N['total_wall_time_s']:.1f} s; see {args.out}/report.md")
@@ -280,9 +279,8 @@ def _simulate_options(s: argparse.ArgumentParser) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from app.studies.sweep import base_case, sweep
     from ctr_core import presets
-
-    from .studies.sweep import base_case, sweep
 
     presets.get(args.preset)
     if args.trajectory == "regulate" and args.point is None:
@@ -327,9 +325,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_map(args: argparse.Namespace) -> int:
+    from app.studies.bigmap import compute, write
     from ctr_core import presets
-
-    from .studies.bigmap import compute, write
 
     presets.get(args.preset)
     r = tuple(v * 1e-3 for v in args.r) if args.r is not None else (0.02, 0.02, 0.02)
@@ -355,9 +352,8 @@ def cmd_map(args: argparse.Namespace) -> int:
 def cmd_workspace(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from app.studies.workspace import run
     from ctr_core import presets
-
-    from .studies.workspace import run
 
     tubes, limits = presets.get(args.preset), presets.limits(args.preset)
     name = Path(args.preset).stem if args.tubes else args.preset
@@ -382,9 +378,8 @@ def cmd_workspace(args: argparse.Namespace) -> int:
 
 
 def cmd_design(args: argparse.Namespace) -> int:
+    from app.studies.design import run
     from ctr_core import presets
-
-    from .studies.design import run
 
     rows = run(
         presets.get(args.preset), presets.limits(args.preset), args.vary, args.out, samples=args.samples,
@@ -515,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--foxglove-port",
         type=int,
         default=None,
-        help="also serve the robot live to the Foxglove app on this port (app/live/bridge.py; off unless given; "
+        help="also serve the robot live to the Foxglove app on this port (app/live/foxglove/bridge.py; off unless given; "
         "same host and token rules as the other ports)",
     )
     v.add_argument(

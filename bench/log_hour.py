@@ -29,9 +29,10 @@ import numpy as np
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, ROOT)
 
-from app.live import export  # noqa: E402
-from app.live import log as logmod  # noqa: E402
-from app.live.session import Session  # noqa: E402
+from app.live.control import formats  # noqa: E402
+from app.live.control import log as logmod  # noqa: E402
+from app.live.control.session import Session  # noqa: E402
+from app.live.foxglove import mcapfile  # noqa: E402
 
 MM = 1e-3
 
@@ -139,10 +140,10 @@ def main(argv=None) -> int:
         return counts[tip]
 
     ok = [
-        timed("csv", lambda: b"".join(export.iter_csv(log)), lambda b: read_csv(b)[2].shape[0]),
-        timed("parquet", lambda: export.parquet_bytes(log), lambda b: pq.read_table(io.BytesIO(b)).num_rows),
-        timed("json", lambda: b"".join(export.iter_json(log)), lambda b: json.loads(b)["rows"]),
-        timed("mcap", lambda: export.mcap_bytes(log), mcap_rows),
+        timed("csv", lambda: b"".join(formats.iter_csv(log)), lambda b: read_csv(b)[2].shape[0]),
+        timed("parquet", lambda: formats.parquet_bytes(log), lambda b: pq.read_table(io.BytesIO(b)).num_rows),
+        timed("json", lambda: b"".join(formats.iter_json(log)), lambda b: json.loads(b)["rows"]),
+        timed("mcap", lambda: mcapfile.mcap_bytes(log), mcap_rows),
     ]
     print(f"row counts {'all equal' if set(ok) == {rows} else 'DIFFER: ' + str(ok)}; PART_ROWS {logmod.PART_ROWS}")
     return 0 if set(ok) == {rows} else 1

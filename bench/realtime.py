@@ -53,7 +53,7 @@ class Server:
     """``serve`` in a process of its own; ``api``: its API's base URL."""
 
     def __init__(self, cache: str | None = None, extra=(), early: bool = True):
-        """``early`` False: ``serve`` as before app/live/prestart.py (the control process started by the Session,
+        """``early`` False: ``serve`` as before app/live/control/prestart.py (the control process started by the Session,
         after the server's imports): the same-run baseline of ``warm``."""
         self.api_port, self.view_port = free_port(), free_port()
         self.sessions = tempfile.mkdtemp(prefix="ctr-rt-")
@@ -67,7 +67,7 @@ class Server:
         if early:
             cmd = [sys.executable, "-m", "app.cli", *argv]
         else:
-            code = "import sys, app.live.prestart as p; p.prestart = lambda: None; from app.cli import main; "
+            code = "import sys, app.live.control.prestart as p; p.prestart = lambda: None; from app.cli import main; "
             cmd = [sys.executable, "-c", code + f"sys.exit(main({argv!r}))"]
         self.proc = subprocess.Popen(
             cmd,
@@ -102,7 +102,7 @@ class Server:
 
     def periods(self, since_wall: float = 0.0) -> dict:
         """The log's periods from ``wall_time`` (rows whose period started after ``since_wall``)."""
-        from app.live.log import arrow_schema, read_session
+        from app.live.control.log import arrow_schema, read_session
 
         folder = next(Path(self.sessions).glob("session-*"))
         n = len(json.loads((folder / "meta.json").read_text())["tubes"])

@@ -296,7 +296,7 @@ def simulate(
         log["beta"][k] = beta_from_r(P[:, LEN].copy(), q[n:])
         log["tip_model"][k] = tip
         log["tip_physical"][k] = plant.tip
-        log["tip_force"][k] = 0.0  # simulate applies no tip load (the live app can: app/live/loop.py)
+        log["tip_force"][k] = 0.0  # simulate applies no tip load (the live app can: app/live/control/loop.py)
         log["load_at"][k] = 0.0
         log["error_model"][k] = np.linalg.norm(tip - target)
         log["error_physical"][k] = np.linalg.norm(plant.tip - target)

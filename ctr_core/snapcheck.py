@@ -1,4 +1,4 @@
-"""Can a tube set snap at all in its joint range?  A design check for the tube-set editor (app/live/viewer.py) and
+"""Can a tube set snap at all in its joint range?  A design check for the tube-set editor (app/live/view/viewer.py) and
 ``POST /api/robot/check``.
 
 Snapping needs enough coupled precurvature: the longer the tubes' curved parts overlap, the lower S goes as the

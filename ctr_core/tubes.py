@@ -168,7 +168,7 @@ class TubeSet(Sequence[Tube]):
 
     def __reduce__(self):
         # rebuilt on unpickling, so params is read-only again: a writable copy would be another numba signature
-        # (the control process, app/live/process.py, receives its tube set pickled)
+        # (the control process, app/live/control/process.py, receives its tube set pickled)
         return (TubeSet, (self.tubes, self.name))
 
     def __len__(self) -> int:

@@ -80,7 +80,7 @@ def workspace_shot(out: str) -> int:
         with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo", (1600, 1000)) as cm:
             _, page = cm
             open_viewer(app, cm)
-            v = app.viewer.workspace
+            v = app.viewer.maps.workspace
             page.get_by_role("tab", name="Maps").click()
             page.get_by_role("button", name="Compute the workspace").click()
             wait_until(lambda: v.data is not None, 180)
@@ -205,7 +205,7 @@ def main(argv=None) -> int:
             folder = s.log.path
     finally:
         app.stop()
-    from app.live.replay import ReplayApp
+    from app.live.replay.serve import ReplayApp
 
     rep = ReplayApp(folder, port=0, api_port=0).start()
     try:

@@ -1,9 +1,9 @@
-// ctr-teleop additions to viser's viewer page (served by app/live/client_page.py, placed before viser's client so
+// ctr-teleop additions to viser's viewer page (served by app/live/view/client_page.py, placed before viser's client so
 // these listeners run first).
 //
 // 1. Number and text fields commit on Enter or when they lose focus, never while typing: keystrokes reach the
 //    field but not viser's handlers until then; Escape puts back the value in force.  The field is never clamped
-//    here: the server refuses a value out of range and sends the value in force back (app/live/client_guard.py).
+//    here: the server refuses a value out of range and sends the value in force back (app/live/view/client_guard.py).
 //    A number field left holding no number (typing "abc" leaves it empty) gets the value in force back.
 // 2. Keyboard teleoperation of the target: ←/→ move it along x, ↑/↓ along y, PageUp/PageDown along z (advance /
 //    retract), by STEP_MM per press (Shift ×5, Alt ×0.2); held keys repeat.  These keys never reach the camera.

@@ -52,7 +52,7 @@ def app(tmp_path_factory):
 @pytest.fixture
 def sess(tmp_path):
     """A table3 Session whose loop is not running: tests step it with run_steps()."""
-    from app.live.session import Session
+    from app.live.control.session import Session
 
     s = Session("table3", tmp_path)
     yield s

@@ -137,7 +137,7 @@ def test_several_clients_see_one_robot(app, client):
 
 def test_gui_handles_drive_the_same_session(app, client):
     """In-process GUI: setting a handle runs its callback, which enqueues the command for the control thread."""
-    v = app.viewer
+    v = app.viewer.control
     v.cb_aware.value = False
     assert wait_until(lambda: client.get("/api/state").json()["stability_aware"] is False)
     v.dd_comp.value = "minimise"
@@ -150,4 +150,4 @@ def test_gui_handles_drive_the_same_session(app, client):
     # API changes show in the GUI (the render thread syncs the handles)
     client.put("/api/mode", json={"stability_aware": True})
     assert wait_until(lambda: v.cb_aware.value is True)
-    assert v.frames_rendered > 0 and len(v.scene._tube_handles) == 3
+    assert app.viewer.frames_rendered > 0 and len(app.viewer.scene._tube_handles) == 3

@@ -160,7 +160,7 @@ def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
             assert abs(t - 0.5 * (lo + now)) < 0.15 * (now - lo) + 1.0 and t > 1.0, (t, now)
         page.get_by_role("tab", name="Control").click()
         time.sleep(1.0)
-    assert app.viewer.history.n > 100
+    assert app.viewer.plots.history.n > 100
 
 
 def _field(page, label):
@@ -351,20 +351,22 @@ def test_maps_for_two_and_four_tubes(live):
     try:
         httpx.put(api + "api/robot", json=robot(2)).raise_for_status()
         page.get_by_role("tab", name="Maps").click()
-        assert wait_until(lambda: app.viewer.plot_curve_s.visible and len(app.viewer.plot_curve_s.data[0]) > 40, 30)
+        assert wait_until(
+            lambda: app.viewer.maps.plot_curve_s.visible and len(app.viewer.maps.plot_curve_s.data[0]) > 40, 30
+        )
         page.get_by_text("S over θ_2 (two tubes)").wait_for(timeout=10000)
-        assert not app.viewer.img_s.visible and not app.viewer.dd_pair.visible
-        S = app.viewer.plot_curve_s.data[1]
+        assert not app.viewer.maps.img_s.visible and not app.viewer.maps.dd_pair.visible
+        S = app.viewer.maps.plot_curve_s.data[1]
         np.testing.assert_allclose(S, np.float32(app.viewer.heatmaps.map.stability[:, 0]))
         httpx.put(api + "api/robot", json=robot(4)).raise_for_status()
         assert wait_until(
-            lambda: app.viewer.dd_pair.visible and len(app.viewer.dd_pair.options) == 3, 30
+            lambda: app.viewer.maps.dd_pair.visible and len(app.viewer.maps.dd_pair.options) == 3, 30
         )  # 2-3 2-4 3-4
         page.get_by_label("Map pair").click()
         page.get_by_role("option", name="θ_2 × θ_4").click()
         assert wait_until(lambda: app.viewer.heatmaps.map is not None and app.viewer.heatmaps.map.pair == (2, 4), 30)
-        assert wait_until(lambda: "held: θ_3" in app.viewer.md_maps.content, 10)
-        assert app.viewer.img_s.visible and not app.viewer.plot_curve_s.visible
+        assert wait_until(lambda: "held: θ_3" in app.viewer.maps.md_maps.content, 10)
+        assert app.viewer.maps.img_s.visible and not app.viewer.maps.plot_curve_s.visible
     finally:
         httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
         page.get_by_role("tab", name="Control").click()
@@ -424,7 +426,7 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1, 15)
     assert app.session.clearance.scene is None
     assert any(e["kind"] == "refused" and e["what"] == "scene upload" for e in app.session.log.events())
-    app.viewer.vec_scene_offset.value = (tip[0] + 8.0, tip[1], tip[2])  # the wall's −x face 3 mm beside the tip
+    app.viewer.control.vec_scene_offset.value = (tip[0] + 8.0, tip[1], tip[2])  # the wall's −x face 3 mm beside the tip
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "wall.stl"))

@@ -31,7 +31,7 @@ def _readout_t_tip(page):
 def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
     """Record a live session, replay its folder: while it plays, scrubbed to the end and back to the start, the
     page shows at each time it names the tip the log recorded at that time (to the readout's 0.001 mm)."""
-    from app.live.replay import ReplayApp
+    from app.live.replay.serve import ReplayApp
 
     rec = App(port=0, api_port=0, sessions_dir=tmp_path / "sessions").start()
     try:

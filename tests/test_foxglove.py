@@ -1,4 +1,4 @@
-"""The live Foxglove bridge (app/live/bridge.py): a real App with ``foxglove_port``, a real WebSocket client speaking
+"""The live Foxglove bridge (app/live/foxglove/bridge.py): a real App with ``foxglove_port``, a real WebSocket client speaking
 Foxglove's protocol (tests/foxglove_client.py), protobuf messages decoded from the schemas the server advertises."""
 
 import json
@@ -11,8 +11,8 @@ import pytest
 from foxglove_client import FoxgloveClient
 from websockets.exceptions import InvalidStatus
 
-from app.live import fgmessages as fm
-from app.live.access import Access
+from app.live.api.access import Access
+from app.live.foxglove import messages as fm
 from app.live.server import App
 
 TOKEN = "fox-token"

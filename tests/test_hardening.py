@@ -18,6 +18,7 @@ from browser import wait_until
 from conftest import run_steps
 from websockets.sync.client import connect
 
+from app.live.control import formats
 from app.live.server import App, free_port
 from ctr_core.logschema import read_csv
 
@@ -49,12 +50,10 @@ def test_cross_site_posts_are_refused_and_change_nothing(api, route, headers):
 
 @pytest.mark.parametrize("route", ["/api/log.csv", "/api/log.json", "/api/log.parquet", "/api/events.json"])
 def test_cross_site_gets_of_exports_are_refused_before_anything_is_built(api, app, route, monkeypatch):
-    from app.live import export
-
     built = []
     for name in ("iter_csv", "iter_json", "parquet_bytes", "events_json"):
-        real = getattr(export, name)
-        monkeypatch.setattr(export, name, lambda *a, _real=real, **k: built.append(1) or _real(*a, **k))
+        real = getattr(formats, name)
+        monkeypatch.setattr(formats, name, lambda *a, _real=real, **k: built.append(1) or _real(*a, **k))
     for headers in ({"Origin": EVIL}, {"Sec-Fetch-Site": "cross-site"}):
         r = api.get(route, headers=headers)
         assert r.status_code == 403 and "cross-site" in r.json()["detail"]
@@ -219,9 +218,9 @@ def test_foreign_origin_websocket_is_closed_before_any_state(app):
 
 
 def test_a_client_cannot_replace_callbacks_or_send_nan(app, api):
-    v = app.viewer
-    pause = v.btn_pause._impl.uuid
-    thr = v.num_thr._impl.uuid
+    v, c = app.viewer, app.viewer.control
+    pause = c.btn_pause._impl.uuid
+    thr = c.num_thr._impl.uuid
     with _ws(app) as ws:
         _hello(app, ws)
         _send(ws, "GuiUpdateMessage", uuid=pause, updates={"update_cb": []})
@@ -240,7 +239,7 @@ def test_a_client_cannot_replace_callbacks_or_send_nan(app, api):
         assert wait_until(lambda: api.get("/api/state").json()["paused"])
         _send(ws, "GuiUpdateMessage", uuid=thr, updates={"value": 0.25})
         assert wait_until(lambda: api.get("/api/state").json()["threshold"] == 0.25)
-    assert v.btn_pause._impl.update_cb and callable(v.num_thr._impl.sync_cb)
+    assert c.btn_pause._impl.update_cb and callable(c.num_thr._impl.sync_cb)
     assert np.all(np.isfinite(v.gizmo.position))
     reasons = {why for _, why in v.guard.refused}
     assert {
@@ -269,7 +268,7 @@ def test_a_malformed_message_closes_only_its_own_connection(app, api):
         with pytest.raises(Exception):
             for _ in range(10_000):
                 bad.recv(timeout=5)
-        _send(good, "GuiUpdateMessage", uuid=app.viewer.btn_pause._impl.uuid, updates={"value": True})
+        _send(good, "GuiUpdateMessage", uuid=app.viewer.control.btn_pause._impl.uuid, updates={"value": True})
         assert wait_until(lambda: api.get("/api/state").json()["paused"])
     api.post("/api/pause?paused=false")
 
@@ -292,7 +291,7 @@ def test_gizmo_update_without_a_drag_is_dropped_and_the_gizmo_follows_the_api(ap
 
 # ---------------------------------------------------------------------- a full disk
 def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch):
-    import app.live.log as logmod
+    import app.live.control.log as logmod
 
     run_steps(sess, 60)
     sess.log.flush()
@@ -327,7 +326,7 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
     sess.log.flush()
     assert sess.log.error is None and not sess.snapshot().problems
     assert sess.snapshot().time_s > t_hold
-    _, _, rows = read_csv(sess.log.csv_bytes())
+    _, _, rows = read_csv(formats.csv_bytes(sess.log))
     assert rows.shape[0] == sess.log.rows  # every recorded step is on disk, none twice
     t = rows[:, 0]
     assert np.all(np.diff(t) > 0)
@@ -335,7 +334,7 @@ def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch
 
 def _disk_full(monkeypatch, log):
     """From now on the disk refuses every write to ``log``'s file (ENOSPC); returns a function that frees it."""
-    import app.live.log as logmod
+    import app.live.control.log as logmod
 
     real_write = os.write
 
@@ -373,7 +372,7 @@ def test_health_reports_degraded_with_the_reason(thread_app, monkeypatch):
 
 
 def test_last_error_clears_when_the_failure_ends(sess, monkeypatch):
-    import app.live.loop as loopmod
+    import app.live.control.period as loopmod
 
     real = loopmod.control_period
     inject = {"fail": False}

@@ -12,6 +12,7 @@ import pytest
 from conftest import run_steps
 
 from app.cli import main as cli_main
+from app.live.control import formats
 from app.live.server import App
 from ctr_core import presets, solve
 from ctr_core.controller import GAIN_RANGES, MODE_PAPER_LIMITS, MODE_STABILITY, Gains, evaluate_model, wdls_step
@@ -30,7 +31,7 @@ def run(s, seconds):
 
 
 def log_rows(s):
-    meta, cols, rows = read_csv(s.log.csv_bytes())
+    meta, cols, rows = read_csv(formats.csv_bytes(s.log))
     return cols, rows
 
 
@@ -161,12 +162,14 @@ def test_reach_is_in_the_state_and_every_log_row(sess):
     s = sess.snapshot()
     assert not s.reachable and s.out_of_reach == pytest.approx(s.error_model)
     assert s.held_by == ""  # certainly out of reach: nothing holds it, the backbone is too short
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     assert state_json(sess)["held_by"] is None
     cols, rows = log_rows(sess)
     assert rows[-1, cols.index("reachable")] == 0
-    assert np.float32(rows[-1, cols.index("out_of_reach")]) == np.float32(s.error_model)  # float32 (app/live/log.py)
+    assert np.float32(rows[-1, cols.index("out_of_reach")]) == np.float32(
+        s.error_model
+    )  # float32 (app/live/control/log.py)
     sess.set_target(np.array([5, -25, 50]) * MM)
     run(sess, 2.0)
     assert sess.snapshot().reachable and sess.snapshot().out_of_reach == 0.0

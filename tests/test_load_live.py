@@ -1,4 +1,4 @@
-"""A load on the live robot's tip (app/live: SetLoad, loop._load_step, PUT /api/load): the physical robot takes the
+"""A load on the live robot's tip (app/live: SetLoad, period.Period._load, PUT /api/load): the physical robot takes the
 exact loaded equilibrium, the controller keeps the unloaded model, the log and the state say what the load does."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ TARGET = [5e-3, -25e-3, 50e-3]
 
 
 def test_a_hung_mass_bends_the_physical_robot_and_not_the_model(tmp_path):
-    from app.live.session import Session
+    from app.live.control.session import Session
 
     free, loaded = Session("table3", tmp_path / "a"), Session("table3", tmp_path / "b")
     try:
@@ -57,7 +57,7 @@ def test_a_hung_mass_bends_the_physical_robot_and_not_the_model(tmp_path):
 def test_a_mass_hung_back_from_the_tip_is_the_exact_interior_load_and_is_logged(sess):
     """The paper's §4.2 mass "approximately 4 mm from the tip": the physical robot is ``solve(...,
     load_from_tip=4 mm)``'s equilibrium, the arrow starts at the load's point, the log has the point."""
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     sess.set_target(TARGET)
     run(sess, 20)
@@ -84,7 +84,7 @@ def test_a_mass_hung_back_from_the_tip_is_the_exact_interior_load_and_is_logged(
 def test_the_state_of_a_load_just_set_says_its_equilibrium_is_pending(sess):
     """Between the command and the next control period the load is in force but not yet solved: the state says
     so (CI caught /api/state failing in that window)."""
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     run(sess, 2)
     sess.set_load(mass_g=50)

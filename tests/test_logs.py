@@ -1,4 +1,4 @@
-"""The session log (app/live/log.py) and its exports (app/live/export.py, app/live/mcapfile.py): one folder per
+"""The session log (app/live/control/log.py) and its exports (app/live/control/formats.py, app/live/foxglove/mcapfile.py): one folder per
 session, compact Parquet parts, a CSV journal that survives a crash, the events log, and every export format read
 back with its own reader against the values the control loop produced."""
 
@@ -11,9 +11,11 @@ import pytest
 from conftest import run_steps
 from mcap.reader import make_reader
 
-from app.live import export, mcapfile
-from app.live import log as logmod
-from app.live.log import arrow_schema, fold_physical, read_session, unfold_physical
+from app.live.control import formats
+from app.live.control import log as logmod
+from app.live.control.log import arrow_schema, fold_physical, read_session, unfold_physical
+from app.live.foxglove import mcapfile
+from app.live.foxglove import steps as step_msg
 from ctr_core.logschema import read_csv
 
 
@@ -34,7 +36,7 @@ def test_parts_are_compacted_and_read_back_exactly_as_float32(sess, small_parts)
     _snapped(sess)
     sess.log.flush()
     table = sess.log.table()
-    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    meta, cols, rows = read_csv(formats.csv_bytes(sess.log))
     assert table.num_rows == rows.shape[0] == sess.log.rows == 200
     # the journal holds full float64 text; what is read back is its float32 rounding, wherever the part lives
     journal = b"".join(sess.log.part_path(k, "csv").read_bytes() for k in [sess.log._part])
@@ -113,21 +115,21 @@ def test_every_export_reads_back_to_the_same_numbers(sess):
     table = sess.log.table()
     n = table.num_rows
     # CSV (the float32 values printed shortest, so they parse back to the same float32)
-    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    meta, cols, rows = read_csv(formats.csv_bytes(sess.log))
     assert meta["units"]["q_model_r1"] == "m" and meta["units"]["q_model_psi1"] == "rad"
     np.testing.assert_array_equal(rows[:, cols.index("stability")].astype(np.float32), table.column("stability"))
     # JSON (columnar; NaN as null)
-    j = json.loads(sess.log.json_bytes())
+    j = json.loads(formats.json_bytes(sess.log))
     assert j["rows"] == n and j["columns"] == cols
     np.testing.assert_array_equal(np.float32(j["data"]["tip_physical_z"]), table.column("tip_physical_z"))
     assert set(j["data"]["snap"]) == {0, 1}
     # Parquet
-    t = pq.read_table(io.BytesIO(export.parquet_bytes(sess.log)))
+    t = pq.read_table(io.BytesIO(formats.parquet_bytes(sess.log)))
     assert t.equals(table.replace_schema_metadata(t.schema.metadata))
     assert json.loads(t.schema.metadata[b"ctr_teleop"])["preset"] == "table3"
     # MCAP (Foxglove's SDK writer): every step on /log/step, in order, log time = the step's wall clock, the
     # simulation time in each message; the Foxglove channels at SCENE_HZ of simulation time
-    reader = make_reader(io.BytesIO(export.mcap_bytes(sess.log)), validate_crcs=True)
+    reader = make_reader(io.BytesIO(mcapfile.mcap_bytes(sess.log)), validate_crcs=True)
     summary = reader.get_summary()
     counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     t = table.column("time").to_numpy()
@@ -141,9 +143,9 @@ def test_every_export_reads_back_to_the_same_numbers(sess):
     wall_ns = np.round(table.column("wall_time").to_numpy() * 1e9).astype(np.int64)
     assert wall_ns[0] > 1.7e18  # 2023 or later: the wall clock, not the simulation time
     assert [m.log_time for m in steps] == wall_ns.tolist()
-    rec = np.frombuffer(b"".join(m.data for m in steps), mcapfile.payload_dtype(mcapfile.step_channel(3)))
+    rec = np.frombuffer(b"".join(m.data for m in steps), step_msg.payload_dtype(step_msg.step_channel(3)))
     np.testing.assert_array_equal(rec["t"], t)
-    fields = mcapfile.step_channel(3)["floats"]
+    fields = step_msg.step_channel(3)["floats"]
     for col in ("q_physical_psi1", "q_model_r3", "tip_physical_z", "stability", "sigma_c_physical", "threshold"):
         np.testing.assert_array_equal(rec["f"][:, fields.index(col)], table.column(col).to_numpy())  # float32 both
     np.testing.assert_array_equal(rec["b"][:, 1], table.column("snap").to_numpy(zero_copy_only=False))
@@ -178,6 +180,6 @@ def _scene_update(data: bytes, summary):
 
 
 def test_an_empty_session_exports(sess):
-    assert export.parquet_bytes(sess.log) and json.loads(sess.log.json_bytes())["rows"] == 0
-    reader = make_reader(io.BytesIO(export.mcap_bytes(sess.log)))
+    assert formats.parquet_bytes(sess.log) and json.loads(formats.json_bytes(sess.log))["rows"] == 0
+    reader = make_reader(io.BytesIO(mcapfile.mcap_bytes(sess.log)))
     assert reader.get_summary().statistics.message_count == 1  # the start event only

@@ -1,4 +1,4 @@
-"""app/live/memory.py: the allocator settings and the trim give memory back (glibc only)."""
+"""app/live/control/memory.py: the allocator settings and the trim give memory back (glibc only)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from app.live import memory
+from app.live.control import memory
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
 

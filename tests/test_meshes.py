@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from app.live.meshes import RINGS, SIDES, tube_faces, tube_vertices
+from app.live.view.meshes import RINGS, SIDES, tube_faces, tube_vertices
 
 
 def test_straight_tube_is_a_cylinder():

@@ -1,4 +1,4 @@
-"""The 3D view's notices (app/live/scene.py), driven with stand-in snapshots: one per out-of-reach episode however
+"""The 3D view's notices (app/live/view/cues.py), driven with stand-in snapshots: one per out-of-reach episode however
 the reach flag wavers, one per σ_C-tuning bound."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from app.live import scene as S
+from app.live.view.cues import Notices
 from ctr_core.controller.priority import HOLD_LIMIT, HOLD_STABILITY
 
 
@@ -39,26 +39,24 @@ def test_a_wavering_reach_flag_gives_one_notice_and_a_new_episode_another(monkey
     monkeypatch.setattr(time, "monotonic", lambda: now[0])
     for k in range(40):  # the flag flips every period for 2 s of the same target
         now[0] += 0.05
-        S.RobotScene._draw_reach(sc, _snap(reachable=k % 2 == 0))
+        Notices.reach(sc, _snap(reachable=k % 2 == 0))
     assert notices == ["Out of reach"]
     for _ in range(30):  # reachable for 1.5 s: the episode is over
         now[0] += 0.05
-        S.RobotScene._draw_reach(sc, _snap(True))
-    S.RobotScene._draw_reach(sc, _snap(False))
+        Notices.reach(sc, _snap(True))
+    Notices.reach(sc, _snap(False))
     assert len(notices) == 2
-    S.RobotScene._draw_reach(sc, _snap(False, target=(0.0, 0.0, 0.06)))  # another target out of reach: a new one
+    Notices.reach(sc, _snap(False, target=(0.0, 0.0, 0.06)))  # another target out of reach: a new one
     assert len(notices) == 3
     sc, notices = _scene()  # held by the barrier: said as what it is
-    S.RobotScene._draw_reach(sc, _snap(False, held_by="the stability barrier (S = 2.168, S* = 2)"))
+    Notices.reach(sc, _snap(False, held_by="the stability barrier (S = 2.168, S* = 2)"))
     assert notices == ["Held short of the target"]
 
 
 def test_each_tuning_bound_is_announced_once():
     sc, notices = _scene()
     for hold in (0, HOLD_STABILITY, HOLD_STABILITY, HOLD_STABILITY, HOLD_LIMIT, HOLD_LIMIT, 0, HOLD_LIMIT):
-        S.RobotScene._draw_tuning(
-            sc, SimpleNamespace(compliance="max", priority="tracking", compliance_hold=hold, sigma_c=0.1)
-        )
+        Notices.tuning(sc, SimpleNamespace(compliance="max", priority="tracking", compliance_hold=hold, sigma_c=0.1))
     assert notices == [
         "σ_C maximising: held by instability avoidance (S near S*)",
         "σ_C maximising: held by a joint limit",

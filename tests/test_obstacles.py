@@ -182,7 +182,7 @@ def test_a_served_app_reports_clearance_and_contact_and_logs_them(tmp_path):
 
 
 def _the_foxglove_client_gets_the_scene(app, scene):
-    """A Foxglove client subscribing to /robot gets the scene mesh (app/live/bridge.py), in metres, by index."""
+    """A Foxglove client subscribing to /robot gets the scene mesh (app/live/foxglove/bridge.py), in metres, by index."""
     from foxglove_client import FoxgloveClient
 
     c = FoxgloveClient(f"ws://127.0.0.1:{app.bridge.port}/")

@@ -117,7 +117,7 @@ def test_the_live_loop_tunes_with_tracking_first_by_default_and_logs_the_bound(s
     log has the priority column and one compliance_hold event per bound; PUT-able back to eq 6."""
     from conftest import run_steps as run
 
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     sess.set_target([18e-3, 0.0, 55e-3])
     run(sess, 1000)  # 5 s: the target is reached with compliance off

@@ -13,7 +13,7 @@ import pytest
 import trimesh
 from conftest import run_steps as run
 
-from app.live.api import state_json
+from app.live.api.state import state_json
 from app.obstacles import SceneMesh
 from ctr_core import solve
 
@@ -55,7 +55,7 @@ def random_action(rng, s):
 
 @pytest.mark.parametrize("seed", [0, 1, 6])  # 6: many loads past a fold and contacts
 def test_a_random_operator_keeps_every_promise(tmp_path, seed):
-    from app.live.session import Session
+    from app.live.control.session import Session
 
     rng = np.random.default_rng(seed)
     s = Session("table3", tmp_path)

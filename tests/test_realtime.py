@@ -1,7 +1,7 @@
 """The loop an operator can trust: kernels compiled in parallel workers before anything runs, both ports answering
 while they compile, "ready" only when the loop runs, period statistics and a wall clock in the log, commands
-withdrawn at their deadline, a 1 kHz rate, expensive work bounded in a process pool (app/live/startup.py,
-ctr_core/warm.py, app/live/loop.py, app/live/pool.py)."""
+withdrawn at their deadline, a 1 kHz rate, expensive work bounded in a process pool (app/live/control/kernels.py,
+ctr_core/warm.py, app/live/control/loop.py, app/live/control/pool.py)."""
 
 from __future__ import annotations
 
@@ -73,8 +73,8 @@ def test_a_family_that_cannot_compile_is_reported(fams):
 
 
 def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):
+    from app.live.control.kernels import APP_FAMILIES, Kernels
     from app.live.server import App
-    from app.live.startup import APP_FAMILIES, Kernels
 
     name, release = fams
     families = APP_FAMILIES + (Family("slow", f"{name}:slow", "a slow family"),)
@@ -109,8 +109,8 @@ def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loo
 
 
 def test_a_server_stopped_while_compiling_stops_at_once(fams, tmp_path):
+    from app.live.control.kernels import APP_FAMILIES, Kernels
     from app.live.server import App
-    from app.live.startup import APP_FAMILIES, Kernels
 
     name, release = fams
     families = APP_FAMILIES + (Family("slow", f"{name}:slow", "a slow family"),)
@@ -124,7 +124,7 @@ def test_a_server_stopped_while_compiling_stops_at_once(fams, tmp_path):
 
 
 def test_periods_and_lateness_are_measured_from_when_each_period_started():
-    from app.live.loop import LoopTiming
+    from app.live.control.loop import LoopTiming
 
     t = LoopTiming(capacity=100)
     starts = np.arange(50) * 0.005
@@ -154,8 +154,8 @@ def test_every_logged_step_has_the_wall_clock_it_ran_at(sess):
 
 
 def test_a_command_not_applied_by_its_deadline_is_withdrawn_and_never_applied(tmp_path, monkeypatch):
-    import app.live.loop as loop_mod
-    from app.live.session import Session
+    import app.live.control.loop as loop_mod
+    from app.live.control.session import Session
 
     monkeypatch.setattr(loop_mod, "COMMAND_TIMEOUT_S", 0.3)
     s = Session("table3", tmp_path)
@@ -205,7 +205,7 @@ def test_health_reports_the_loop_and_the_control_rate_goes_to_1_khz(app):
 
 
 def test_expensive_requests_run_in_a_bounded_pool_and_a_full_pool_is_a_429(app):
-    from app.live.pool import Busy, WorkPool
+    from app.live.control.pool import Busy, WorkPool
 
     pool = WorkPool(capacity=1)
     try:
@@ -238,9 +238,9 @@ def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_acro
     import os
     import signal
 
-    import app.live.loop as loop_mod
-    from app.live.process import LoopProcess
-    from app.live.session import Session
+    import app.live.control.loop as loop_mod
+    from app.live.control.process import LoopProcess
+    from app.live.control.session import Session
 
     s = Session("table3", tmp_path, process=True)
     s.start()
@@ -267,10 +267,10 @@ def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_acro
 
 
 def test_a_control_process_started_before_the_imports_becomes_the_loop(tmp_path):
-    """`serve` starts the control process first (app/live/prestart.py); the Session's LoopProcess takes that one
+    """`serve` starts the control process first (app/live/control/prestart.py); the Session's LoopProcess takes that one
     (the same pid), sends it its robot, and it runs the loop as a child started by the Session would."""
-    from app.live import prestart
-    from app.live.session import Session
+    from app.live.control import prestart
+    from app.live.control.session import Session
 
     prestart.prestart()
     early = prestart._waiting
@@ -292,7 +292,7 @@ def test_the_state_is_strict_json_before_the_loop_has_stepped(sess):
     API answers with holds null there, never NaN (which would make every answer a 422)."""
     import json
 
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     assert np.isnan(sess.loop_stats()["step_time_ms"]["max"])
     body = state_json(sess)

@@ -1,4 +1,4 @@
-"""Replay (app/live/replay.py): every format the app writes reads back to the recorded steps, and the replayed
+"""Replay (app/live/replay/session.py): every format the app writes reads back to the recorded steps, and the replayed
 snapshot at a time is the recorded step at that time (tip, joints, snaps); the browser test is in
 tests/test_browser.py."""
 
@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 from conftest import run_steps as run
 
-from app.live import export
-from app.live.replay import ReplayError, ReplaySession, read_log
+from app.live.control import formats
+from app.live.foxglove import mcapfile
+from app.live.replay.reading import ReplayError, read_log
+from app.live.replay.session import ReplaySession
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A stepped session (a target, a tip load, a torus that snaps) and its exports in each format."""
-    from app.live.session import Session
+    from app.live.control.session import Session
 
     d = tmp_path_factory.mktemp("rec")
     s = Session("table3", d / "sessions")
@@ -29,10 +31,10 @@ def recorded(tmp_path_factory):
     run(s, 120)
     log = s.log
     files = {"folder": log.path}
-    (d / "log.csv").write_bytes(b"".join(export.iter_csv(log)))
-    (d / "log.json").write_bytes(b"".join(export.iter_json(log)))
-    (d / "log.parquet").write_bytes(export.parquet_bytes(log))
-    (d / "log.mcap").write_bytes(export.mcap_bytes(log))
+    (d / "log.csv").write_bytes(b"".join(formats.iter_csv(log)))
+    (d / "log.json").write_bytes(b"".join(formats.iter_json(log)))
+    (d / "log.parquet").write_bytes(formats.parquet_bytes(log))
+    (d / "log.mcap").write_bytes(mcapfile.mcap_bytes(log))
     files.update({ext: d / f"log.{ext}" for ext in ("csv", "json", "parquet", "mcap")})
     table = log.table()
     s.stop()
@@ -113,7 +115,7 @@ def test_a_file_that_is_not_a_log_gets_one_line(tmp_path, name, content, words):
 
 
 def test_a_preset_change_is_replayed_with_each_rows_robot(tmp_path):
-    from app.live.session import Session
+    from app.live.control.session import Session
 
     s = Session("table3", tmp_path)
     run(s, 20)

@@ -51,7 +51,7 @@ def start(tmp_path):
 
 def session_rows(tmp_path) -> int:
     """Steps on disk in the one session folder (Parquet parts, or the CSV journal a kill -9 left)."""
-    from app.live.log import arrow_schema, read_session
+    from app.live.control.log import arrow_schema, read_session
 
     folders = list(tmp_path.glob("session-*"))
     assert len(folders) == 1 and folders[0].is_dir()

@@ -1,10 +1,11 @@
-"""The Session (app/live/session.py) without a browser: commands, the control step, failures, the session log."""
+"""The Session (app/live/control/session.py) without a browser: commands, the control step, failures, the session log."""
 
 import numpy as np
 import pytest
 from conftest import run_steps as run
 
 import ctr_core.simulate as loop_mod  # the control-period body the Session runs
+from app.live.control import formats
 from ctr_core.logschema import read_csv
 
 
@@ -67,7 +68,7 @@ def test_a_failing_step_keeps_the_last_good_state(sess, monkeypatch):
 def test_log_is_written_through_with_metadata(sess):
     sess.set_target([5e-3, -25e-3, 50e-3])
     run(sess, 40)
-    meta, cols, rows = read_csv(sess.log.csv_bytes())
+    meta, cols, rows = read_csv(formats.csv_bytes(sess.log))
     assert rows.shape == (40, len(cols))
     assert meta["preset"] == "table3" and meta["version"] and meta["started_utc"] and "gains" in meta
     assert len(meta["tubes"]) == 3 and meta["r_max_m"] == [0.04] * 3
@@ -75,11 +76,11 @@ def test_log_is_written_through_with_metadata(sess):
     np.testing.assert_allclose(rows[-1, cols.index("target_x") : cols.index("target_x") + 3], [5e-3, -25e-3, 50e-3])
     import json
 
-    j = json.loads(sess.log.json_bytes())
+    j = json.loads(formats.json_bytes(sess.log))
     assert j["rows"] == 40 and j["columns"] == cols and j["metadata"]["preset"] == "table3"
     assert j["data"]["time"] == rows[:, 0].tolist() and set(j["data"]["preset"]) == {"table3"}
     sess.stop()
-    from app.live.log import read_session
+    from app.live.control.log import read_session
 
     assert sorted(p.name for p in sess.log.path.iterdir()) == ["events.jsonl", "meta.json", "part-000000.parquet"]
     on_disk = read_session(sess.log.path, sess.log.schema)  # after stop: nothing lost, all compacted

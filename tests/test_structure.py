@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import random_stable_poses
 
-from app.live.api import GainsIn
-from app.live.session import GAIN_NAMES
+from app.live.api.models import GainsIn
+from app.live.control.session import GAIN_NAMES
 from app.studies.sweep import GAINS as SWEEP_GAINS
 from ctr_core import presets, solve
 from ctr_core.controller import GAIN_LABELS, GAIN_RANGES, OPERATOR_GAINS, Gains, evaluate_model, wdls_step

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import run_steps
 
-from app.live.session import Session
+from app.live.control.session import Session
 from ctr_core import presets, solve, tubefile
 from ctr_core.simulate import home, simulate
 from ctr_core.trajectories import Regulation
@@ -224,7 +224,7 @@ def test_put_robot_switches_the_live_robot(app):
 def test_a_robot_the_model_cannot_solve_at_home_is_refused_and_changes_nothing(sess):
     """6 tubes of curvature 1e4 /m: inside every documented range, but the model gives no finite tip at home.
     Applying it is refused with the reason; the robot being driven, the log and the state stay as they were."""
-    from app.live.api import state_json
+    from app.live.api.state import state_json
 
     run = run_steps
     d = robot(6, "curly")

@@ -6,10 +6,10 @@ import httpx
 import numpy as np
 import pytest
 
-from app.live.heatmaps import _pixel, _render, sigma_range
-from app.live.plots import PlotHistory, decimate, length_unit
-from app.live.scene import CUE_DANGER, CUE_NEAR, CUE_OK, cue_colour, ellipsoid_vertices, rotation_marks
-from app.live.snapshot import EMPTY
+from app.live.control.snapshot import EMPTY
+from app.live.view.drawing import CUE_DANGER, CUE_NEAR, CUE_OK, cue_colour, ellipsoid_vertices, rotation_marks
+from app.live.view.heatmaps import _pixel, _render, sigma_range
+from app.live.view.plots import PlotHistory, decimate, length_unit
 from ctr_core import presets
 from ctr_core.kinematics import WANT_BACKBONE, WANT_COMPLIANCE, kernel
 from ctr_core.maps import relative_angle_map

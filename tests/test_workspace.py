@@ -139,9 +139,9 @@ def test_design_ranks_designs_by_their_connected_workspace_on_dask(tmp_path):
 def test_the_live_workspace_view_shows_the_tip_and_goes_there_without_a_snap(app):
     from browser import wait_until
 
-    from app.live.workspace_view import PX, image
+    from app.live.view.workspace import PX, image
 
-    v = app.viewer.workspace
+    v = app.viewer.maps.workspace
     assert v.data is None and not v.asked  # nothing is computed unasked
     v.ask()  # what the Compute button does
     assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"

@@ -12,17 +12,18 @@ import time
 
 import uvicorn
 
+from app.live.api.access import Access, is_loopback
+from app.live.api.routes import make_api
+from app.live.api.starting import starting_api
+from app.live.control.commands import LIVE_DT
+from app.live.control.kernels import SERVER_FAMILIES, Kernels
+from app.live.control.log import LogUnwritable, check_sessions_dir
+from app.live.control.memory import Trimmer, settle_allocators
+from app.live.control.session import Session
+from app.live.view.client_guard import ClientGuard
+from app.live.view.start_panel import StartPanel
+from app.live.view.viewer import Viewer, make_server
 from ctr_core import presets
-
-from .access import Access, is_loopback
-from .api import make_api
-from .client_guard import ClientGuard
-from .commands import LIVE_DT
-from .log import LogUnwritable, check_sessions_dir
-from .memory import Trimmer, settle_allocators
-from .session import Session
-from .startup import SERVER_FAMILIES, Kernels, StartPanel, Switch, starting_api
-from .viewer import Viewer, make_server
 
 
 class StartError(RuntimeError):
@@ -34,13 +35,13 @@ class App:
 
     Both ports and the sessions folder are checked before anything is made (StartError names what is wrong), so
     a second server on the same ports leaves no file behind and a user never steers a robot on another port.
-    ``token``: asked for by the API and the viewer (app/live/access.py); None on loopback means none, and any
+    ``token``: asked for by the API and the viewer (app/live/api/access.py); None on loopback means none, and any
     other host gets a new random token (``app.access.token``).
 
-    :meth:`start` opens both ports at once: while the kernels compile (a first start, app/live/startup.py) the
+    :meth:`start` opens both ports at once: while the kernels compile (a first start, app/live/control/kernels.py) the
     view shows the compile panel and the API answers "starting"; the Session, its viewer and API follow once
     every kernel the loop can reach is loaded.  ``session`` and ``viewer`` are None until then.  ``process``: the
-    control loop in a process of its own (app/live/process.py), else a thread of this one (tests that reach
+    control loop in a process of its own (app/live/control/process.py), else a thread of this one (tests that reach
     into the loop)."""
 
     def __init__(
@@ -107,7 +108,7 @@ class App:
         self._stopping = threading.Event()
         self._trimmer: Trimmer | None = None  # started with the server (start)
         self.foxglove_port = foxglove_port
-        self.bridge = None  # the Foxglove bridge (app/live/bridge.py), with --foxglove-port
+        self.bridge = None  # the Foxglove bridge (app/live/foxglove/bridge.py), with --foxglove-port
 
     def _ellipsoid_force(self) -> float:
         return self.viewer.scene.ellipsoid_force if self.viewer is not None else 0.0
@@ -131,7 +132,7 @@ class App:
             self.stop()
             raise StartError(f"the API could not start on {self.host}:{self.api_port} (port in use?)")
         if self.foxglove_port is not None:
-            from .bridge import Bridge
+            from app.live.foxglove.bridge import Bridge
 
             try:
                 self.bridge = Bridge(
@@ -327,3 +328,13 @@ def serve(
         else:
             print("ctr-teleop: stopped before the robot started (kernel compiles go on and are cached)", flush=True)
     return code
+
+
+class Switch:
+    """An ASGI app that forwards to ``app``, which can be replaced while serving (the starting API → the real)."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        await self.app(scope, receive, send)

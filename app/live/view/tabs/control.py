@@ -1,0 +1,342 @@
+"""The Control tab: the modes (stability-aware, compliance, priority, S*), the robot (preset, rate, pause, home,
+reset, re-sync), the view, the tip load, a scene mesh, trajectories and the Table 1 gains; and the state readout."""
+
+from __future__ import annotations
+
+import html
+
+import numpy as np
+import viser
+
+from app.live.control.commands import GRAVITY_AXES, MAX_LOAD_AT
+from app.live.control.session import GAIN_NAMES, Session
+from app.live.view.drawing import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, ELLIPSOID_N, cue_colour
+from app.live.view.scene import RobotScene
+from app.live.view.tabs.common import Callbacks, hex_colour
+from app.obstacles import SceneError, SceneMesh
+from ctr_core import presets
+from ctr_core.controller import GAIN_LABELS, GAIN_RANGES
+
+COMPLIANCE_LABELS = {"off": "off", "max": "maximise", "min": "minimise"}
+PRIORITY_LABELS = {"tracking": "tracking first", "weighted": "weighted (eq 6)"}
+RATES = {"200 Hz": 0.005, "500 Hz": 0.002, "1 kHz": 0.001}  # the Control rate dropdown: label → dt [s]
+TRAJECTORIES = ("torus (eq. 21)", "regulation (hold a point)")
+
+
+def rate_label(dt: float) -> str:
+    """The Control rate dropdown's label of the period ``dt`` [s]."""
+    for label, v in RATES.items():
+        if abs(v - dt) < 1e-12:
+            return label
+    return f"{1 / dt:g} Hz"
+
+
+class ControlTab:
+    """Its handles are built under the open tab; every callback calls a validated Session setter."""
+
+    def __init__(self, g, session: Session, snap, scene: RobotScene, callbacks: Callbacks, notify):
+        self.session, self.scene, self.callbacks, self.notify = session, scene, callbacks, notify
+        self._synced: dict = {}
+        self.readout = g.add_html("…")
+        self._modes(g, snap)
+        self._robot(g, snap)
+        with g.add_folder("View"):
+            self.cb_ellipsoid = g.add_checkbox(
+                "Compliance ellipsoid",
+                False,
+                hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
+            )
+            self.num_force = g.add_number("Ellipsoid force (N)", ELLIPSOID_N, min=0.01, max=10.0, step=0.05)
+        self._load(g)
+        self._scene(g)
+        with g.add_folder("Trajectory"):
+            self.dd_traj = g.add_dropdown("Trajectory", TRAJECTORIES, initial_value=TRAJECTORIES[0])
+            self.vec_point = g.add_vector3("Regulation point (mm)", (1.0, 1.0, 55.0), step=0.5)
+            self.num_dur = g.add_number("Duration (s)", 10.0, min=0.5, max=600.0, step=0.5)
+            self.btn_play = g.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+            self.btn_stop = g.add_button("Stop (free teleoperation)", icon=viser.Icon.PLAYER_STOP)
+        with g.add_folder("Gains (Table 1, SI)", expand_by_default=False):
+            self.num_gains = {
+                k: g.add_number(GAIN_LABELS[k], getattr(snap.gains, k), min=0.0, step=None) for k in GAIN_NAMES
+            }
+        self._wire_modes()
+        self._wire_rest()
+
+    # ------------------------------------------------------------------ building
+    def _modes(self, g, snap) -> None:
+        with g.add_folder("Modes"):
+            self.cb_aware = g.add_checkbox(
+                "Stability-aware", snap.stability_aware, hint="instability avoidance objective (eqs 15–16)"
+            )
+            self.dd_comp = g.add_dropdown(
+                "Compliance mode",
+                tuple(COMPLIANCE_LABELS.values()),
+                initial_value=COMPLIANCE_LABELS[snap.compliance],
+                hint="stiffness tuning (eqs 19–20): maximise or minimise σ_C",
+            )
+            self.dd_priority = g.add_dropdown(
+                "Tuning priority",
+                tuple(PRIORITY_LABELS.values()),
+                initial_value=PRIORITY_LABELS[snap.priority],
+                hint="tracking first: σ_C tuned only in the redundant directions, the tip stays on the target; "
+                "weighted: the paper's eq 6, compliance weighed against tracking (it can pull the tip off)",
+            )
+            lo, hi = GAIN_RANGES["threshold"]
+            self.num_thr = g.add_number(
+                "Threshold S*", snap.threshold, min=lo, max=hi, step=0.05, hint="commits on Enter or leaving the field"
+            )
+
+    def _robot(self, g, snap) -> None:
+        with g.add_folder("Robot"):
+            self.dd_preset = g.add_dropdown("Preset", presets.names(), initial_value=snap.preset)
+            self.dd_rate = g.add_dropdown(
+                "Control rate",
+                tuple(RATES),
+                initial_value=rate_label(snap.gains.dt),
+                hint="the control period: 200 Hz as in the paper, 1 kHz for a haptic device",
+            )
+            self.btn_pause = g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
+            self.btn_home = g.add_button("Home", icon=viser.Icon.HOME, hint="drive the tip back to home")
+            self.btn_reset = g.add_button(
+                "Reset", icon=viser.Icon.REFRESH, hint="put the robot at home and hold it there until the next command"
+            )
+            self.btn_resync = g.add_button(
+                "Re-sync model to robot",
+                icon=viser.Icon.REFRESH_DOT,
+                hint="after a snap: the model takes the physical robot's state "
+                "(as tip sensing would), so tracking resumes",
+            )
+            self.cb_resync = g.add_checkbox("Re-sync after each snap", snap.auto_resync)
+
+    def _load(self, g) -> None:
+        with g.add_folder("Tip load", expand_by_default=False):
+            self.num_mass = g.add_number("Mass (g)", 50.0, min=0.0, max=500.0, step=1.0)
+            self.num_load_at = g.add_number(
+                "From the tip (mm)",
+                0.0,
+                min=0.0,
+                max=MAX_LOAD_AT * 1e3,
+                step=0.5,
+                hint="where the load hangs: arc length back from the tip along the inner tube (the paper's "
+                "§4.2 mass hung about 4 mm from the tip)",
+            )
+            self.dd_gravity = g.add_dropdown(
+                "Gravity along", tuple(GRAVITY_AXES), initial_value="-y", hint="a base-frame axis"
+            )
+            self.btn_hang = g.add_button(
+                "Hang the mass",
+                icon=viser.Icon.WEIGHT,
+                hint="the physical robot takes its exact loaded shape, actuators held; the ghost is the "
+                "unloaded model the controller uses (paper §4.2)",
+            )
+            self.cb_arrow = g.add_checkbox(
+                "Drag a force arrow",
+                False,
+                hint=f"a handle at the arrow's head: the force is its offset from the tip, "
+                f"{ARROW_M_PER_N * 1e3:.0f} mm per N",
+            )
+            self.btn_unload = g.add_button("Remove the load", icon=viser.Icon.X)
+
+    def _scene(self, g) -> None:
+        with g.add_folder("Scene (anatomy, obstacles)", expand_by_default=False):
+            self.dd_scene_units = g.add_dropdown("Mesh units", ("mm", "m"), initial_value="mm")
+            self.vec_scene_offset = g.add_vector3("Offset (mm)", (0.0, 0.0, 0.0), step=1.0)
+            self.vec_scene_rotate = g.add_vector3("Rotation XYZ (deg)", (0.0, 0.0, 0.0), step=5.0)
+            self.up_scene = g.add_upload_button(
+                "Load a mesh (STL, OBJ, PLY)",
+                icon=viser.Icon.UPLOAD,
+                hint="placed with the units, offset and rotation above; the clearance to the tubes is computed "
+                "as the robot moves",
+            )
+            self.btn_scene_off = g.add_button("Remove the scene", icon=viser.Icon.X)
+
+    # ------------------------------------------------------------------ wiring
+    def _wire_modes(self) -> None:
+        s, guarded = self.session, self.callbacks
+        rev = {v: k for k, v in COMPLIANCE_LABELS.items()}
+        self.cb_aware.on_update(guarded(lambda e: s.set_mode(stability_aware=bool(self.cb_aware.value), wait=False)))
+        self.dd_comp.on_update(guarded(lambda e: s.set_mode(compliance=rev[self.dd_comp.value], wait=False)))
+        rev_p = {v: k for k, v in PRIORITY_LABELS.items()}
+        self.dd_priority.on_update(guarded(lambda e: s.set_mode(priority=rev_p[self.dd_priority.value], wait=False)))
+        self.num_thr.on_update(guarded(lambda e: s.set_mode(threshold=float(self.num_thr.value), wait=False)))
+        self.dd_preset.on_update(guarded(lambda e: s.set_preset(self.dd_preset.value, wait=False)))
+        self.dd_rate.on_update(
+            guarded(lambda e: self.dd_rate.value in RATES and s.set_gains(wait=False, dt=RATES[self.dd_rate.value]))
+        )
+        self.btn_pause.on_click(guarded(lambda e: s.pause(not s.snapshot().paused, wait=False)))
+        self.btn_home.on_click(guarded(lambda e: s.home(wait=False)))
+        self.btn_reset.on_click(guarded(lambda e: s.reset(wait=False)))
+        self.btn_stop.on_click(guarded(lambda e: s.stop_trajectory(wait=False)))
+        self.btn_resync.on_click(guarded(lambda e: s.resync(wait=False)))
+        self.cb_resync.on_update(guarded(lambda e: s.set_mode(auto_resync=bool(self.cb_resync.value), wait=False)))
+
+        def play(e):
+            dur = float(self.num_dur.value)
+            if self.dd_traj.value == TRAJECTORIES[0]:
+                s.play("torus", duration=dur, wait=False)
+            else:
+                s.play("regulation", point=np.asarray(self.vec_point.value) * 1e-3, duration=dur, wait=False)
+
+        self.btn_play.on_click(guarded(play))
+        for k, h in self.num_gains.items():
+            h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
+
+    def _wire_rest(self) -> None:
+        s, guarded = self.session, self.callbacks
+
+        def ellipsoid(e):
+            self.scene.ellipsoid_force = float(self.num_force.value) if self.cb_ellipsoid.value else 0.0
+
+        self.cb_ellipsoid.on_update(guarded(ellipsoid))
+        self.num_force.on_update(guarded(ellipsoid))
+        self.btn_hang.on_click(
+            guarded(
+                lambda e: s.set_load(
+                    mass_g=float(self.num_mass.value),
+                    gravity=self.dd_gravity.value,
+                    at_from_tip=float(self.num_load_at.value) * 1e-3,
+                    wait=False,
+                )
+            )
+        )
+        self.btn_unload.on_click(guarded(lambda e: s.set_load(force=(0.0, 0.0, 0.0), wait=False)))
+
+        def arrow(e):
+            self.scene.load_handle.visible = bool(self.cb_arrow.value)
+
+        self.cb_arrow.on_update(guarded(arrow))
+
+        def upload(e):
+            f = self.up_scene.value
+            try:
+                scene = SceneMesh.load(
+                    (f.content, f.name),
+                    self.dd_scene_units.value,
+                    tuple(self.vec_scene_offset.value),
+                    tuple(self.vec_scene_rotate.value),
+                )
+            except SceneError as exc:
+                s.refused("scene upload", str(exc), file=f.name)
+                raise
+            s.set_scene(scene)
+            self.notify(e.client, "Scene placed", f"{scene.name}: {len(scene.mesh.faces)} faces", "green")
+
+        self.up_scene.on_upload(guarded(upload))
+        self.btn_scene_off.on_click(guarded(lambda e: s.set_scene(None)))
+
+    # ------------------------------------------------------------------ drawing
+    def sync(self, snap) -> None:
+        """Show state changed elsewhere (API, other tabs) without re-triggering the callbacks.
+
+        A handle is set only when the snapshot's value *changed* since the last sync: comparing handle and snapshot
+        instead would undo a click whose command the control thread has not applied yet.
+        """
+        values = {
+            "aware": snap.stability_aware,
+            "resync": snap.auto_resync,
+            "comp": COMPLIANCE_LABELS[snap.compliance],
+            "priority": PRIORITY_LABELS[snap.priority],
+            "thr": snap.threshold,
+            "preset": snap.preset,
+            "rate": rate_label(snap.gains.dt),
+            **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
+            "pause": "Resume" if snap.paused else "Pause",
+        }
+        handles = {
+            "aware": self.cb_aware,
+            "resync": self.cb_resync,
+            "comp": self.dd_comp,
+            "priority": self.dd_priority,
+            "thr": self.num_thr,
+            "preset": self.dd_preset,
+            "rate": self.dd_rate,
+            **{f"gain:{k}": h for k, h in self.num_gains.items()},
+        }
+        with self.callbacks.syncing():
+            if snap.preset not in self.dd_preset.options:  # a robot registered since (PUT /api/robot, --tubes)
+                self.dd_preset.options = presets.names()
+            if values["rate"] not in self.dd_rate.options:  # a period set through the API
+                self.dd_rate.options = (*RATES, values["rate"])
+            for key, value in values.items():
+                if self._synced.get(key, value) == value and key in self._synced:
+                    continue
+                self._synced[key] = value
+                if key == "pause":
+                    self.btn_pause.label = value
+                elif handles[key].value != value:
+                    handles[key].value = value
+
+    def draw_readout(self, snap) -> None:
+        self.readout.content = readout_html(snap, self.session)
+
+
+def _s_part(label: str, S: float, thr: float) -> str:
+    """One robot's S, in the colour of its own cue, with its words (the model and the physical robot differ after
+    an unaware snap: each says which it is)."""
+    colour = cue_colour(S, thr)
+    if colour == CUE_DANGER:
+        cue = " <b>below S* or at 0: instability</b>" if S < thr or S <= 0 else ""
+    elif colour == CUE_NEAR:
+        cue = " <b>near " + ("0: may snap" if S < CUE_MARGIN else "S*") + "</b>"
+    else:
+        cue = ""
+    return f'<span style="color:{hex_colour(colour)}">● {label} S = {S:.3f}{cue}</span>'
+
+
+def readout_html(snap, session) -> str:
+    """The state line by line (HTML): the S line coloured by the same cue as the tip (scene.cue_colour)."""
+    st = session.loop_stats()["step_time_ms"]
+    esc = html.escape
+    mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + (
+        f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else ""
+    )
+    traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
+    thr = snap.threshold
+    lines = [
+        f"t = {snap.time_s:.2f} s · {esc(traj)} · {mode}{' · <b>paused</b>' if snap.paused else ''}",
+        f"{_s_part('model', snap.stability, thr)} · {_s_part('physical', snap.stability_physical, thr)} (S* = {thr:g})",
+        f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N",
+        f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm",
+        "tip: " + ", ".join(f"{v * 1e3:.3f}" for v in snap.tip_physical) + " mm",
+        f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
+        f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f})",
+    ]
+    if snap.last_error:
+        lines.append(f"<b>{esc(snap.last_error)}</b>")
+    if not snap.reachable and snap.held_by:
+        lines.append(
+            f"<b>held {snap.out_of_reach * 1e3:.2f} mm short of the target</b> by {esc(snap.held_by)}: it may be "
+            "reachable another way (Home drives back)"
+        )
+    elif not snap.reachable:
+        lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
+    if snap.snapping:
+        lines.append("<b>snapping</b> (the robot is in transit)")
+    lines += _scene_and_load_lines(snap, session)
+    return '<div style="font-size:0.85em;line-height:1.5">' + "<br>".join(lines) + "</div>"
+
+
+def _scene_and_load_lines(snap, session) -> list[str]:
+    lines = []
+    esc = html.escape
+    c = session.clearance.latest
+    if session.clearance.scene is not None and c is not None:
+        name = esc(session.clearance.scene.name)
+        if c.contact:
+            lines.append(f'<b style="color:#dc1e1e">contact with {name}</b>: {-c.clearance_m * 1e3:.2f} mm deep')
+        else:
+            lines.append(f"clearance to {name}: {c.clearance_m * 1e3:.2f} mm")
+    if snap.tip_force is not None:
+        f = snap.tip_force
+        where = "tip load" if snap.load_at == 0 else f"load {snap.load_at * 1e3:g} mm from the tip"
+        what = f"{where} {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
+        if not snap.load_ok:
+            lines.append(
+                f"{what}: <b>no equilibrium near the robot under this load</b> (it would snap); drawn unloaded"
+            )
+        elif snap.load_deflection is not None:
+            lines.append(
+                f"{what}: tip deflection {np.linalg.norm(snap.load_deflection) * 1e3:.2f} mm · linear C_f·f "
+                f"{np.linalg.norm(snap.load_linear) * 1e3:.2f} mm (ghost: the unloaded model)"
+            )
+    return lines

@@ -1,0 +1,168 @@
+"""The Maps tab's workspace: the current robot's (R, z) classes (ctr_core/workspace.py) with the tip on them, and
+"Go there", which drives the tip to a chosen cell through the stability-aware controller.
+
+The classes are computed in the background, in the server's work pool (app/live/control/pool.py), on a coarse grid
+(:data:`LIVE`), when the operator asks (**Compute the workspace**: a few seconds of a core, which the start of a
+session should not spend unasked, and which would hold up the Fig. 5 maps behind it), and again for a new robot or
+S* once asked; the image (cells drawn with numpy, R right, z up) is redrawn when the tip changes cell.  "Go there"
+takes the connected cell nearest to the asked (R, z), and sets the target to its witness's tip turned about z to
+the robot's present azimuth (the workspace is the same at every azimuth), with instability avoidance on.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+LIVE = {"angles": 24, "lengths": 6, "cell_mm": 3.0}
+MAX_TUBES = 3  # four tubes on the live grid would be 18 million configurations, minutes of the work pool
+PX = 6  # pixels per cell
+COLOURS = {  # RGB: not reachable, only unstably, stable not connected, connected
+    0: (255, 255, 255),
+    1: (224, 96, 96),
+    2: (240, 176, 64),
+    3: (74, 127, 208),
+}
+
+
+def compute(tubes, limits, threshold: float) -> dict:
+    """The live workspace (module-level: it runs in a pool worker): the classes and each cell's witness tip (R, z)
+    [m]."""
+    from ctr_core import workspace as W
+
+    grid = W.grid_for(tubes, limits, LIVE["angles"], LIVE["lengths"])
+    out = W.solve_block(tubes, grid.r_combos(), grid.thetas, threshold)
+    ws = W.classify(
+        grid, *(out[k] for k in ("S", "sigma_c", "R", "z", "ok")), threshold, LIVE["cell_mm"] * 1e-3, tubes=tubes
+    )
+    cls = np.where(ws.connected, 3, np.where(ws.stable, 2, np.where(ws.reachable, 1, 0))).astype(np.uint8)
+    return {"classes": cls, "cell": ws.cell, "z0": ws.z0, "tips": ws.witness_Rz, "threshold": threshold,
+            "connected_mm2": ws.area("connected") * 1e6}  # fmt: skip
+
+
+def image(classes: np.ndarray, cell: float, z0: float, tip=None) -> np.ndarray:
+    """(H, W, 3) uint8: the cells (R right, z up), the tip's cell marked by a black square with a white rim."""
+    rgb = np.zeros(classes.shape + (3,), np.uint8)
+    for k, c in COLOURS.items():
+        rgb[classes == k] = c
+    img = np.repeat(np.repeat(rgb.transpose(1, 0, 2)[::-1], PX, axis=0), PX, axis=1)
+    if tip is not None:
+        R, z = math.hypot(tip[0], tip[1]), tip[2]
+        i, j = int(R / cell), int((z - z0) / cell)
+        if 0 <= i < classes.shape[0] and 0 <= j < classes.shape[1]:
+            y = (classes.shape[1] - 1 - j) * PX
+            x = i * PX
+            img[max(y - 3, 0) : y + PX + 3, max(x - 3, 0) : x + PX + 3] = 255
+            img[max(y - 1, 0) : y + PX + 1, max(x - 1, 0) : x + PX + 1] = 0
+    return img
+
+
+class WorkspaceView:
+    """The workspace part of the Maps tab: an image, R and z fields, a Go there button, a line of text."""
+
+    def __init__(self, gui, session, notify):
+        self.session = session
+        self._notify = notify
+        self._lock = threading.Lock()
+        self.data: dict | None = None
+        self._key = None  # (preset, S*) of the data or of the computation on its way
+        self._future = None
+        self._drawn = None
+        gui.add_markdown(
+            "**Workspace** in the (R, z) half-plane (`ctr-teleop workspace`, on a coarse grid): blue, reached "
+            "from home through S ≥ S*; amber, stable but not joined to home; red, only in unstable "
+            "configurations. Black square: the tip."
+        )
+        blank = np.full((PX * 10, PX * 10, 3), 255, np.uint8)
+        self.img = gui.add_image(blank, label="workspace (R right, z up)", format="png")
+        self.btn_compute = gui.add_button("Compute the workspace", hint="a few seconds in the background")
+        self.num_R = gui.add_number("Go to R (mm)", 20.0, min=0.0, max=500.0, step=1.0)
+        self.num_z = gui.add_number("Go to z (mm)", 60.0, min=-500.0, max=1000.0, step=1.0)
+        self.btn_go = gui.add_button("Go there (stability-aware)", hint="the connected cell nearest to (R, z)")
+        self.md = gui.add_markdown("")
+        self.asked = False  # computed only once the operator asks (then kept up to date)
+        self.btn_compute.on_click(lambda e: self.ask())
+        self.btn_go.on_click(lambda e: self._go(e.client))
+
+    def ask(self) -> None:
+        """What the Compute button does: compute now, and again for a new robot or S*."""
+        self.asked = True
+        self._key = None
+        self.md.content = "computing the workspace…"
+
+    def update(self, snap) -> None:
+        """From the render thread: start a computation for a new robot or S*, draw when something changed."""
+        from ctr_core import presets
+
+        if not self.asked:
+            return
+        key = (snap.preset, round(float(snap.threshold), 6))
+        if snap.n > MAX_TUBES:
+            if self._key != key:
+                self._key, self.data, self._drawn = key, None, None
+                self.md.content = f"The workspace view covers robots of two and three tubes; this one has {snap.n}."
+            return
+        with self._lock:
+            if key != self._key and (self._future is None or self._future.done()):
+                self._key = key
+                pool = getattr(self.session, "pool", None)
+                args = (presets.get(snap.preset), presets.limits(snap.preset), float(snap.threshold))
+                if pool is None:
+                    self.data = compute(*args)
+                else:
+                    try:
+                        self._future = pool.submit("the workspace", compute, *args)
+                    except Exception:  # a busy pool: try again with the next frame
+                        self._key = None
+                        return
+            if self._future is not None and self._future.done():
+                fut, self._future = self._future, None
+                try:
+                    self.data = fut.result()
+                except Exception as exc:
+                    self.md.content = f"the workspace could not be computed: {exc}"
+                    return
+        d = self.data
+        if d is None:
+            return
+        tip = snap.tip_physical
+        cell = (int(math.hypot(tip[0], tip[1]) / d["cell"]), int((tip[2] - d["z0"]) / d["cell"]), id(d))
+        if cell == self._drawn:
+            return
+        self._drawn = cell
+        self.img.image = image(d["classes"], d["cell"], d["z0"], tip)
+        R, z = math.hypot(tip[0], tip[1]) * 1e3, tip[2] * 1e3
+        self.md.content = (
+            f"tip at R = {R:.1f} mm, z = {z:.1f} mm · connected {d['connected_mm2']:.0f} mm² at S* = "
+            f"{d['threshold']:g} · cells of {d['cell'] * 1e3:g} mm"
+        )
+
+    def target_for(self, R_mm: float, z_mm: float, azimuth: float) -> np.ndarray:
+        """The target [m] for "Go there": the witness tip of the connected cell nearest to (R, z) [mm], turned
+        about z to ``azimuth`` [rad].  ValueError when no workspace is computed yet or none is connected."""
+        d = self.data
+        if d is None:
+            raise ValueError("the workspace is still being computed")
+        ij = np.argwhere(d["classes"] == 3)
+        if not len(ij):
+            raise ValueError("no cell is connected to home at this S*")
+        c = d["cell"]
+        centres = np.c_[(ij[:, 0] + 0.5) * c, d["z0"] + (ij[:, 1] + 0.5) * c]
+        k = int(np.argmin(np.hypot(centres[:, 0] - R_mm * 1e-3, centres[:, 1] - z_mm * 1e-3)))
+        r, z = d["tips"][ij[k, 0], ij[k, 1]]
+        return np.array([r * math.cos(azimuth), r * math.sin(azimuth), z])
+
+    def _go(self, client) -> None:
+        snap = self.session.snapshot()
+        try:
+            target = self.target_for(float(self.num_R.value), float(self.num_z.value), _azimuth(snap.tip_physical))
+            self.session.set_mode(stability_aware=True, wait=False)
+            self.session.set_target(target, wait=False)
+        except ValueError as exc:
+            self._notify(client, "Go there", str(exc), "red")
+
+
+def _azimuth(p) -> float:
+    return math.atan2(p[1], p[0]) if math.hypot(p[0], p[1]) > 1e-6 else 0.0
