@@ -5,6 +5,7 @@ values), the map images' axes; and the keyboard's nudge path through the API and
 import httpx
 import numpy as np
 import pytest
+from conftest import run_steps
 
 from app.live.control.snapshot import EMPTY
 from app.live.view.drawing import CUE_DANGER, CUE_NEAR, CUE_OK, cue_colour, ellipsoid_vertices, rotation_marks
@@ -138,3 +139,19 @@ def test_the_served_viewer_page_carries_the_extras(app):
     assert "window.__CTR_TELEOP__" in head and f'"api_port": {app.api_port}' in head
     assert "api/target/nudge" in head
     assert page.index("__CTR_TELEOP__") < page.index("<script data-p")  # before viser's client: its listeners first
+
+
+def test_the_readout_shows_the_numbers_the_api_answers(sess):
+    """One reading of the state: the 3D view's readout is drawn from the API's state dict, so the two agree to the
+    digit; a value that is not finite (σ_C at a snap) is a dash in the view and null in the API."""
+    from app.live.api.state import state_dict, state_json
+    from app.live.view.tabs.control import readout_html
+
+    run_steps(sess, 20)
+    st = state_dict(sess)
+    text = readout_html(st)
+    assert "tip: " + ", ".join(f"{v:.3f}" for v in state_json(sess)["tip_mm"]) + " mm" in text
+    assert f"σ_C = {st['sigma_c_mm_per_n']:.1f} mm/N" in text and f"t = {st['time_s']:.2f} s" in text
+    assert f"physical S = {st['physical_stability']:.3f}" in text
+    gone = {**st, "sigma_c_mm_per_n": None, "physical_stability": None}
+    assert "σ_C = — mm/N" in readout_html(gone) and "physical S = —" in readout_html(gone)

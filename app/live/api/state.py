@@ -25,11 +25,14 @@ def _f(x: float):
 def state_json(session: Session) -> dict:
     """The state as strict JSON: every non-finite number is null (the loop's statistics have NaN until it has
     steps, e.g. the control process's first quarter second; JSON cannot hold NaN)."""
-    return strict_json(_state(session))
+    return strict_json(state_dict(session))
 
 
-def _state(session: Session) -> dict:
-    s = session.snapshot()
+def state_dict(session: Session, snap=None) -> dict:
+    """The state in the API's units (mm, degrees; SI where the key says nothing), from the Snapshot ``snap`` (by
+    default the one in force) and the session's loop statistics: what ``GET /api/state`` answers (as strict JSON)
+    and what the 3D view's readout shows (app/live/view/tabs/control.py).  Non-finite values are None."""
+    s = session.snapshot() if snap is None else snap
     n = s.n
     return {
         "time_s": s.time_s,
@@ -68,6 +71,7 @@ def _state(session: Session) -> dict:
         "snaps": len(s.snaps),
         "snap_events": [e.to_display() for e in s.snaps],
         "loop": session.loop_stats(),
+        "loop_rate_hz": s.loop_rate_hz,  # control steps in the last second (the Snapshot's)
         "last_error": s.last_error,
         "failures": s.failures,
         "recent_errors": [{"time_s": t, "message": m} for t, m in list(session.errors)[-5:]],

@@ -4,10 +4,12 @@ reset, re-sync), the view, the tip load, a scene mesh, trajectories and the Tabl
 from __future__ import annotations
 
 import html
+import math
 
 import numpy as np
 import viser
 
+from app.live.api.state import state_dict
 from app.live.control.commands import GRAVITY_AXES, MAX_LOAD_AT
 from app.live.control.session import GAIN_NAMES, Session
 from app.live.view.drawing import ARROW_M_PER_N, CUE_DANGER, CUE_MARGIN, CUE_NEAR, ELLIPSOID_N, cue_colour
@@ -267,76 +269,84 @@ class ControlTab:
                     handles[key].value = value
 
     def draw_readout(self, snap) -> None:
-        self.readout.content = readout_html(snap, self.session)
+        self.readout.content = readout_html(state_dict(self.session, snap))
 
 
-def _s_part(label: str, S: float, thr: float) -> str:
+def _n(v, fmt: str = ".3f") -> str:
+    """A number of the state (None where it is not finite: a snap's σ_C, a step not yet taken) as shown."""
+    return "—" if v is None else format(v, fmt)
+
+
+def _s_part(label: str, S, thr: float) -> str:
     """One robot's S, in the colour of its own cue, with its words (the model and the physical robot differ after
     an unaware snap: each says which it is)."""
-    colour = cue_colour(S, thr)
+    colour = cue_colour(float("nan") if S is None else S, thr)
     if colour == CUE_DANGER:
-        cue = " <b>below S* or at 0: instability</b>" if S < thr or S <= 0 else ""
+        cue = " <b>below S* or at 0: instability</b>" if S is None or S < thr or S <= 0 else ""
     elif colour == CUE_NEAR:
         cue = " <b>near " + ("0: may snap" if S < CUE_MARGIN else "S*") + "</b>"
     else:
         cue = ""
-    return f'<span style="color:{hex_colour(colour)}">● {label} S = {S:.3f}{cue}</span>'
+    return f'<span style="color:{hex_colour(colour)}">● {label} S = {_n(S)}{cue}</span>'
 
 
-def readout_html(snap, session) -> str:
-    """The state line by line (HTML): the S line coloured by the same cue as the tip (scene.cue_colour)."""
-    st = session.loop_stats()["step_time_ms"]
+def readout_html(st: dict) -> str:
+    """The state line by line (HTML), from the API's reading of it (app/live/api/state.py: ``state_dict``, mm and
+    degrees): the S line coloured by the same cue as the tip (drawing.cue_colour)."""
     esc = html.escape
-    mode = ("stability-aware" if snap.stability_aware else "stability-unaware") + (
-        f", compliance {COMPLIANCE_LABELS[snap.compliance]}" if snap.compliance != "off" else ""
+    mode = ("stability-aware" if st["stability_aware"] else "stability-unaware") + (
+        f", compliance {COMPLIANCE_LABELS[st['compliance']]}" if st["compliance"] != "off" else ""
     )
-    traj = snap.trajectory or ("held at home (Reset)" if snap.held else "free teleoperation")
-    thr = snap.threshold
+    traj = st["trajectory"] or ("held at home (Reset)" if st["held"] else "free teleoperation")
+    thr = st["threshold"]
+    step = st["loop"].get("step_time_ms", {})
     lines = [
-        f"t = {snap.time_s:.2f} s · {esc(traj)} · {mode}{' · <b>paused</b>' if snap.paused else ''}",
-        f"{_s_part('model', snap.stability, thr)} · {_s_part('physical', snap.stability_physical, thr)} (S* = {thr:g})",
-        f"σ_C = {snap.sigma_c * 1e3:.1f} mm/N",
-        f"error: model {snap.error_model * 1e3:.3f} mm · physical {snap.error_physical * 1e3:.3f} mm",
-        "tip: " + ", ".join(f"{v * 1e3:.3f}" for v in snap.tip_physical) + " mm",
-        f"snaps: {len(snap.snaps)} · loop {snap.loop_rate_hz:.0f} Hz · step "
-        f"{st.get('p50', float('nan')):.2f} ms (p99 {st.get('p99', float('nan')):.2f})",
+        f"t = {st['time_s']:.2f} s · {esc(traj)} · {mode}{' · <b>paused</b>' if st['paused'] else ''}",
+        f"{_s_part('model', st['stability'], thr)} · {_s_part('physical', st['physical_stability'], thr)} "
+        f"(S* = {thr:g})",
+        f"σ_C = {_n(st['sigma_c_mm_per_n'], '.1f')} mm/N",
+        f"error: model {_n(st['model_error_mm'])} mm · physical {_n(st['error_mm'])} mm",
+        "tip: " + ", ".join(f"{v:.3f}" for v in st["tip_mm"]) + " mm",
+        f"snaps: {st['snaps']} · loop {st['loop_rate_hz']:.0f} Hz · step "
+        f"{step.get('p50', float('nan')):.2f} ms (p99 {step.get('p99', float('nan')):.2f})",
     ]
-    if snap.last_error:
-        lines.append(f"<b>{esc(snap.last_error)}</b>")
-    if not snap.reachable and snap.held_by:
+    if st["last_error"]:
+        lines.append(f"<b>{esc(st['last_error'])}</b>")
+    if not st["reachable"] and st["held_by"]:
         lines.append(
-            f"<b>held {snap.out_of_reach * 1e3:.2f} mm short of the target</b> by {esc(snap.held_by)}: it may be "
+            f"<b>held {st['out_of_reach_mm']:.2f} mm short of the target</b> by {esc(st['held_by'])}: it may be "
             "reachable another way (Home drives back)"
         )
-    elif not snap.reachable:
-        lines.append(f"<b>target out of reach</b>: settled {snap.out_of_reach * 1e3:.2f} mm from it")
-    if snap.snapping:
+    elif not st["reachable"]:
+        lines.append(f"<b>target out of reach</b>: settled {st['out_of_reach_mm']:.2f} mm from it")
+    if st["snapping"]:
         lines.append("<b>snapping</b> (the robot is in transit)")
-    lines += _scene_and_load_lines(snap, session)
+    lines += _scene_and_load_lines(st)
     return '<div style="font-size:0.85em;line-height:1.5">' + "<br>".join(lines) + "</div>"
 
 
-def _scene_and_load_lines(snap, session) -> list[str]:
+def _scene_and_load_lines(st: dict) -> list[str]:
     lines = []
-    esc = html.escape
-    c = session.clearance.latest
-    if session.clearance.scene is not None and c is not None:
-        name = esc(session.clearance.scene.name)
-        if c.contact:
-            lines.append(f'<b style="color:#dc1e1e">contact with {name}</b>: {-c.clearance_m * 1e3:.2f} mm deep')
+    sc = st["scene"]
+    if sc["scene"] is not None and sc["clearance_mm"] is not None:
+        name = html.escape(sc["scene"])
+        if sc["contact"]:
+            lines.append(f'<b style="color:#dc1e1e">contact with {name}</b>: {-sc["clearance_mm"]:.2f} mm deep')
         else:
-            lines.append(f"clearance to {name}: {c.clearance_m * 1e3:.2f} mm")
-    if snap.tip_force is not None:
-        f = snap.tip_force
-        where = "tip load" if snap.load_at == 0 else f"load {snap.load_at * 1e3:g} mm from the tip"
-        what = f"{where} {np.linalg.norm(f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
-        if not snap.load_ok:
+            lines.append(f"clearance to {name}: {sc['clearance_mm']:.2f} mm")
+    load = st["load"]
+    if load is not None:
+        f = load["force_n"]
+        at = load["at_mm_from_tip"]
+        where = "tip load" if at == 0 else f"load {at:g} mm from the tip"
+        what = f"{where} {math.hypot(*f):.3f} N ({', '.join(f'{v:.3f}' for v in f)})"
+        if load["equilibrium"] is False:
             lines.append(
                 f"{what}: <b>no equilibrium near the robot under this load</b> (it would snap); drawn unloaded"
             )
-        elif snap.load_deflection is not None:
+        elif "deflection_norm_mm" in load:
             lines.append(
-                f"{what}: tip deflection {np.linalg.norm(snap.load_deflection) * 1e3:.2f} mm · linear C_f·f "
-                f"{np.linalg.norm(snap.load_linear) * 1e3:.2f} mm (ghost: the unloaded model)"
+                f"{what}: tip deflection {load['deflection_norm_mm']:.2f} mm · linear C_f·f "
+                f"{load['linear_norm_mm']:.2f} mm (ghost: the unloaded model)"
             )
     return lines
