@@ -77,6 +77,17 @@ def test_dns_rebinding_host_is_refused(api):
         assert r.status_code == 400 and "Host" in r.json()["detail"]
 
 
+def test_the_viewer_port_serves_its_page_only_to_its_own_hosts(app):
+    """DNS rebinding on the viewer's port: a foreign Host gets a 400 before the page, as on the API's."""
+    with httpx.Client(base_url=app.viewer_url, timeout=10.0) as v:
+        page = v.get("/")
+        assert page.status_code == 200 and "__CTR_TELEOP__" in page.text
+        for host in ("evil.example", f"evil.example:{app.port}", f"localhost.evil.example:{app.port}"):
+            r = v.get("/", headers={"Host": host})
+            assert r.status_code == 400 and "not one this server serves" in r.text, (host, r.status_code)
+            assert "__CTR_TELEOP__" not in r.text
+
+
 def test_huge_bodies_get_413_at_once(api):
     big = b'{"x": 1, "y": 2, "z": ' + b"1" * (2 << 20) + b"}"
     r = api.post("/api/target", content=big, headers={"content-type": "application/json"})

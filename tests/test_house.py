@@ -108,6 +108,9 @@ def test_the_viser_internals_the_guard_relies_on_are_still_there():
     missing = []
     if "http_server_root" not in inspect.signature(WebsockServer.__init__).parameters:
         missing.append("viser.infra.WebsockServer(http_server_root=)")
+    source = inspect.getsource(WebsockServer._background_worker)
+    if "websockets.asyncio.server.serve(" not in source or "process_request=" not in source:
+        missing.append("WebsockServer._background_worker: websockets.asyncio.server.serve(process_request=)")
     for cls, name in ((WebsockMessageHandler, "_handle_incoming_message"), (WebsockClientConnection, "queue_message")):
         if not callable(getattr(cls, name, None)):
             missing.append(f"{cls.__name__}.{name}")

@@ -90,7 +90,7 @@ class App:
         self.kernels = kernels if kernels is not None else Kernels(here=SERVER_FAMILIES if process else None)
         self.session: Session | None = None
         self.viewer: Viewer | None = None
-        self.server = make_server(host, port, api_port)
+        self.server = make_server(host, port, api_port, self.access)
         if self.server.get_port() != port:  # taken between the check and the bind: viser moved on to another port
             self.server.stop()
             raise StartError(f"port {port} on {host} (3D view) was taken while starting; choose another with --port")

@@ -103,8 +103,9 @@ class Access:
     # ------------------------------------------------------------------ checks
     def refusal(self, method: str, headers: dict[str, str], query: str = "", path: str = "") -> tuple[int, str] | None:
         """(status, reason) when a request must be refused, else None.  ``headers``: lower-case names."""
-        if self.token is None and headers.get("host", "").lower() not in self.hosts:
-            return 400, f"Host {headers.get('host', '')!r} is not one this server serves (DNS rebinding?)"
+        why = self.page_refusal(headers.get("host", ""))
+        if why is not None:
+            return 400, why
         if method.upper() == "OPTIONS":  # a CORS preflight never carries the token; it changes nothing
             return None
         if method.upper() not in SAFE_METHODS or path.startswith(EXPENSIVE):
@@ -157,6 +158,13 @@ class Access:
             return 403, f"cross-site connection refused (Origin {origin!r})"
         if not self.has_token(headers, query):
             return 401, "this server asks for its token (printed at start): ws://host:port/?token=<token>"
+        return None
+
+    def page_refusal(self, host: str) -> str | None:
+        """Why a request with this Host header must be refused (DNS rebinding), else None: every port checks it
+        (the API here, the viewer's page in app/live/view/client_page.py).  With a token, any name may be used."""
+        if self.token is None and host.lower() not in self.hosts:
+            return f"Host {host!r} is not one this server serves (DNS rebinding?)"
         return None
 
     def websocket_refusal(self, headers: dict[str, str]) -> str | None:

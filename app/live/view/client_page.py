@@ -13,6 +13,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import hashlib
+import http
 import json
 import os
 import shutil
@@ -77,3 +78,47 @@ def serving_extras(settings: dict):
             yield root
         finally:
             viser.infra.WebsockServer = real
+
+
+# ---------------------------------------------------------------------------------------------- the page's Host
+_page_access: dict[int, object] = {}  # port → the Access of the viewer serving its page there
+
+
+def check_page_hosts(port: int, access) -> None:
+    """Refuse GETs of the viewer's page on ``port`` whose Host header this server does not serve (DNS
+    rebinding), as the API does (``Access.page_refusal``).  viser serves the page from a closure it hands to
+    ``websockets.asyncio.server.serve`` as ``process_request`` (one more viser internal, checked by
+    tests/test_house.py); :func:`_install` wraps that call once per process, for the ports registered here.
+    The websocket's own handshake keeps its checks (client_guard.py)."""
+    _install()
+    _page_access[int(port)] = access
+
+
+def _install() -> None:
+    import websockets.asyncio.server as wss
+
+    with _lock:
+        real = wss.serve
+        if getattr(real, "ctr_teleop_hosts", False):
+            return
+
+        def serve(handler, host=None, port=None, **kwargs):
+            access = _page_access.get(port)
+            inner = kwargs.get("process_request")
+            if access is not None and inner is not None:
+                kwargs["process_request"] = _checked(inner, access)
+            return real(handler, host, port, **kwargs)
+
+        serve.ctr_teleop_hosts = True
+        wss.serve = serve
+
+
+def _checked(inner, access):
+    def process_request(connection, request):
+        if request.headers.get("Upgrade", "").lower() != "websocket":  # the page and its files
+            why = access.page_refusal(request.headers.get("Host", ""))
+            if why is not None:
+                return connection.respond(http.HTTPStatus.BAD_REQUEST, why + "\n")
+        return inner(connection, request)
+
+    return process_request

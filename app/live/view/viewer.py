@@ -19,7 +19,7 @@ import viser
 from app.live.api.access import Access
 from app.live.control.session import Session
 from app.live.view.client_guard import ClientGuard
-from app.live.view.client_page import serving_extras
+from app.live.view.client_page import check_page_hosts, serving_extras
 from app.live.view.drawing import TUBE_COLOURS
 from app.live.view.heatmaps import Heatmaps
 from app.live.view.scene import RobotScene
@@ -59,7 +59,7 @@ class Viewer:
         self.session = session
         self.replay = getattr(session, "replay", False)  # a ReplaySession (replay/): a timeline, no live plots
         self.api_port = api_port
-        self.server = server if server is not None else make_server(host, port, api_port)
+        self.server = server if server is not None else make_server(host, port, api_port, access)
         self.port = self.server.get_port()
         self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps(pool=getattr(session, "pool", None), kernels=getattr(session, "kernels", None))
@@ -218,7 +218,10 @@ def legend_html(snap) -> str:
     )
 
 
-def make_server(host: str, port: int, api_port: int | None) -> viser.ViserServer:
-    """The viser server of the 3D view, serving our page (static/viewer-extras.js) on ``host:port``."""
+def make_server(host: str, port: int, api_port: int | None, access: Access | None = None) -> viser.ViserServer:
+    """The viser server of the 3D view, serving our page (static/viewer-extras.js) on ``host:port``; with
+    ``access``, only to the Host names it serves."""
+    if access is not None and port:
+        check_page_hosts(port, access)
     with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):
         return viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
