@@ -54,6 +54,11 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
             _, page = cm
             open_viewer(app, cm)
             assert wait_until(lambda: page.get_by_text("tip:").count() >= 1, 20)
+            # a replay shows no live controls (every command would be refused) and no loop statistics
+            readout = page.get_by_text("tip:").first.inner_text()
+            assert "recorded step" in readout and "nan" not in readout and "Hz" not in readout, readout
+            assert page.get_by_label("Stability-aware").count() == 0 and page.get_by_label("Preset").count() == 0
+            assert page.get_by_label("Compliance ellipsoid").count() == 1  # the view's own options stay
             with httpx.Client(
                 base_url=app.api_url, timeout=10.0
             ) as c:  # slow: under load it must not end while sampled

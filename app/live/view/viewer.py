@@ -74,7 +74,8 @@ class Viewer:
         self._build_gui()
         self.guard = guard if guard is not None else ClientGuard(self.server, self.access, set()).install()
         self.guard.gizmos |= {self.gizmo.name, self.scene.load_handle.name}
-        self.guard.uploads |= {self.control.up_scene._impl.uuid}
+        if not self.replay:
+            self.guard.uploads |= {self.control.up_scene._impl.uuid}
         self.guard.on_refused = self._refused
         if self.replay:  # the plots hold the whole recording from the start; a marker follows the replay time
             from app.live.replay.session import history_rows
@@ -103,7 +104,7 @@ class Viewer:
         self.replay_panel = ReplayPanel(g, s, self.callbacks) if self.replay else None
         tabs = g.add_tab_group()
         with tabs.add_tab("Control", viser.Icon.ADJUSTMENTS):
-            self.control = ControlTab(g, s, snap, self.scene, self.callbacks, self._notify)
+            self.control = ControlTab(g, s, snap, self.scene, self.callbacks, self._notify, self.replay)
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = PlotsTab(g, s, self.replay)
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):

@@ -36,12 +36,16 @@ def rate_label(dt: float) -> str:
 class ControlTab:
     """Its handles are built under the open tab; every callback calls a validated Session setter."""
 
-    def __init__(self, g, session: Session, snap, scene: RobotScene, callbacks: Callbacks, notify):
+    def __init__(self, g, session: Session, snap, scene: RobotScene, callbacks: Callbacks, notify, replay=False):
+        """``replay``: a recording is shown (a ReplaySession): the readout and the view's options only, since every
+        command would be refused."""
         self.session, self.scene, self.callbacks, self.notify = session, scene, callbacks, notify
+        self.replay = replay
         self._synced: dict = {}
         self.readout = g.add_html("…")
-        self._modes(g, snap)
-        self._robot(g, snap)
+        if not replay:
+            self._modes(g, snap)
+            self._robot(g, snap)
         with g.add_folder("View"):
             self.cb_ellipsoid = g.add_checkbox(
                 "Compliance ellipsoid",
@@ -49,6 +53,14 @@ class ControlTab:
                 hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
             )
             self.num_force = g.add_number("Ellipsoid force (N)", ELLIPSOID_N, min=0.01, max=10.0, step=0.05)
+            self.cb_follow = g.add_checkbox(
+                "Camera follows the tip",
+                False,
+                hint="the view keeps its angle and distance and moves with the tip (Reset view frames the robot)",
+            )
+        self._wire_view()
+        if replay:
+            return
         self._load(g)
         self._scene(g)
         with g.add_folder("Trajectory"):
@@ -183,14 +195,16 @@ class ControlTab:
         for k, h in self.num_gains.items():
             h.on_update(guarded(lambda e, k=k, h=h: s.set_gains(wait=False, **{k: float(h.value)})))
 
-    def _wire_rest(self) -> None:
-        s, guarded = self.session, self.callbacks
-
+    def _wire_view(self) -> None:
         def ellipsoid(e):
             self.scene.ellipsoid_force = float(self.num_force.value) if self.cb_ellipsoid.value else 0.0
 
-        self.cb_ellipsoid.on_update(guarded(ellipsoid))
-        self.num_force.on_update(guarded(ellipsoid))
+        self.cb_ellipsoid.on_update(self.callbacks(ellipsoid))
+        self.num_force.on_update(self.callbacks(ellipsoid))
+        self.cb_follow.on_update(self.callbacks(lambda e: setattr(self.scene, "follow", bool(self.cb_follow.value))))
+
+    def _wire_rest(self) -> None:
+        s, guarded = self.session, self.callbacks
         self.btn_hang.on_click(
             guarded(
                 lambda e: s.set_load(
@@ -233,6 +247,8 @@ class ControlTab:
         A handle is set only when the snapshot's value *changed* since the last sync: comparing handle and snapshot
         instead would undo a click whose command the control thread has not applied yet.
         """
+        if self.replay:  # nothing to sync: a replay has no controls
+            return
         values = {
             "aware": snap.stability_aware,
             "resync": snap.auto_resync,
@@ -269,7 +285,7 @@ class ControlTab:
                     handles[key].value = value
 
     def draw_readout(self, snap) -> None:
-        self.readout.content = readout_html(state_dict(self.session, snap))
+        self.readout.content = readout_html(state_dict(self.session, snap), self.replay)
 
 
 def _n(v, fmt: str = ".3f") -> str:
@@ -290,14 +306,16 @@ def _s_part(label: str, S, thr: float) -> str:
     return f'<span style="color:{hex_colour(colour)}">● {label} S = {_n(S)}{cue}</span>'
 
 
-def readout_html(st: dict) -> str:
+def readout_html(st: dict, replay: bool = False) -> str:
     """The state line by line (HTML), from the API's reading of it (app/live/api/state.py: ``state_dict``, mm and
     degrees): the S line coloured by the same cue as the tip (drawing.cue_colour)."""
     esc = html.escape
     mode = ("stability-aware" if st["stability_aware"] else "stability-unaware") + (
         f", compliance {COMPLIANCE_LABELS[st['compliance']]}" if st["compliance"] != "off" else ""
     )
-    traj = st["trajectory"] or ("held at home (Reset)" if st["held"] else "free teleoperation")
+    traj = st["trajectory"] or (
+        "recorded teleoperation" if replay else "held at home (Reset)" if st["held"] else "free teleoperation"
+    )
     thr = st["threshold"]
     step = st["loop"].get("step_time_ms", {})
     lines = [
@@ -307,8 +325,13 @@ def readout_html(st: dict) -> str:
         f"σ_C = {_n(st['sigma_c_mm_per_n'], '.1f')} mm/N",
         f"error: model {_n(st['model_error_mm'])} mm · physical {_n(st['error_mm'])} mm",
         "tip: " + ", ".join(f"{v:.3f}" for v in st["tip_mm"]) + " mm",
-        f"snaps: {st['snaps']} · loop {st['loop_rate_hz']:.0f} Hz · step "
-        f"{step.get('p50', float('nan')):.2f} ms (p99 {step.get('p99', float('nan')):.2f})",
+        f"snaps: {st['snaps']} · "
+        + (
+            f"recorded step {st['step']}"  # a replay: the step on show, no loop running
+            if replay
+            else f"loop {st['loop_rate_hz']:.0f} Hz · step {step.get('p50', float('nan')):.2f} ms "
+            f"(p99 {step.get('p99', float('nan')):.2f})"
+        ),
     ]
     if st["last_error"]:
         lines.append(f"<b>{esc(st['last_error'])}</b>")

@@ -51,3 +51,4 @@ class ReplayPanel:
             label = "Pause the replay" if s.playing else "Play the replay"
             if self.btn_play_replay.label != label:
                 self.btn_play_replay.label = label
+                self.btn_play_replay.icon = viser.Icon.PLAYER_PAUSE if s.playing else viser.Icon.PLAYER_PLAY
