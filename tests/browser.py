@@ -87,7 +87,9 @@ def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
     """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
     `pixels` to the right with the real mouse."""
     handle = app.viewer.gizmo if handle is None else handle
-    p = np.asarray(handle.position) + np.array([0.6 * float(handle.scale), 0.0, 0.0])
+    w, x, y, z = (float(v) for v in handle.wxyz)  # the gizmo may be turned (scene.py: _orient_gizmo)
+    arrow = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])  # R(q) · x̂
+    p = np.asarray(handle.position) + 0.6 * float(handle.scale) * arrow
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)
     page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move

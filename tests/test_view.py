@@ -155,3 +155,38 @@ def test_the_readout_shows_the_numbers_the_api_answers(sess):
     assert f"physical S = {st['physical_stability']:.3f}" in text
     gone = {**st, "sigma_c_mm_per_n": None, "physical_stability": None}
     assert "σ_C = — mm/N" in readout_html(gone) and "physical S = —" in readout_html(gone)
+
+
+def test_at_home_the_gizmo_is_turned_so_its_arrows_clear_the_tubes(sess):
+    """Seen from the framing camera at home, an unturned gizmo's x/y arrows point along the inner tube behind the
+    tip; the chosen half turn points every arrow away from it."""
+    from app.live.view.drawing import GIZMO_TURNS, gizmo_turn_scores
+    from app.live.view.scene import RobotScene
+
+    snap = sess.snapshot()
+    pos, look = RobotScene.framing(snap)
+    b = snap.backbone_physical
+    scores = gizmo_turn_scores(b[-1] - b[-2], np.subtract(look, pos))
+    v = np.subtract(look, pos) / np.linalg.norm(np.subtract(look, pos))
+    behind = -(b[-1] - b[-2])
+    behind = behind - behind.dot(v) * v
+    behind /= np.linalg.norm(behind)
+
+    def along(turn, k):  # how far arrow k of a turn points along the tubes on the screen
+        a = GIZMO_TURNS[turn][0][k] * np.eye(3)[k]
+        return float(np.dot(a - a.dot(v) * v, behind))
+
+    assert max(along(0, 0), along(0, 1)) > 0.5  # unturned: the x or y arrow lies along the tubes
+    best = int(np.argmax(scores))
+    assert best != 0 and scores[best] > scores[0] + 1.0, scores
+    assert along(best, 0) < 0.05 and along(best, 1) < 0.05, [along(best, k) for k in range(3)]
+    signs = np.asarray(GIZMO_TURNS[best][0])
+    w, x, y, z = GIZMO_TURNS[best][1]  # its quaternion turns each axis to its sign
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    np.testing.assert_allclose(R, np.diag(signs), atol=1e-12)

@@ -12,6 +12,14 @@ PLATE_HALF = 0.02  # m: the base plate is 40 mm square
 FRAME_DISTANCE = 1.5  # camera distance in robot extents (the robot fills about half of the view)
 FRAME_MIN = 0.04  # m: the smallest extent framed
 GIZMO_SCALE = 0.3  # of the framed extent
+# the gizmo's orientations: (the signs of its x, y, z arrows in the base frame, its wxyz): none, or a half turn
+GIZMO_TURNS = (
+    ((1.0, 1.0, 1.0), (1.0, 0.0, 0.0, 0.0)),
+    ((-1.0, -1.0, 1.0), (0.0, 0.0, 0.0, 1.0)),  # about z
+    ((-1.0, 1.0, -1.0), (0.0, 0.0, 1.0, 0.0)),  # about y
+    ((1.0, -1.0, -1.0), (0.0, 1.0, 0.0, 0.0)),  # about x
+)
+GIZMO_TURN_MARGIN = 0.3  # a turn is taken only when it points the arrows this much better away from the tubes
 FOLLOW_STEP = 0.5e-3  # m: a following camera moves once the tip has moved this far
 FOLLOW_SETTLE_S = 0.3  # s: a view's camera read back only this long after it was last moved
 REACH_EPISODE_S = 1.0  # an out-of-reach episode ends when the target has been reachable this long (or moved)
@@ -88,3 +96,28 @@ def load_arrow(tip, force) -> np.ndarray:
     barb = 0.25 * length
     segs = [(tip, head), (head, head - barb * (d + 0.5 * side)), (head, head - barb * (d - 0.5 * side))]
     return np.array(segs, dtype=np.float32)
+
+
+def gizmo_turn_scores(tangent, view) -> np.ndarray:
+    """(len(GIZMO_TURNS),) how clear of the tubes each orientation's arrows are, seen along ``view`` (camera to
+    look-at, any length): minus, summed over the three arrows, how much each points along the tubes behind the
+    tip (−``tangent``) on the screen, weighted by how long it looks there.  0 is best."""
+    v = np.asarray(view, dtype=np.float64)
+    v = v / np.linalg.norm(v)
+
+    def on_screen(a):
+        return a - np.dot(a, v) * v
+
+    behind = on_screen(-np.asarray(tangent, dtype=np.float64))
+    nb = np.linalg.norm(behind)
+    if nb < 1e-12:  # the tubes run straight at the camera: no arrow lies along them
+        return np.zeros(len(GIZMO_TURNS))
+    behind /= nb
+    out = []
+    for signs, _ in GIZMO_TURNS:
+        overlap = 0.0
+        for k in range(3):
+            a = on_screen(signs[k] * np.eye(3)[k])
+            overlap += max(0.0, float(np.dot(a, behind)))  # |a| cos(angle): long arrows along the tubes weigh most
+        out.append(-overlap)
+    return np.asarray(out)

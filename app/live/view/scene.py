@@ -21,12 +21,15 @@ from app.live.view.drawing import (
     FRAME_DISTANCE,
     FRAME_MIN,
     GIZMO_SCALE,
+    GIZMO_TURN_MARGIN,
+    GIZMO_TURNS,
     MARKS_EVERY,
     PLATE_HALF,
     TARGET_OK,
     TUBE_COLOURS,
     cue_colour,
     ellipsoid_vertices,
+    gizmo_turn_scores,
     rotation_marks,
     unit_sphere,
 )
@@ -92,6 +95,7 @@ class RobotScene:
         self._ellipsoid = None
         self.ellipsoid_force = 0.0  # N; 0: not drawn (the Control tab's toggle sets it)
         self.follow = False  # the cameras follow the tip (the Control tab's View folder)
+        self._gizmo_turn = 0  # which of GIZMO_TURNS the gizmo shows
         self._followed = None  # the tip where the cameras were last moved to
         self._anchors: dict = {}  # client id → its look-at point's offset from the tip while following
         self._eyes: dict = {}  # client id → camera position − look-at (the operator's angle and distance)
@@ -257,6 +261,8 @@ class RobotScene:
                     h.visible = ghost
             if not self.dragging and np.linalg.norm(np.asarray(self.gizmo.position) - snap.target) > 1e-6:
                 self.gizmo.position = tuple(snap.target)
+            if not self.dragging:
+                self._orient_gizmo(snap)
             self.notices.reach(snap)
             self.notices.tuning(snap)
             self._draw_cues(snap, radii)
@@ -267,6 +273,22 @@ class RobotScene:
             self.snaps.draw(snap)
         self._follow(snap)
         return rebuilt
+
+    def _orient_gizmo(self, snap) -> None:
+        """Turn the gizmo (by a half turn about x, y or z, or none) so that, seen from the framing camera, its
+        arrows point away from the tubes at the tip rather than along them (at home the x/y arrows of an unturned
+        gizmo lie over the inner tube).  Dragging along an arrow still moves the target along that arrow; the turn
+        changes only between drags, and only when it is clearly better (GIZMO_TURN_MARGIN)."""
+        b = snap.backbone_physical
+        if len(b) < 2:
+            return
+        cam = self.server.initial_camera
+        view = np.asarray(cam.look_at, dtype=np.float64) - np.asarray(cam.position, dtype=np.float64)
+        scores = gizmo_turn_scores(b[-1] - b[-2], view)
+        best = int(np.argmax(scores))
+        if best != self._gizmo_turn and scores[best] > scores[self._gizmo_turn] + GIZMO_TURN_MARGIN:
+            self._gizmo_turn = best
+            self.gizmo.wxyz = GIZMO_TURNS[best][1]
 
     def _follow(self, snap) -> None:
         """With ``follow`` on, every open view's camera moves with the tip: its look-at point keeps the offset
