@@ -190,3 +190,29 @@ def test_at_home_the_gizmo_is_turned_so_its_arrows_clear_the_tubes(sess):
         ]
     )
     np.testing.assert_allclose(R, np.diag(signs), atol=1e-12)
+
+
+def test_every_character_the_app_draws_has_a_glyph():
+    """No tofu boxes: each non-ASCII character in the live app's text (app/, static/*.js) is in matplotlib's
+    font (the maps and figures) and, where fontconfig is there (the browser tests' machine), in a font the
+    browser can fall back to."""
+    import re
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from matplotlib import font_manager, ft2font
+
+    root = Path(__file__).resolve().parents[1]
+    files = [*(root / "app").rglob("*.py"), *(root / "static").glob("*.js"), root / "static" / "index.html"]
+    chars = sorted({c for p in files for c in re.findall(r"[^\x00-\x7F]", p.read_text(encoding="utf-8"))})
+    assert len(chars) > 20  # σ, θ, ψ, →, ·, …
+    font = ft2font.FT2Font(font_manager.findfont("DejaVu Sans"))
+    assert [c for c in chars if font.get_char_index(ord(c)) == 0] == []
+    if shutil.which("fc-list"):
+        lacking = [
+            c
+            for c in chars
+            if not subprocess.run(["fc-list", f":charset={ord(c):x}"], capture_output=True, text=True).stdout.strip()
+        ]
+        assert lacking == [], [hex(ord(c)) for c in lacking]
