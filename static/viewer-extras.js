@@ -5,6 +5,7 @@
 //    field but not viser's handlers until then; Escape puts back the value in force.  The field is never clamped
 //    here: the server refuses a value out of range and sends the value in force back (app/live/view/client_guard.py).
 //    A number field left holding no number (typing "abc" leaves it empty) gets the value in force back.
+//    ArrowUp/ArrowDown step a number field by its step as typing would: shown at once, applied on Enter or blur.
 // 2. Keyboard teleoperation of the target: ←/→ move it along x, ↑/↓ along y, PageUp/PageDown along z (advance /
 //    retract), by STEP_MM per press (Shift ×5, Alt ×0.2); held keys repeat.  These keys never reach the camera.
 //    Keys are ignored while a field has focus.  Presses become POST /api/target/nudge requests (one at a time; presses made meanwhile add up).
@@ -33,6 +34,16 @@
     setter.call(el, v);
   };
   const isNumber = (el) => el.matches("input.mantine-NumberInput-input");
+  // A number field's step: Mantine's NumberInput holds it in its props (React's fiber on the input), not in the
+  // DOM; viser is pinned below 1.2 for such internals, and tests/test_browser.py fails if it moves.
+  const stepOf = (el) => {
+    const key = Object.keys(el).find((k) => k.startsWith("__reactFiber$"));
+    for (let f = key ? el[key] : null, d = 0; f && d < 40; d++, f = f.return) {
+      const p = f.memoizedProps;
+      if (p && typeof p === "object" && typeof p.step === "number" && p.step > 0) return p.step;
+    }
+    return null;
+  };
   const commit = (el) => {
     if (!pending.has(el)) return;
     const before = pending.get(el);
@@ -81,9 +92,16 @@
         setNative(el, pending.get(el));
         pending.delete(el);
         e.stopImmediatePropagation();
-      } else if ((e.key === "ArrowUp" || e.key === "ArrowDown") && pending.has(el)) {
-        e.stopImmediatePropagation(); // no stepping from a half-typed value
+      } else if ((e.key === "ArrowUp" || e.key === "ArrowDown") && isNumber(el)) {
+        e.stopImmediatePropagation(); // Mantine would step and apply at once: step here, commit as typing does
         e.preventDefault();
+        const step = stepOf(el);
+        const v = Number(el.value.replace(/,/g, "").trim());
+        if (step === null || el.value.trim() === "" || !Number.isFinite(v)) return; // no step, or half-typed
+        if (!pending.has(el)) pending.set(el, el.value);
+        const next = v + (e.key === "ArrowUp" ? step : -step);
+        setNative(el, String(Number(next.toFixed(12)))); // shown, not applied: Enter or leaving commits it
+        window.__ctrSteps = (window.__ctrSteps || 0) + 1;
       }
     },
     true,

@@ -191,6 +191,28 @@ def test_threshold_typed_50_applies_once_and_only_on_enter(live):
     app.session.set_mode(threshold=0.0)
 
 
+def test_arrow_keys_step_a_number_field_but_apply_only_on_enter(live):
+    """ArrowUp/ArrowDown in the S* field step it by its step (0.05) in the field only; Enter applies the stepped
+    value once.  Also fails if the step can no longer be read from Mantine's props (static/viewer-extras.js)."""
+    app, page, _ = live
+    n0 = _threshold_in_force(app, page, 0.0)
+    f = page.get_by_label("Threshold S*")
+    f.click()
+    steps0 = page.evaluate("() => window.__ctrSteps || 0")
+    for key in ("ArrowUp", "ArrowUp", "ArrowUp", "ArrowDown"):
+        f.press(key)
+    assert page.evaluate("() => window.__ctrSteps || 0") - steps0 == 4, "the field's step was not found"
+    assert f.input_value() == "0.1"
+    time.sleep(0.8)
+    assert app.session.snapshot().threshold == 0.0  # shown, not applied
+    f.press("Enter")
+    assert wait_until(lambda: app.session.snapshot().threshold == 0.1, 10)
+    time.sleep(0.5)
+    applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
+    assert [e["threshold"] for e in applied] == [0.1]  # once
+    app.session.set_mode(threshold=0.0)
+
+
 def _threshold_in_force(app, page, value: float) -> int:
     """S* set to ``value`` and shown in the Control tab's field; the number of events recorded so far."""
     page.get_by_role("tab", name="Control").click()
