@@ -61,9 +61,11 @@ def test_failing_task_is_reported_and_the_rest_finish(tmp_path):
     assert rows["1.0"]["status"] == "ok" and float(rows["1.0"]["steps"]) == 200
 
 
-@pytest.fixture
-def external_cluster(tmp_path):
-    """A scheduler and two one-thread workers started as processes on 127.0.0.1 (what `--cluster` points at)."""
+@pytest.fixture(scope="module")
+def external_cluster(tmp_path_factory):
+    """A scheduler and two one-thread workers started as processes on 127.0.0.1 (what `--cluster` points at),
+    shared by this module's cluster tests (the one that kills a worker comes last; the nanny restarts it)."""
+    tmp_path = tmp_path_factory.mktemp("cluster")
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     dask = os.path.join(os.path.dirname(sys.executable), "dask")
@@ -104,8 +106,14 @@ def external_cluster(tmp_path):
     with Client(addr, timeout="30s") as c:
         c.wait_for_workers(2, timeout=60)
     yield addr
+    try:  # the scheduler closes its workers and itself (faster than each nanny's own SIGTERM shutdown)
+        with Client(addr, timeout="10s") as c:
+            c.shutdown()
+    except Exception:
+        pass
     for p in procs[::-1]:
-        p.send_signal(signal.SIGTERM)
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
     for p in procs:
         try:
             p.wait(10)
