@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--threshold", type=float, default=0.0, help=THRESHOLD_HELP)
     ws.add_argument("--cell", type=float, default=2.0, help="(R, z) cell size [mm] (default 2)")
     ws.add_argument("--angles", type=int, default=None, help="grid points per relative tip angle (default 36)")
-    ws.add_argument("--lengths", type=int, default=None, help="grid points per exposed length (default 10)")
+    ws.add_argument("--lengths", type=int, default=None, help="grid points per exposed length (default 14)")
     ws.add_argument(
         "--traditional",
         action="store_true",

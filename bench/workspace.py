@@ -1,20 +1,19 @@
 """Benchmark: `ctr-teleop workspace` on the Table 3 robot: time, scaling, throughput, convergence.
 
-    python bench/workspace.py [--preset table3] [--threshold 0] [--angles 36] [--lengths 10]
+    python bench/workspace.py [--preset table3] [--threshold 0] [--angles 36] [--lengths 14]
 
 - the whole command at the default cell on the embedded 2-worker cluster (issue target: <= 120 s), and the same
   chunks on 1 worker: the ratio (target >= 1.7);
 - throughput: configurations per second per core, beside the project's own single stability solve (one
   configuration's S and tip, timed in this process: the ceiling to approach) and the solve with σ_C;
-- convergence: the areas at the default cell and at half of it; and at a finer grid (angles and lengths × 1.5),
-  the areas against the default grid's (how many samples each axis needs).
+- convergence: the areas at the default cell and at half of it; and at a finer grid (12 more angles, 4 more
+  lengths: 3.8× the configurations), the areas against the default grid's (how many samples each axis needs).
 Each run starts from an empty chunk folder (no resume).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import shutil
 import sys
 import tempfile
@@ -105,7 +104,7 @@ def main(argv=None) -> int:
     )
     a2 = runs[2]["area_mm2"]
     half = one_run(tubes, limits, args.threshold, args.cell / 2, A, L, 2)
-    fine = one_run(tubes, limits, args.threshold, args.cell, int(math.ceil(A * 1.5)), int(math.ceil(L * 1.5)), 2)
+    fine = one_run(tubes, limits, args.threshold, args.cell, A + 12, L + 4, 2)
 
     def diff(other):
         return ", ".join(f"{c} {100 * (other[c] / a2[c] - 1):+.1f} %" for c in ("reachable", "stable", "connected"))
@@ -113,7 +112,7 @@ def main(argv=None) -> int:
     print(f"areas at {args.cell:g} mm (mm²): " + ", ".join(f"{c} {v:.0f}" for c, v in a2.items()))
     print(f"cell {args.cell / 2:g} mm against {args.cell:g} mm: {diff(half['area_mm2'])} (target within 2 %)")
     print(
-        f"grid {math.ceil(A * 1.5)} angles × {math.ceil(L * 1.5)} lengths against {A} × {L}: "
+        f"grid {A + 12} angles × {L + 4} lengths against {A} × {L}: "
         f"{diff(fine['area_mm2'])} ({fine['solve_seconds']:.1f} s solve)"
     )
     return 0

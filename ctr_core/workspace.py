@@ -38,7 +38,7 @@ from .tubes import LEN, TubeSet, as_tube_set
 __all__ = ["Grid", "grid_for", "solve_block", "classify", "Workspace", "traditional_scale", "scaled"]
 
 ANGLES = 36  # points per relative tip angle (10°)
-LENGTHS = 10  # points per exposed length
+LENGTHS = 14  # points per exposed length (README: 1 mm cells change the areas by ≤ 1.1 % at 14, up to 2.8 % at 10)
 MAX_CONFIGS = 20_000_000
 
 

@@ -2,13 +2,14 @@
 reach the server, dragging the gizmo moves the robot, the export downloads the log, refused requests change
 nothing.  scripts/test installs chromium and sets CTR_REQUIRE_BROWSER=1, so these never silently skip in CI."""
 
+import math
 import os
 import time
 
 import httpx
 import numpy as np
 import pytest
-from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, wait_until
+from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, wait_until
 from PIL import Image
 
 from app.live.server import App
@@ -310,6 +311,48 @@ def test_the_camera_follows_the_tip_when_asked_and_keeps_its_angle(live):
     assert wait_until(lambda: app.session.snapshot().error_physical < 2e-4, 20)
     time.sleep(0.5)
     np.testing.assert_allclose(client.camera.look_at, look1, atol=1e-6)  # off: it stays
+
+
+def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
+    """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
+    (projected from the browser's own camera) drives the tip to that cell, stability-aware, without a snap."""
+    app, page, client = live
+    app.session.home()
+    assert wait_until(lambda: app.session.snapshot().error_physical < 2e-4, 20)
+    page.get_by_role("tab", name="Maps").click()
+    page.get_by_role("button", name="Compute the workspace").click()
+    v = app.viewer.maps.workspace
+    assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"
+    page.get_by_label("Show it in the 3D view").click()
+    assert wait_until(lambda: v.plane is not None, 10)
+    time.sleep(1.0)
+    phi = math.radians(v._plane_key[1])
+    d = v.data
+    tip = app.session.snapshot().tip_physical
+    # a connected cell on the screen (left of the panel), 10 mm or more from the tip, its gizmo and the robot
+    R = z = x = y = None
+    for i, j in np.argwhere(d["classes"] == 3):
+        Rc, zc = (i + 0.5) * d["cell"], d["z0"] + (j + 0.5) * d["cell"]
+        p = np.array([Rc * math.cos(phi), Rc * math.sin(phi), zc])
+        px, py = project(client, p)
+        if 60 < px < 820 and 60 < py < 740 and np.linalg.norm(p - tip) > 10e-3 and Rc > np.hypot(*tip[:2]) + 5e-3:
+            R, z, x, y = Rc, zc, px, py
+            break
+    assert R is not None, "no connected cell of the half-plane is on the screen"
+    snaps = len(app.session.snapshot().snaps)
+    page.mouse.click(x, y)
+    near = d["cell"] * 1e3  # the click lands inside the cell: within a cell of its centre
+    assert wait_until(lambda: abs(v.num_R.value - R * 1e3) < near and abs(v.num_z.value - z * 1e3) < near, 10), (
+        (v.num_R.value, v.num_z.value),
+        (R * 1e3, z * 1e3),
+    )
+    target = v.target_for(v.num_R.value, v.num_z.value, phi)
+    assert wait_until(lambda: np.allclose(app.session.snapshot().target, target, atol=1e-9), 10)
+    assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
+    s = app.session.snapshot()
+    assert len(s.snaps) == snaps and s.stability_aware
+    page.get_by_label("Show it in the 3D view").click()
+    assert wait_until(lambda: v.plane is None, 10)
 
 
 def test_refused_request_leaves_the_state_unchanged(live):

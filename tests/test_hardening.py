@@ -284,6 +284,22 @@ def test_a_malformed_message_closes_only_its_own_connection(app, api):
     api.post("/api/pause?paused=false")
 
 
+def test_scene_clicks_reach_only_the_node_that_takes_them(app):
+    """A click message is passed on only for the workspace's half-plane, with a finite ray (client_guard.py)."""
+    click = dict(instance_index=None, screen_pos=[0.5, 0.5], modifier=None)
+    with _ws(app) as ws:
+        _hello(app, ws)
+        _send(ws, "SceneNodeClickMessage", name="/plate", ray_origin=[0.1, 0, 0.1], ray_direction=[-1, 0, 0], **click)
+        _send(
+            ws, "SceneNodeClickMessage", name="/workspace", ray_origin=[float("nan"), 0, 0], ray_direction=[1, 0, 0],
+            **click,
+        )  # fmt: skip
+        reasons = lambda: {why for (kind, why) in app.viewer.guard.refused if kind == "SceneNodeClickMessage"}  # noqa: E731
+        assert wait_until(
+            lambda: reasons() >= {"click on a node that takes none", "click ray not finite or out of range"}
+        )
+
+
 def test_gizmo_update_without_a_drag_is_dropped_and_the_gizmo_follows_the_api(app, api):
     v = app.viewer
     with _ws(app) as ws:

@@ -180,3 +180,30 @@ def test_the_area_of_a_known_region_converges_with_the_cell():
         raw.append(mask.sum() * cell**2)
     assert est[0] == pytest.approx(est[1], rel=0.02) and all(abs(a / exact - 1) < 0.03 for a in est)
     assert raw[0] / raw[1] - 1 > 0.02
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.7, math.pi / 2, 2.5, math.pi, -2.0, -math.pi / 2])
+def test_a_click_on_the_workspace_plane_in_the_3d_view_is_the_cell_under_it(phi):
+    """The half-plane at the tip's azimuth: its quaternion turns the image's axes to (R outward, z down, normal),
+    and a click's ray through the point (R, z) of that plane gives back (R, z) (app/live/view/workspace.py)."""
+    from app.live.view.workspace import _plane_axes, plane_hit, plane_wxyz
+
+    w, x, y, z = plane_wxyz(phi)
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    np.testing.assert_allclose(R, _plane_axes(phi), atol=1e-12)
+    np.testing.assert_allclose(R[:, 0], [math.cos(phi), math.sin(phi), 0.0], atol=1e-12)  # R outward
+    np.testing.assert_allclose(R[:, 1], [0.0, 0.0, -1.0], atol=1e-12)  # image rows go down in z
+    camera = np.array([0.15, -0.2, 0.09])
+    for Rz in ((0.02, 0.06), (0.035, 0.07), (0.001, 0.03)):
+        point = np.array([Rz[0] * math.cos(phi), Rz[0] * math.sin(phi), Rz[1]])
+        d = point - camera
+        got = plane_hit(camera, d / np.linalg.norm(d), phi)
+        if abs(np.dot(d, R[:, 2])) > 1e-9:  # not looking along the plane
+            np.testing.assert_allclose(got, Rz, atol=1e-12)
+    assert plane_hit(camera, R[:, 0], phi) is None  # a ray along the plane meets it nowhere

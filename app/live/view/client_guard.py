@@ -61,6 +61,7 @@ class ClientGuard:
         self.access = access
         self.gizmos = set(gizmos)
         self.uploads = set(uploads)  # uuids of the upload buttons
+        self.clickables: set[str] = set()  # scene nodes that take clicks (the workspace's half-plane)
         self._transfers: dict[str, list] = {}  # transfer uuid → [client id, bytes announced, bytes so far, parts]
         self.refused: collections.Counter = collections.Counter()  # (message type, reason) → count
         self.rejected_clients: set[int] = set()
@@ -160,6 +161,14 @@ class ClientGuard:
             return None
         if isinstance(message, M.ViewerCameraMessage):
             return self._camera(message)
+        if isinstance(message, M.SceneNodeClickMessage):
+            if message.name not in self.clickables:
+                return "click on a node that takes none"
+            if not (_finite(message.ray_origin, 3, POSITION_LIMIT) and _finite(message.ray_direction, 3, 2.0)):
+                return "click ray not finite or out of range"
+            if not _finite(message.screen_pos, 2, 2.0) or message.instance_index is not None:
+                return "malformed click"
+            return None
         if isinstance(message, M.GetRenderResponseMessage):
             return None
         if isinstance(message, M.FileTransferStartUpload):

@@ -30,6 +30,7 @@ from app.live.view.tabs.maps import HEATMAP_HZ, MapsTab
 from app.live.view.tabs.plots import PlotsTab
 from app.live.view.tabs.replay import ReplayPanel
 from app.live.view.tabs.tubes import TubesTab
+from app.live.view.workspace import PLANE
 from ctr_core import presets
 
 KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, Alt ×0.2)
@@ -74,6 +75,7 @@ class Viewer:
         self._build_gui()
         self.guard = guard if guard is not None else ClientGuard(self.server, self.access, set()).install()
         self.guard.gizmos |= {self.gizmo.name, self.scene.load_handle.name}
+        self.guard.clickables |= {PLANE}
         if not self.replay:
             self.guard.uploads |= {self.control.up_scene._impl.uuid}
         self.guard.on_refused = self._refused
@@ -108,7 +110,7 @@ class Viewer:
         with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
             self.plots = PlotsTab(g, s, self.replay)
         with tabs.add_tab("Maps", viser.Icon.GRID_DOTS):
-            self.maps = MapsTab(g, s, self.heatmaps, self._notify, self.replay)
+            self.maps = MapsTab(g, s, self.heatmaps, self._notify, self.replay, self.server.scene)
         with tabs.add_tab("Tubes", viser.Icon.TOOLS):
             self.tubes = TubesTab(g, s, snap, self.callbacks)
         with tabs.add_tab("Export", viser.Icon.DOWNLOAD):

@@ -7,6 +7,10 @@ session should not spend unasked, and which would hold up the Fig. 5 maps behind
 S* once asked; the image (cells drawn with numpy, R right, z up) is redrawn when the tip changes cell.  "Go there"
 takes the connected cell nearest to the asked (R, z), and sets the target to its witness's tip turned about z to
 the robot's present azimuth (the workspace is the same at every azimuth), with instability avoidance on.
+
+**Show it in the 3D view** stands the same classes in the scene, in the vertical half-plane through the tip (the
+unreachable cells transparent): a click on a cell there is a "Go there" to that cell (the click's ray meets the
+plane at (R, z)).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 LIVE = {"angles": 24, "lengths": 6, "cell_mm": 3.0}
 MAX_TUBES = 3  # four tubes on the live grid would be 18 million configurations, minutes of the work pool
 PX = 6  # pixels per cell
+PLANE = "/workspace"  # the half-plane's scene node: the only one that takes clicks (app/live/view/client_guard.py)
 COLOURS = {  # RGB: not reachable, only unstably, stable not connected, connected
     0: (255, 255, 255),
     1: (224, 96, 96),
@@ -62,9 +67,13 @@ def image(classes: np.ndarray, cell: float, z0: float, tip=None) -> np.ndarray:
 class WorkspaceView:
     """The workspace part of the Maps tab: an image, R and z fields, a Go there button, a line of text."""
 
-    def __init__(self, gui, session, notify):
+    def __init__(self, gui, session, notify, scene=None):
+        """``scene``: the viser scene the half-plane is shown in (None: no such option, a replay)."""
         self.session = session
         self._notify = notify
+        self.scene = scene
+        self.plane = None  # the half-plane's image in the 3D view, while shown
+        self._plane_key = None  # what it shows: (data, azimuth, tip cell)
         self._lock = threading.Lock()
         self.data: dict | None = None
         self._key = None  # (preset, S*) of the data or of the computation on its way
@@ -81,6 +90,12 @@ class WorkspaceView:
         self.num_R = gui.add_number("Go to R (mm)", 20.0, min=0.0, max=500.0, step=1.0)
         self.num_z = gui.add_number("Go to z (mm)", 60.0, min=-500.0, max=1000.0, step=1.0)
         self.btn_go = gui.add_button("Go there (stability-aware)", hint="the connected cell nearest to (R, z)")
+        self.cb_scene = gui.add_checkbox(
+            "Show it in the 3D view",
+            False,
+            hint="in the vertical half-plane through the tip; click a blue cell there to go there",
+            visible=scene is not None,
+        )
         self.md = gui.add_markdown("")
         self.asked = False  # computed only once the operator asks (then kept up to date)
         self.btn_compute.on_click(lambda e: self.ask())
@@ -129,6 +144,7 @@ class WorkspaceView:
             return
         tip = snap.tip_physical
         cell = (int(math.hypot(tip[0], tip[1]) / d["cell"]), int((tip[2] - d["z0"]) / d["cell"]), id(d))
+        self._draw_plane(d, tip, cell)
         if cell == self._drawn:
             return
         self._drawn = cell
@@ -138,6 +154,42 @@ class WorkspaceView:
             f"tip at R = {R:.1f} mm, z = {z:.1f} mm · connected {d['connected_mm2']:.0f} mm² at S* = "
             f"{d['threshold']:g} · cells of {d['cell'] * 1e3:g} mm"
         )
+
+    def _draw_plane(self, d: dict, tip, cell) -> None:
+        """The classes in the vertical half-plane through the tip, in the 3D view (while the box is ticked)."""
+        if self.scene is None or not self.cb_scene.value:
+            if self.plane is not None:
+                self.plane.remove()
+                self.plane, self._plane_key = None, None
+            return
+        phi = _azimuth(tip)
+        key = (cell, round(math.degrees(phi)))
+        if key == self._plane_key:
+            return
+        self._plane_key = key
+        rgba = plane_image(d["classes"], d["cell"], d["z0"], tip)
+        nR, nz = d["classes"].shape
+        w, h = nR * d["cell"], nz * d["cell"]
+        pose = dict(wxyz=plane_wxyz(phi), position=(w / 2 * math.cos(phi), w / 2 * math.sin(phi), d["z0"] + h / 2))
+        if self.plane is None:
+            self.plane = self.scene.add_image(PLANE, rgba, render_width=w, render_height=h, format="png", **pose)
+            self.plane.on_click(self._clicked)
+        else:
+            self.plane.image = rgba
+            self.plane.wxyz, self.plane.position = pose["wxyz"], pose["position"]
+
+    def _clicked(self, event) -> None:
+        """A click on the half-plane: "Go there" to the cell under it."""
+        phi = (
+            _azimuth(self.session.snapshot().tip_physical)
+            if self._plane_key is None
+            else math.radians(self._plane_key[1])
+        )
+        hit = plane_hit(np.asarray(event.ray_origin), np.asarray(event.ray_direction), phi)
+        if hit is None:
+            return
+        self.num_R.value, self.num_z.value = round(hit[0] * 1e3, 1), round(hit[1] * 1e3, 1)
+        self._go(event.client)
 
     def target_for(self, R_mm: float, z_mm: float, azimuth: float) -> np.ndarray:
         """The target [m] for "Go there": the witness tip of the connected cell nearest to (R, z) [mm], turned
@@ -162,6 +214,53 @@ class WorkspaceView:
             self.session.set_target(target, wait=False)
         except ValueError as exc:
             self._notify(client, "Go there", str(exc), "red")
+
+
+def plane_image(classes: np.ndarray, cell: float, z0: float, tip=None) -> np.ndarray:
+    """(H, W, 4) uint8: :func:`image` with the unreachable cells transparent and the rest see-through, for the
+    3D view."""
+    rgb = image(classes, cell, z0, tip)
+    alpha = np.where(np.all(rgb == COLOURS[0], axis=2), 0, 150).astype(np.uint8)
+    alpha[np.all(rgb == 0, axis=2)] = 255  # the tip's mark
+    return np.dstack([rgb, alpha])
+
+
+def _plane_axes(phi: float) -> np.ndarray:
+    """(3, 3): columns are the image's x (R outward), its y (image rows: z downward) and its normal, in the base
+    frame (viser draws an image's rows along its frame's +y)."""
+    x = np.array([math.cos(phi), math.sin(phi), 0.0])
+    y = np.array([0.0, 0.0, -1.0])
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+def plane_wxyz(phi: float) -> tuple:
+    """The half-plane's orientation at azimuth ``phi`` [rad] as a quaternion (w, x, y, z)."""
+    m = _plane_axes(phi)
+    w = math.sqrt(max(0.0, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
+    if w > 1e-6:
+        return (w, (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), (m[1, 0] - m[0, 1]) / (4 * w))
+    i = int(np.argmax(np.diag(m)))  # a half turn: the axis from the largest diagonal entry
+    j, k = (i + 1) % 3, (i + 2) % 3
+    v = [0.0, 0.0, 0.0]
+    v[i] = math.sqrt(max(0.0, 1.0 + m[i, i] - m[j, j] - m[k, k])) / 2
+    v[j] = (m[j, i] + m[i, j]) / (4 * v[i])
+    v[k] = (m[k, i] + m[i, k]) / (4 * v[i])
+    return (0.0, *v)
+
+
+def plane_hit(origin: np.ndarray, direction: np.ndarray, phi: float):
+    """(R, z) [m] where a click's ray meets the half-plane at azimuth ``phi``; None if it runs parallel or meets
+    the plane behind the camera or on the other half (R < 0)."""
+    n = _plane_axes(phi)[:, 2]
+    denom = float(np.dot(direction, n))
+    if abs(denom) < 1e-12:
+        return None
+    t = -float(np.dot(origin, n)) / denom
+    if t <= 0:
+        return None
+    p = origin + t * direction
+    R = float(np.dot(p, _plane_axes(phi)[:, 0]))
+    return (R, float(p[2])) if R >= 0 else None
 
 
 def _azimuth(p) -> float:

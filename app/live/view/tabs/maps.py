@@ -18,7 +18,7 @@ HEATMAP_HZ = 4.0  # the maps are requested and redrawn this often
 
 
 class MapsTab:
-    def __init__(self, g, session, heatmaps: Heatmaps, notify, replay: bool):
+    def __init__(self, g, session, heatmaps: Heatmaps, notify, replay: bool, scene=None):
         self.heatmaps = heatmaps
         self._trail = collections.deque(maxlen=int(2 * HEATMAP_HZ * 4))
         self._trail_pair = None
@@ -61,7 +61,7 @@ class MapsTab:
         self.img_s = g.add_image(blank, label="S (truncated to 0…1)", format="jpeg")
         self.img_c = g.add_image(blank, label="σ_C (log scale, stable region)", format="jpeg")
         self.md_maps = g.add_markdown("computing…")
-        self.workspace = None if replay else WorkspaceView(g, session, notify)
+        self.workspace = None if replay else WorkspaceView(g, session, notify, scene)
 
     def new_robot(self) -> None:
         self._trail.clear()
