@@ -282,37 +282,6 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
-def test_the_camera_follows_the_tip_when_asked_and_keeps_its_angle(live):
-    """View folder, "Camera follows the tip": the browser's camera (as the page reports it back) moves with the
-    tip, by the tip's displacement, at the operator's angle and distance; off, it stays where it is."""
-    app, page, client = live
-    app.session.set_target([0.0, -0.02, 0.05])
-    assert wait_until(lambda: app.session.snapshot().error_physical < 2e-4, 20)
-    page.get_by_role("tab", name="Control").click()
-    box = page.get_by_label("Camera follows the tip")
-    box.click()
-    assert wait_until(lambda: app.viewer.scene.follow, 10)
-    time.sleep(0.5)
-    pos0, look0 = np.asarray(client.camera.position).copy(), np.asarray(client.camera.look_at).copy()
-    tip0 = app.session.snapshot().tip_physical.copy()
-    app.session.set_target([0.012, -0.01, 0.05])
-    assert wait_until(lambda: app.session.snapshot().error_physical < 2e-4, 20)
-    tip1 = app.session.snapshot().tip_physical.copy()
-    assert np.linalg.norm(tip1 - tip0) > 5e-3
-    moved = lambda: np.linalg.norm(np.asarray(client.camera.look_at) - look0 - (tip1 - tip0)) < 1e-3  # noqa: E731
-    assert wait_until(moved, 10), (np.asarray(client.camera.look_at) - look0, tip1 - tip0)
-    np.testing.assert_allclose(  # the same angle and distance: the camera moved as the look-at point did
-        np.asarray(client.camera.position) - np.asarray(client.camera.look_at), pos0 - look0, atol=1e-3
-    )
-    box.click()
-    assert wait_until(lambda: not app.viewer.scene.follow, 10)
-    look1 = np.asarray(client.camera.look_at).copy()
-    app.session.set_target([0.0, -0.02, 0.05])
-    assert wait_until(lambda: app.session.snapshot().error_physical < 2e-4, 20)
-    time.sleep(0.5)
-    np.testing.assert_allclose(client.camera.look_at, look1, atol=1e-6)  # off: it stays
-
-
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
     (projected from the browser's own camera) drives the tip to that cell, stability-aware, without a snap."""

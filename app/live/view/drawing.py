@@ -20,8 +20,6 @@ GIZMO_TURNS = (
     ((1.0, -1.0, -1.0), (0.0, 1.0, 0.0, 0.0)),  # about x
 )
 GIZMO_TURN_MARGIN = 0.3  # a turn is taken only when it points the arrows this much better away from the tubes
-FOLLOW_STEP = 0.5e-3  # m: a following camera moves once the tip has moved this far
-FOLLOW_SETTLE_S = 0.3  # s: a view's camera read back only this long after it was last moved
 REACH_EPISODE_S = 1.0  # an out-of-reach episode ends when the target has been reachable this long (or moved)
 REACH_NEW_TARGET_M = 1e-3  # … or the target has moved this far since the notice
 CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)

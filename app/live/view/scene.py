@@ -16,8 +16,6 @@ import viser
 from app.live.view.cues import LoadArrow, Notices, SceneMeshView, SnapMarks
 from app.live.view.drawing import (
     CUE_OK,
-    FOLLOW_SETTLE_S,
-    FOLLOW_STEP,
     FRAME_DISTANCE,
     FRAME_MIN,
     GIZMO_SCALE,
@@ -94,12 +92,7 @@ class RobotScene:
         self._cue_frames = 0
         self._ellipsoid = None
         self.ellipsoid_force = 0.0  # N; 0: not drawn (the Control tab's toggle sets it)
-        self.follow = False  # the cameras follow the tip (the Control tab's View folder)
         self._gizmo_turn = 0  # which of GIZMO_TURNS the gizmo shows
-        self._followed = None  # the tip where the cameras were last moved to
-        self._anchors: dict = {}  # client id → its look-at point's offset from the tip while following
-        self._eyes: dict = {}  # client id → camera position − look-at (the operator's angle and distance)
-        self._moved_at = 0.0
 
         @self.gizmo.on_update
         def _(event: viser.TransformControlsEvent) -> None:
@@ -271,7 +264,6 @@ class RobotScene:
             self._target_trail.append(snap.target.astype(np.float32))
             self._target_line.points = np.array(self._target_trail, dtype=np.float32)
             self.snaps.draw(snap)
-        self._follow(snap)
         return rebuilt
 
     def _orient_gizmo(self, snap) -> None:
@@ -289,34 +281,6 @@ class RobotScene:
         if best != self._gizmo_turn and scores[best] > scores[self._gizmo_turn] + GIZMO_TURN_MARGIN:
             self._gizmo_turn = best
             self.gizmo.wxyz = GIZMO_TURNS[best][1]
-
-    def _follow(self, snap) -> None:
-        """With ``follow`` on, every open view's camera moves with the tip: its look-at point keeps the offset
-        from the tip it had when following began (per view); its angle and distance are the operator's, read from
-        the view whenever the camera has not been moved for FOLLOW_SETTLE_S (a view reports its camera between
-        our look-at and position messages, a half-moved camera that must not be taken for an orbit)."""
-        if not self.follow:
-            self._followed = None
-            return
-        tip = np.asarray(snap.tip_physical, dtype=np.float64)
-        now = time.monotonic()
-        if self._followed is None:
-            self._followed, self._anchors, self._eyes, self._moved_at = tip, {}, {}, 0.0
-        moved = np.linalg.norm(tip - self._followed) >= FOLLOW_STEP
-        settled = now - self._moved_at >= FOLLOW_SETTLE_S
-        for cid, c in self.server.get_clients().items():
-            look = np.asarray(c.camera.look_at, dtype=np.float64)
-            if settled or cid not in self._eyes:  # the operator's angle and distance
-                self._eyes[cid] = np.asarray(c.camera.position, dtype=np.float64) - look
-            if cid not in self._anchors:  # following begins for this view: keep where it looks, relative to the tip
-                self._anchors[cid] = look - tip
-            elif moved:
-                target = tip + self._anchors[cid]
-                with c.atomic():
-                    c.camera.look_at = tuple(target)
-                    c.camera.position = tuple(target + self._eyes[cid])
-        if moved:
-            self._followed, self._moved_at = tip, now
 
     def _draw_cues(self, snap, radii) -> None:
         """The tip's S cue, a stripe on each tube showing its rotation, the compliance ellipsoid if asked for."""

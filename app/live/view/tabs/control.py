@@ -53,11 +53,6 @@ class ControlTab:
                 hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
             )
             self.num_force = g.add_number("Ellipsoid force (N)", ELLIPSOID_N, min=0.01, max=10.0, step=0.05)
-            self.cb_follow = g.add_checkbox(
-                "Camera follows the tip",
-                False,
-                hint="the view keeps its angle and distance and moves with the tip (Reset view frames the robot)",
-            )
         self._wire_view()
         if replay:
             return
@@ -201,7 +196,6 @@ class ControlTab:
 
         self.cb_ellipsoid.on_update(self.callbacks(ellipsoid))
         self.num_force.on_update(self.callbacks(ellipsoid))
-        self.cb_follow.on_update(self.callbacks(lambda e: setattr(self.scene, "follow", bool(self.cb_follow.value))))
 
     def _wire_rest(self) -> None:
         s, guarded = self.session, self.callbacks
