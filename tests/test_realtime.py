@@ -232,6 +232,44 @@ def test_expensive_requests_run_in_a_bounded_pool_and_a_full_pool_is_a_429(app):
     assert r.status_code == 200 and r.json()["valid"]
 
 
+def test_a_pool_worker_leaves_when_its_server_is_killed(tmp_path):
+    """A server killed with SIGKILL cannot close its pool: its worker (a quarter of a gigabyte of kernels) must
+    not wait forever for tasks that never come (app/live/control/pool.py: _exit_with_parent)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = (
+        "import os, sys, time\n"
+        "from app.live.control.pool import WorkPool\n"
+        "pool = WorkPool()\n"
+        "print(pool.run('its pid', os.getpid), flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    server = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    try:
+        worker = int(server.stdout.readline())
+        os.kill(worker, 0)  # alive while its server is
+        server.send_signal(signal.SIGKILL)
+        server.wait(10)
+
+        def gone():
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                return True
+            try:  # a zombie (no parent reaps it in a container) is gone too
+                return open(f"/proc/{worker}/stat").read().split()[2] == "Z"
+            except OSError:
+                return True
+
+        assert wait_until(gone, 10), "the pool's worker outlived its server"
+    finally:
+        if server.poll() is None:
+            server.kill()
+
+
 def test_serve_runs_the_loop_in_a_process_of_its_own_and_withdraws_commands_across_it(tmp_path, monkeypatch):
     """The control process stopped (SIGSTOP: a machine that stalls) past a command's deadline: the caller is
     told it was withdrawn, and when the process runs again it does not apply it."""

@@ -34,11 +34,26 @@ def _init() -> None:
     from app.live.control.memory import settle_allocators
 
     settle_allocators()
+    _exit_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the terminal's whole group: the server stops us
     try:
         os.nice(NICE)
     except OSError:
         pass
+
+
+def _exit_with_parent(every_s: float = 1.0) -> None:
+    """A worker whose server is gone (killed with SIGKILL, crashed) leaves too, instead of waiting for tasks that
+    never come with a quarter of a gigabyte of kernels: a daemon thread checks the parent every ``every_s``."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            threading.Event().wait(every_s)
+            if os.getppid() != parent:  # re-parented: the server process has ended
+                os._exit(0)
+
+    threading.Thread(target=watch, name="ctr-pool-parent-watch", daemon=True).start()
 
 
 class WorkPool:
