@@ -22,7 +22,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from browser import browser_page, chromium_available, open_viewer, project, wait_until  # noqa: E402
+from browser import browser_page, chromium_available, open_viewer, project, wait_until, x_arrow_point  # noqa: E402
 
 from app.live.server import App  # noqa: E402
 
@@ -34,7 +34,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
         wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
         time.sleep(1.0)
         x_before = app.session.snapshot().tip_physical[0]
-        p = np.asarray(app.viewer.gizmo.position) + np.array([0.6 * float(app.viewer.gizmo.scale), 0.0, 0.0])
+        p = x_arrow_point(app.viewer.gizmo)  # the gizmo may be turned
         x0, y0 = project(client, p)
         page.mouse.move(x0 - 5, y0)
         page.mouse.move(x0, y0, steps=3)

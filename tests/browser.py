@@ -83,13 +83,19 @@ def project(client, p_world) -> tuple[float, float]:
     return float(f * pc[0] / pc[2] + cam.image_width / 2), float(f * pc[1] / pc[2] + cam.image_height / 2)
 
 
+def x_arrow_point(handle, along: float = 0.6) -> np.ndarray:
+    """A point [m] on the x arrow of a transform control, ``along`` of its length out; the gizmo may be turned
+    (app/live/view/scene.py: _orient_gizmo), so the arrow is R(q)·x̂."""
+    w, x, y, z = (float(v) for v in handle.wxyz)
+    arrow = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+    return np.asarray(handle.position) + along * float(handle.scale) * arrow
+
+
 def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
     """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
     `pixels` to the right with the real mouse."""
     handle = app.viewer.gizmo if handle is None else handle
-    w, x, y, z = (float(v) for v in handle.wxyz)  # the gizmo may be turned (scene.py: _orient_gizmo)
-    arrow = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])  # R(q) · x̂
-    p = np.asarray(handle.position) + 0.6 * float(handle.scale) * arrow
+    p = x_arrow_point(handle)
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)
     page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move
