@@ -295,7 +295,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
-    phi = math.radians(v._plane_key[1])
+    phi = v.plane_phi
     d = v.data
     tip = app.session.snapshot().tip_physical
     # a connected cell on the screen (left of the panel), 10 mm or more from the tip, its gizmo and the robot

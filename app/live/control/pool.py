@@ -14,6 +14,7 @@ import multiprocessing
 import os
 import signal
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 
 WORKERS = 1  # the control thread keeps a core of the two to itself
@@ -49,7 +50,7 @@ def _exit_with_parent(every_s: float = 1.0) -> None:
 
     def watch() -> None:
         while True:
-            threading.Event().wait(every_s)
+            time.sleep(every_s)
             if os.getppid() != parent:  # re-parented: the server process has ended
                 os._exit(0)
 

@@ -73,7 +73,8 @@ class WorkspaceView:
         self._notify = notify
         self.scene = scene
         self.plane = None  # the half-plane's image in the 3D view, while shown
-        self._plane_key = None  # what it shows: (data, azimuth, tip cell)
+        self._plane_key = None  # what it shows: (tip cell, data, azimuth in whole degrees)
+        self.plane_phi = 0.0  # [rad] the azimuth it is drawn at (a click's ray meets this plane)
         self._lock = threading.Lock()
         self.data: dict | None = None
         self._key = None  # (preset, S*) of the data or of the computation on its way
@@ -166,7 +167,7 @@ class WorkspaceView:
         key = (cell, round(math.degrees(phi)))
         if key == self._plane_key:
             return
-        self._plane_key = key
+        self._plane_key, self.plane_phi = key, phi
         rgba = plane_image(d["classes"], d["cell"], d["z0"], tip)
         nR, nz = d["classes"].shape
         w, h = nR * d["cell"], nz * d["cell"]
@@ -180,12 +181,7 @@ class WorkspaceView:
 
     def _clicked(self, event) -> None:
         """A click on the half-plane: "Go there" to the cell under it."""
-        phi = (
-            _azimuth(self.session.snapshot().tip_physical)
-            if self._plane_key is None
-            else math.radians(self._plane_key[1])
-        )
-        hit = plane_hit(np.asarray(event.ray_origin), np.asarray(event.ray_direction), phi)
+        hit = plane_hit(np.asarray(event.ray_origin), np.asarray(event.ray_direction), self.plane_phi)
         if hit is None:
             return
         self.num_R.value, self.num_z.value = round(hit[0] * 1e3, 1), round(hit[1] * 1e3, 1)
