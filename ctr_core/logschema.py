@@ -99,7 +99,7 @@ COLUMNS = (
         "1",
         "bits",
         "step-guard flags (controller/guard.py: 1 rate-limited, 2 shortened, 4 held, "
-        "8 overshoot cut, 16 non-finite rate, 32 clamped)",
+        "8 overshoot cut, 16 non-finite rate, 32 clamped, 64 planning or following a way out of a trap)",
     ),
     Column("reachable", "1", "bool", "the target is judged reachable (controller/reach.py)"),
     Column("out_of_reach", "1", "m", "remaining error when out of reach, else 0"),

@@ -25,7 +25,7 @@ from numba import njit
 
 from . import logschema
 from .controller.gains import G_AC, G_DT, G_FDA, G_FDL, G_THR, Gains
-from .controller.guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, advance
+from .controller.guard import CLAMPED, HELD, OVERSHOOT, RATE_LIMITED, SHORTENED, WAY_OUT, advance
 from .controller.reach import Monitor
 from .controller.wdls import (
     MODE_COMPLIANCE,
@@ -149,11 +149,16 @@ def control_period(
         raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(ev.code, -1, n, q)}")
     qdot, info = law(ev, q, target, g, lim, mode)
     snap = plant.update(t, q, info.alpha, info.S, info.tip)
+    q_out = None
     if monitor is not None:
-        kick = monitor.escape(P, q, target, float(info.error), max_step, stability_aware)
+        q_out = monitor.way_out_step(P, q, g, lim, max_step, stability_aware, HOME_R)
+        kick = monitor.escape(P, q, target, float(info.error), max_step, stability_aware) if q_out is None else None
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
-    qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware)
+    if q_out is not None:  # following a way out of a trap (controller/escape.py): its path, not the law's step
+        qn, flags, ev_next, at_next = q_out, WAY_OUT, ev, False
+    else:
+        qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware)
     if resync and snap is not None and not plant.snapping:
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False
@@ -203,6 +208,7 @@ def simulate(
     land_budget: int | None = LAND_BUDGET,
     paper_limits: bool = False,
     priority: str = "weighted",
+    way_out: bool = False,
 ) -> SimResult:
     """Run the closed loop over ``trajectory`` (t [s] → target (3,) [m]) for ``duration`` s (default its own).
 
@@ -211,7 +217,9 @@ def simulate(
     fraction done.  ``resync``: the model takes the physical robot's state after each snap.  ``paper_limits``: eq 13's
     joint-limit weight literally (``reproduce`` uses it), else only toward a limit.  ``priority``: how compliance
     meets tracking, "weighted" (eq 6, the paper; ``reproduce``) or "tracking" (σ_C tuned in the tracking null space,
-    controller/priority.py; the live app's default).  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
+    controller/priority.py; the live app's default).  ``way_out``: a robot held by the stability barrier plans a stable way
+    out through home and drives to the target again (controller/escape.py; beyond the paper, the live app's
+    default).  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
     control step, a plant that finds no landing), it stops there: the log keeps every step already made and
     ``summary["failed"]`` says why.
     """
@@ -246,7 +254,7 @@ def simulate(
     lim = limits.to_array()
     P = ts.params
     plant = Plant(ts, q, max_step=max_step, budget=land_budget)
-    monitor = Monitor(reach_limit(limits), gains.dt)
+    monitor = Monitor(reach_limit(limits), gains.dt, plan_way_out=way_out)
     cache = ModelCache()
     a_c = abs(gains.aC)
     failure = None

@@ -13,8 +13,9 @@ from ctr_core.controller.priority import HOLD_LIMIT, HOLD_STABILITY
 
 
 def _scene():
-    notices = []
+    notices, texts = [], []
     sc = SimpleNamespace(
+        _texts=texts,
         _target_ball=SimpleNamespace(color=None),
         _target_ball_colour=None,
         _reach_marker=SimpleNamespace(position=None, visible=False),
@@ -22,7 +23,7 @@ def _scene():
         _reach_back_at=None,
         _reach_target=None,
         _hold_noticed=0,
-        _notify=lambda client, title, body, colour: notices.append(title),
+        _notify=lambda client, title, body, colour: (notices.append(title), texts.append(body)),
     )
     return sc, notices
 
@@ -51,6 +52,11 @@ def test_a_wavering_reach_flag_gives_one_notice_and_a_new_episode_another(monkey
     sc, notices = _scene()  # held by the barrier: said as what it is
     Notices.reach(sc, _snap(False, held_by="the stability barrier (S = 2.168, S* = 2)"))
     assert notices == ["Held short of the target"]
+    assert "plans a stable way out through home" in sc._texts[-1]
+    sc, notices = _scene()  # held again after the way out: no promise of another
+    led_back = "the stability barrier (S = 2.168, S* = 2); a stable way out through home led back here"
+    Notices.reach(sc, _snap(False, held_by=led_back))
+    assert "plans a stable way out" not in sc._texts[-1] and "reachable another way" in sc._texts[-1]
 
 
 def test_each_tuning_bound_is_announced_once():

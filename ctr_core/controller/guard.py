@@ -46,6 +46,7 @@ __all__ = [
     "OVERSHOOT",
     "NONFINITE_RATE",
     "CLAMPED",
+    "WAY_OUT",
 ]
 
 HALVINGS = 5  # the stability guard tries s = dt, dt/2, … dt/32, then holds
@@ -53,6 +54,7 @@ PHI_TOL = 0.25  # reversal of the law's rate (relative) that counts as an oversh
 OVERSHOOT_TRIES = 5  # law evaluations of the no-overshoot search per step
 # bits of advance()'s flags
 RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE, CLAMPED = 1, 2, 4, 8, 16, 32
+WAY_OUT = 64  # not advance()'s: the robot held for or followed a planned way out of a trap (controller/escape.py)
 
 
 @njit(cache=True)

@@ -9,7 +9,10 @@ it settled, the closest point the controller can get to.  Reach is re-judged as 
 **Held, not out of reach.**  A robot can settle short of a target it could reach another way: held between the
 stability barrier of eq 15 (the stability part of the rate cancels tracking's: φ_s of eq 24 well above 0) and a
 joint limit the law pushes into.  :meth:`Monitor.explain` says so (``held_by``: "the stability barrier (S = …,
-S* = …) and r_1's limit") instead of calling the target out of reach; Home drives back.
+S* = …) and r_1's limit") instead of calling the target out of reach.  With ``plan_way_out`` on (the live loop's
+default; ``simulate`` keeps the paper's law and leaves it off) such a robot then plans a stable way out through the
+unwound home (controller/escape.py, :meth:`Monitor.way_out_step`) and drives to the target again from there, once
+per target; held again, ``held_by`` says that the way out led back.
 
 **Saddle escape.**  At the home pose (all ψ_L = 0) the tubes curve in one plane, and a target in that plane is a
 critical point of the tracking error ½‖e‖² over ψ_L: by symmetry the law (eq 6) commands no rotation and the robot
@@ -30,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .escape import EVALS, WayOut, unwound_home
+from .gains import G_DT, G_PSIDOT, G_RDOT, G_THR
 from .guard import error_hessian, half_sq_error, stability_at
 
 __all__ = ["Monitor", "WINDOW", "REACH_TOL", "STILL_PSI", "STILL_R", "KICK", "MAX_KICKS", "PROBE"]
@@ -59,6 +64,9 @@ class Monitor:
     out_of_reach: float = 0.0  # [m]
     certain: bool = False  # the target is farther than any backbone reaches
     held_by: str = ""  # what holds a settled robot short of a target that is not certainly out of reach ("": none)
+    plan_way_out: bool = False  # plan a way out of a trap (controller/escape.py): the live loop's default
+    way_out: WayOut | None = None  # the way out being planned or followed
+    way_out_ended: str = ""  # how this target's one way out ended ("": none tried)
     _target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
@@ -74,6 +82,8 @@ class Monitor:
             self.kicks = 0
             self.still = 0
             self.tested = False
+            self.way_out = None
+            self.way_out_ended = ""
 
     def escape(
         self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float, aware: bool = False
@@ -146,3 +156,48 @@ class Monitor:
         if parts and locked:  # a limit alone is where the robot's reach ends; with the barrier it is a trap
             parts.append(" and ".join(locked))
         self.held_by = " and ".join(parts)
+        if self.held_by and self.way_out_ended == "done":
+            self.held_by += "; a stable way out through home led back here"
+        elif self.held_by and self.way_out_ended:
+            self.held_by += f"; no way out: {self.way_out_ended}"
+
+    @property
+    def way_out_note(self) -> str:
+        """What the way out is doing, for the operator ("" when there is none)."""
+        w = self.way_out
+        if w is None:
+            return ""
+        if w.state == "planning":
+            return f"held: planning a stable way out through home (S > {w.floor:.3g})"
+        return f"retreating through home along a stable path (S > {w.floor:.3g}, {w.duration:.1f} s), then to the target"
+
+    def way_out_step(self, P, q: np.ndarray, g: np.ndarray, lim: np.ndarray, h_max: float, aware: bool, r_home: float):
+        """Before each period's step: the joints (2N,) to take instead of the law's step while a way out is
+        planned (q: the robot holds where its path starts) or followed, else None.  Starts planning once the robot is held by the barrier (and ``plan_way_out`` is on), plans
+        EVALS stability solves per 5 ms, drops the way out when the mode or S* changes (a new one may start then) (a new target drops it in
+        :meth:`_new_target`)."""
+        w = self.way_out
+        if w is not None and (not aware or w.threshold != g[G_THR]):
+            self.way_out, self.way_out_ended = None, ""  # under the new mode a new way out may be planned
+            return None
+        if w is None:
+            if not (self.plan_way_out and aware and self.held_by.startswith("the stability barrier") and not self.way_out_ended):
+                return None
+            goal = unwound_home(q, np.clip(r_home, lim[0], lim[1]))
+            w = self.way_out = WayOut(P, q, goal, float(g[G_THR]), lim, h_max, (g[G_PSIDOT], g[G_RDOT]))
+        dt = float(g[G_DT])
+        if w.state == "planning":
+            w.work(max(2, round(EVALS * dt / 0.005)))
+            if w.state == "planning":
+                return q.copy()  # the robot holds where the path starts
+        if w.state == "following":
+            q_next = w.next_q(dt)
+            if w.state == "done":
+                self.way_out, self.way_out_ended = None, "done"
+                self.still = 0
+                self.tested = False
+            if q_next is not None:
+                return q_next
+        if w.state == "failed":
+            self.way_out, self.way_out_ended = None, w.reason
+        return None

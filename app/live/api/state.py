@@ -64,6 +64,7 @@ def state_dict(session: Session, snap=None) -> dict:
         "reachable": s.reachable,
         "out_of_reach_mm": s.out_of_reach * 1e3,
         "held_by": s.held_by or None,
+        "way_out": s.way_out or None,
         "snapping": s.snapping,
         "held": s.held,
         "auto_resync": s.auto_resync,

@@ -76,7 +76,7 @@ class Robot:
             gains,
             aware,
             compliance,
-            monitor=Monitor(reach_limit(limits), gains.dt),
+            monitor=Monitor(reach_limit(limits), gains.dt, plan_way_out=True),
         )
 
     def target_box(self) -> float:
@@ -388,7 +388,7 @@ class Play(Command):
         R = world.robot
         R.trajectory, R.trajectory_name, R.trajectory_t0 = self.trajectory, self.kind, R.time
         R.held = False
-        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt)  # a fresh start, as simulate() makes
+        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt, plan_way_out=True)  # a fresh start, as simulate() makes
 
     def as_dict(self) -> dict:
         return {"command": "Play", "trajectory": self.kind, "parameters": repr(self.trajectory)}

@@ -39,6 +39,24 @@ class Period:
         self.max_step = loop.max_step
         self._gains_of, self._gains_array = None, None
         self._phys = None  # the physical robot's last Solution (its σ_C and C_f)
+        self._way_out = (None, "")  # the way out of a trap last seen (ctr_core/controller/escape.py), its state
+
+    def _way_out_events(self, R: Robot, t: float) -> None:
+        """An event each time a way out of a trap starts, finds its path, and ends (how, and why)."""
+        m = R.monitor
+        w = m.way_out
+        seen, state = self._way_out
+        if w is seen and (w is None or w.state == state):
+            return
+        if seen is not None and w is not seen:  # the last one ended (done, failed, or dropped)
+            self.loop.log.event("way_out_end", t, how=m.way_out_ended or "dropped: a new target, mode or S*", evals=seen.evals)
+        if w is not None and w.state == "planning":
+            self.loop.log.event("way_out_planning", t, held_by=m.held_by, floor=w.floor, goal_q=w.goal.tolist())
+        elif w is not None and w.state == "following":
+            self.loop.log.event(
+                "way_out_path", t, waypoints=len(w.path), duration_s=w.duration, floor=w.floor, evals=w.evals
+            )
+        self._way_out = (w, w.state if w is not None else "")
 
     def new_robot(self) -> None:
         self._phys = None
@@ -136,6 +154,7 @@ class Period:
             R.priority == "tracking",
         )
         self._hold(R, t, int(info.compliance_hold) if sign != 0.0 else 0, float(info.sigma_c))
+        self._way_out_events(R, t)
         if R.held:  # after Reset: stay exactly at home until the operator gives the next command
             qn = R.q.copy()
             flags |= HELD

@@ -59,8 +59,12 @@ class Notices:
                     self._notify(
                         None,
                         "Held short of the target",
-                        f"{snap.out_of_reach * 1e3:.1f} mm short, held by {snap.held_by}; the target may be "
-                        "reachable another way: Home drives back",
+                        f"{snap.out_of_reach * 1e3:.1f} mm short, held by {snap.held_by}; "
+                        + (
+                            "the target may be reachable another way"
+                            if "led back" in snap.held_by or "no way out" in snap.held_by
+                            else "the robot plans a stable way out through home, then drives to the target again"
+                        ),
                         "yellow",
                     )
                 else:

@@ -331,10 +331,12 @@ def readout_html(st: dict, replay: bool = False) -> str:
         lines.append(f"<b>{esc(st['last_error'])}</b>")
     if not st["reachable"] and st["held_by"]:
         lines.append(
-            f"<b>held {st['out_of_reach_mm']:.2f} mm short of the target</b> by {esc(st['held_by'])}: it may be "
-            "reachable another way (Home drives back)"
+            f"<b>held {st['out_of_reach_mm']:.2f} mm short of the target</b> by {esc(st['held_by'])}"
+            + ("" if st.get("way_out") else ": it may be reachable another way")
         )
-    elif not st["reachable"]:
+    if st.get("way_out"):
+        lines.append(f"<b>way out of the trap</b>: {esc(st['way_out'])}")
+    elif not st["reachable"] and not st["held_by"]:
         lines.append(f"<b>target out of reach</b>: settled {st['out_of_reach_mm']:.2f} mm from it")
     if st["snapping"]:
         lines.append("<b>snapping</b> (the robot is in transit)")

@@ -1,0 +1,121 @@
+"""A way out of a trap (ctr_core/controller/escape.py): a robot held between the stability barrier and a joint
+limit plans a stable joint path to the unwound home and reaches the target from there.
+
+The three traps below are where a seeded random stability-aware operator (targets in and out of reach, S* in
+[0, 3], compliance modes) left the Table 3 robot before S* 0, compliance off and the target (1, 1, 55) mm: the
+law alone settles 3.19 mm and 14.6 mm short, for good."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ctr_core.controller import Gains
+from ctr_core.controller.escape import EVALS, WayOut, _stable_s, unwound_home
+from ctr_core.controller.guard import WAY_OUT
+from ctr_core.kinematics import DEFAULT_STEP
+from ctr_core.simulate import simulate
+from ctr_core.trajectories import Regulation
+
+TARGET = (1e-3, 1e-3, 55e-3)
+TRAPS = {  # ψ [deg], r [mm]
+    "r1-limit": ((149.0, 10.0, 666.0), (40.0, 3.02, 18.26)),
+    "r1-limit-wound": ((491.0, 630.0, 695.0), (40.0, 2.97, 18.32)),
+    "r2-limit": ((221.0, 89.0, 175.0), (16.48, 1.0, 37.42)),
+}
+
+
+def _q(name):
+    psi, r = TRAPS[name]
+    return np.r_[np.radians(psi), np.array(r) * 1e-3]
+
+
+def _runs(block):
+    """Contiguous runs of True in a boolean array: [(start, stop)]."""
+    edges = np.flatnonzero(np.diff(np.r_[0, block.astype(int), 0]))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+@pytest.mark.parametrize("trap", sorted(TRAPS))
+def test_a_trapped_robot_gets_out_through_the_unwound_home_and_reaches_the_target(table3, trap):
+    gains = Gains(threshold=0.0)
+    held = simulate(table3, Regulation(TARGET, 20.0), gains=gains, q0=_q(trap))
+    s = held.summary
+    assert not s["reachable"] and s["final_model_error_mm"] > 3.0
+    assert s["held_by"].startswith("the stability barrier (S = ") and "'s limit" in s["held_by"]
+
+    out = simulate(table3, Regulation(TARGET, 20.0), gains=gains, q0=_q(trap), way_out=True)
+    s = out.summary
+    assert s["reachable"] and s["final_model_error_mm"] < 0.01 and s["snaps"] == 0
+    S, guard, q = out.log["stability"], out.log["guard"].astype(int), out.log["q_model"]
+    assert np.all(S > 0.0)  # S* = 0 is kept on every step, the way out's included
+    (a, b), *more = _runs((guard & WAY_OUT) > 0)
+    assert not more  # one way out
+    assert np.min(S[a:b]) > 0.045  # the path keeps S* + 0.05 at its checked points; between them a hair less
+    end = q[b]  # where the way out left the robot: the unwound home
+    rel = np.remainder(end[:3] - end[0] + math.pi, 2 * math.pi) - math.pi
+    assert np.abs(rel).max() < 1e-9 and np.allclose(end[3:], 0.02)
+    assert np.all(np.abs(end[:3] - q[a, :3]) <= math.pi + 1e-9)  # each tube turned by at most half a turn
+    steps = np.abs(np.diff(q[a : b + 1], axis=0))
+    assert steps[:, :3].max() <= math.radians(90.0) * 0.005 + 1e-12 and steps[:, 3:].max() <= 10e-3 * 0.005 + 1e-12
+
+
+def test_held_again_after_the_way_out_it_says_so_and_tries_once(table3):
+    """At S* = 2 (18, 0, 55) mm is out of the barrier's reach from anywhere the law goes: the way out through home
+    leads back to the same hold, and that is said; S ≥ S* all along."""
+    res = simulate(table3, Regulation((18e-3, 0.0, 55e-3), 20.0), gains=Gains(threshold=2.0), way_out=True)
+    s = res.summary
+    assert not s["reachable"] and s["held_by"].endswith("; a stable way out through home led back here")
+    assert len(_runs((res.log["guard"].astype(int) & WAY_OUT) > 0)) == 1
+    assert np.all(res.log["stability"] >= 2.0)
+
+
+def test_the_planner_spends_at_most_its_budget_per_period_and_every_node_is_stable(table3):
+    q = _q("r1-limit")
+    lim = np.array([[1e-3] * 3, [40e-3] * 3])
+    w = WayOut(table3.params, q, unwound_home(q, np.full(3, 0.02)), 0.0, lim, DEFAULT_STEP)
+    assert w.floor == pytest.approx(0.05)
+    calls = 0
+    while w.state == "planning":
+        before = w.evals
+        w.work()
+        assert w.evals - before <= EVALS
+        calls += 1
+    assert w.state == "following" and calls > 1
+    assert np.allclose(w.path[0], q) and np.allclose(w.path[-1], w.goal)
+    assert all(_stable_s(table3.params, p, DEFAULT_STEP) > w.floor for p in w.path)
+    assert np.all(w.path[:, 3:] >= 1e-3) and np.all(w.path[:, 3:] <= 40e-3)
+
+
+def test_the_unwound_home_turns_each_tube_by_at_most_half_a_turn():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = np.r_[rng.uniform(-20, 20, 3), rng.uniform(1e-3, 40e-3, 3)]
+        g = unwound_home(q, np.full(3, 0.02))
+        assert np.all(np.abs(g[:3] - q[:3]) <= math.pi + 1e-12)
+        assert np.allclose(np.remainder(g[:3] - g[0] + 0.5, 2 * math.pi) - 0.5, 0.0, atol=1e-12)
+        assert g[0] == q[0] and np.all(g[3:] == 0.02)
+
+
+def test_a_live_session_plans_follows_and_logs_the_way_out(sess):
+    """The live loop has the way out on: its events, the state's line, and the hold said after it."""
+    from conftest import run_steps
+
+    from app.live.api.state import state_json
+
+    sess.set_mode(stability_aware=True, threshold=2.0)
+    sess.set_target((18e-3, 0.0, 55e-3))
+    notes = set()
+    for _ in range(500):
+        run_steps(sess, 10)
+        notes.add(state_json(sess)["way_out"])
+    kinds = [e["kind"] for e in sess.log.events()]
+    assert kinds.count("way_out_planning") == 1 and kinds.count("way_out_path") == 1
+    end = [e for e in sess.log.events() if e["kind"] == "way_out_end"]
+    assert len(end) == 1 and end[0]["how"] == "done"
+    assert any(n and n.startswith("held: planning a stable way out") for n in notes)
+    assert any(n and n.startswith("retreating through home along a stable path") for n in notes)
+    st = state_json(sess)
+    assert st["way_out"] is None and st["held_by"].endswith("led back here")
