@@ -158,7 +158,9 @@ def control_period(
     if q_out is not None:  # following a way out of a trap (controller/escape.py): its path, not the law's step
         qn, flags, ev_next, at_next = q_out, WAY_OUT, ev, False
     else:
-        qn, _fraction, flags, ev_next, at_next = advance(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware)
+        qn, _fraction, flags, ev_next, at_next = advance(
+            P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware
+        )
     if resync and snap is not None and not plant.snapping:
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False

@@ -169,7 +169,9 @@ class Monitor:
             return ""
         if w.state == "planning":
             return f"held: planning a stable way out through home (S > {w.floor:.3g})"
-        return f"retreating through home along a stable path (S > {w.floor:.3g}, {w.duration:.1f} s), then to the target"
+        return (
+            f"retreating through home along a stable path (S > {w.floor:.3g}, {w.duration:.1f} s), then to the target"
+        )
 
     def way_out_step(self, P, q: np.ndarray, g: np.ndarray, lim: np.ndarray, h_max: float, aware: bool, r_home: float):
         """Before each period's step: the joints (2N,) to take instead of the law's step while a way out is
@@ -181,7 +183,12 @@ class Monitor:
             self.way_out, self.way_out_ended = None, ""  # under the new mode a new way out may be planned
             return None
         if w is None:
-            if not (self.plan_way_out and aware and self.held_by.startswith("the stability barrier") and not self.way_out_ended):
+            if not (
+                self.plan_way_out
+                and aware
+                and self.held_by.startswith("the stability barrier")
+                and not self.way_out_ended
+            ):
                 return None
             goal = unwound_home(q, np.clip(r_home, lim[0], lim[1]))
             w = self.way_out = WayOut(P, q, goal, float(g[G_THR]), lim, h_max, (g[G_PSIDOT], g[G_RDOT]))

@@ -49,7 +49,9 @@ class Period:
         if w is seen and (w is None or w.state == state):
             return
         if seen is not None and w is not seen:  # the last one ended (done, failed, or dropped)
-            self.loop.log.event("way_out_end", t, how=m.way_out_ended or "dropped: a new target, mode or S*", evals=seen.evals)
+            self.loop.log.event(
+                "way_out_end", t, how=m.way_out_ended or "dropped: a new target, mode or S*", evals=seen.evals
+            )
         if w is not None and w.state == "planning":
             self.loop.log.event("way_out_planning", t, held_by=m.held_by, floor=w.floor, goal_q=w.goal.tolist())
         elif w is not None and w.state == "following":
