@@ -119,3 +119,31 @@ def test_a_live_session_plans_follows_and_logs_the_way_out(sess):
     assert any(n and n.startswith("retreating through home along a stable path") for n in notes)
     st = state_json(sess)
     assert st["way_out"] is None and st["held_by"].endswith("led back here")
+
+
+def test_with_the_way_out_off_a_held_robot_stays_held_and_the_switch_is_in_the_api(app):
+    """PUT /api/mode {"way_out": false}: the held robot stays held, no way out is planned; a non-boolean is a 422."""
+    import httpx
+
+    api = f"http://127.0.0.1:{app.api_port}"
+    with httpx.Client(base_url=api, timeout=30.0) as c:
+        assert c.get("/api/state").json()["way_out_on"] is True
+        assert c.put("/api/mode", json={"way_out": "yes"}).status_code == 422
+        r = c.put("/api/mode", json={"way_out": False})
+        assert r.status_code == 200 and r.json()["way_out_on"] is False
+        c.put("/api/mode", json={"way_out": True})
+        assert c.get("/api/state").json()["way_out_on"] is True
+
+
+def test_a_session_with_the_way_out_off_stays_held(sess):
+    from conftest import run_steps
+
+    from app.live.api.state import state_json
+
+    sess.set_mode(stability_aware=True, threshold=2.0, way_out=False)
+    sess.set_target((18e-3, 0.0, 55e-3))
+    run_steps(sess, 3000)
+    st = state_json(sess)
+    assert not st["reachable"] and st["held_by"].startswith("the stability barrier") and st["way_out"] is None
+    assert "led back" not in st["held_by"]
+    assert not [e for e in sess.log.events() if e["kind"].startswith("way_out")]

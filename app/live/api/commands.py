@@ -65,6 +65,7 @@ def _modes(r: APIRouter, session: Session) -> None:
             threshold=m.threshold,
             auto_resync=m.auto_resync,
             priority=m.priority,
+            way_out=m.way_out,
         )
         return state_json(session)
 

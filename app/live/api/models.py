@@ -91,6 +91,11 @@ class Mode(BaseModel):
         description="how σ_C tuning meets tracking: 'tracking' first (σ_C tuned in the redundant directions, the "
         "tip held on the target; the default) or 'weighted' (the paper's eq 6, compliance weighed against tracking)",
     )
+    way_out: bool | None = Field(
+        default=None,
+        description="a robot held short of its target by the stability barrier plans a stable joint path through "
+        "home and drives to the target again (beyond the paper; on by default)",
+    )
 
 
 def _gain_field(name: str):

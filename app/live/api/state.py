@@ -54,6 +54,7 @@ def state_dict(session: Session, snap=None) -> dict:
         "stability_aware": s.stability_aware,
         "compliance": s.compliance,
         "priority": s.priority,
+        "way_out_on": s.way_out_on,
         "compliance_hold": HOLD_NAMES[s.compliance_hold] if s.compliance != "off" else None,
         "threshold": s.threshold,
         "gains": {k: getattr(s.gains, k) for k in GAIN_NAMES},

@@ -38,6 +38,7 @@ class Robot:
     stability_aware: bool = True
     compliance: str = "off"
     priority: str = "tracking"  # how compliance meets tracking (ctr_core/controller/priority.py): the live default
+    way_out: bool = True  # a robot held by the barrier plans a way out through home (ctr_core/controller/escape.py)
     compliance_hold: int = 0  # priority.HOLD_* in force (what stops σ_C tuning), settled (period.Period._hold)
     hold_since: float = -1.0  # [s] when a new hold code was first seen (-1: none pending)
     trajectory: object = None
@@ -254,10 +255,13 @@ class SetMode(Command):
     threshold: float | None = None
     auto_resync: bool | None = None
     priority: str | None = None
+    way_out: bool | None = None
 
     @classmethod
-    def make(cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None, priority=None) -> SetMode:
-        for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync)):
+    def make(
+        cls, stability_aware=None, compliance=None, threshold=None, auto_resync=None, priority=None, way_out=None
+    ) -> SetMode:
+        for name, v in (("stability_aware", stability_aware), ("auto_resync", auto_resync), ("way_out", way_out)):
             if v is not None and not isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {v!r}")
         if compliance is not None and compliance not in COMPLIANCE_MODES:
@@ -275,6 +279,7 @@ class SetMode(Command):
             threshold,
             None if auto_resync is None else bool(auto_resync),
             priority,
+            None if way_out is None else bool(way_out),
         )
 
     def apply(self, world) -> None:
@@ -289,6 +294,10 @@ class SetMode(Command):
             R.auto_resync = self.auto_resync
         if self.priority is not None:
             R.priority = self.priority
+        if self.way_out is not None:
+            R.way_out = R.monitor.plan_way_out = self.way_out
+            if not self.way_out:
+                R.monitor.way_out = None  # a way out being planned or followed stops where it is
 
 
 LIVE_DT = (1e-3, 2e-2)  # s: the control periods the real-time loop runs (1 kHz, the haptic rate, … 50 Hz)
@@ -343,6 +352,7 @@ class SetPreset(Command):
             self.preset, R.gains, R.stability_aware, R.compliance, world.max_step, self.tubes, self.limits
         )
         new.time, new.step, new.auto_resync, new.priority = R.time, R.step, R.auto_resync, R.priority
+        new.way_out = new.monitor.plan_way_out = R.way_out
         world.replace_robot(new, self.new_log)
 
     def as_dict(self) -> dict:
@@ -388,7 +398,7 @@ class Play(Command):
         R = world.robot
         R.trajectory, R.trajectory_name, R.trajectory_t0 = self.trajectory, self.kind, R.time
         R.held = False
-        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt, plan_way_out=True)  # a fresh start, as simulate() makes
+        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt, plan_way_out=R.way_out)  # a fresh start, as simulate()
 
     def as_dict(self) -> dict:
         return {"command": "Play", "trajectory": self.kind, "parameters": repr(self.trajectory)}
@@ -420,4 +430,5 @@ class Reset(Command):
         new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step, R.tubes, R.limits)
         new.time, new.step = R.time, R.step
         new.auto_resync, new.held, new.priority = R.auto_resync, True, R.priority
+        new.way_out = new.monitor.plan_way_out = R.way_out
         world.replace_robot(new)

@@ -209,11 +209,13 @@ class Session:
         threshold: float | None = None,
         auto_resync: bool | None = None,
         priority: str | None = None,
+        way_out: bool | None = None,
         wait: bool = True,
     ) -> None:
         """Any subset of the modes; ``priority`` is how σ_C tuning meets tracking: "tracking" (first: σ_C tuned in
-        the tracking null space, ctr_core/controller/priority.py; the default) or "weighted" (eq 6)."""
-        self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync, priority), wait)
+        the tracking null space, ctr_core/controller/priority.py; the default) or "weighted" (eq 6); ``way_out``: a robot
+        held by the stability barrier plans a way out through home (ctr_core/controller/escape.py; on by default)."""
+        self._submit(C.SetMode.make(stability_aware, compliance, threshold, auto_resync, priority, way_out), wait)
 
     @_recorded
     def set_gains(self, wait: bool = True, **changes) -> Gains:

@@ -67,6 +67,7 @@ class Snapshot:
     out_of_reach: float = 0.0  # [m] the model's remaining error when the target is out of reach, else 0
     held_by: str = ""  # what holds the robot short of a target it may reach another way (controller/reach.py)
     way_out: str = ""  # what the way out of such a trap is doing (controller/escape.py; "": none)
+    way_out_on: bool = True  # such a robot plans a way out (the mode)
     snapping: bool = False  # a snap in transit (the plant's landing search is running)
     guard: int = 0  # the step guard's flags of the last step (ctr_core/controller/guard.py)
     auto_resync: bool = False
@@ -224,6 +225,7 @@ class SnapshotBuilder:
             out_of_reach=R.monitor.out_of_reach,
             held_by=R.monitor.held_by,
             way_out=R.monitor.way_out_note,
+            way_out_on=R.way_out,
             snapping=R.plant.snapping,
             guard=R.guard,
             auto_resync=R.auto_resync,

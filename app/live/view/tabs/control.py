@@ -94,6 +94,12 @@ class ControlTab:
             self.num_thr = g.add_number(
                 "Threshold S*", snap.threshold, min=lo, max=hi, step=0.05, hint="commits on Enter or leaving the field"
             )
+            self.cb_way_out = g.add_checkbox(
+                "Way out of traps",
+                snap.way_out_on,
+                hint="held short of the target by the stability barrier, plan a stable joint path through home and "
+                "drive to the target again (the tip leaves the target meanwhile)",
+            )
 
     def _robot(self, g, snap) -> None:
         with g.add_folder("Robot"):
@@ -168,6 +174,7 @@ class ControlTab:
         rev_p = {v: k for k, v in PRIORITY_LABELS.items()}
         self.dd_priority.on_update(guarded(lambda e: s.set_mode(priority=rev_p[self.dd_priority.value], wait=False)))
         self.num_thr.on_update(guarded(lambda e: s.set_mode(threshold=float(self.num_thr.value), wait=False)))
+        self.cb_way_out.on_update(guarded(lambda e: s.set_mode(way_out=bool(self.cb_way_out.value), wait=False)))
         self.dd_preset.on_update(guarded(lambda e: s.set_preset(self.dd_preset.value, wait=False)))
         self.dd_rate.on_update(
             guarded(lambda e: self.dd_rate.value in RATES and s.set_gains(wait=False, dt=RATES[self.dd_rate.value]))
@@ -249,6 +256,7 @@ class ControlTab:
             "comp": COMPLIANCE_LABELS[snap.compliance],
             "priority": PRIORITY_LABELS[snap.priority],
             "thr": snap.threshold,
+            "way_out": snap.way_out_on,
             "preset": snap.preset,
             "rate": rate_label(snap.gains.dt),
             **{f"gain:{k}": getattr(snap.gains, k) for k in GAIN_NAMES},
@@ -260,6 +268,7 @@ class ControlTab:
             "comp": self.dd_comp,
             "priority": self.dd_priority,
             "thr": self.num_thr,
+            "way_out": self.cb_way_out,
             "preset": self.dd_preset,
             "rate": self.dd_rate,
             **{f"gain:{k}": h for k, h in self.num_gains.items()},
