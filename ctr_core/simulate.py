@@ -157,6 +157,10 @@ def control_period(
             qdot = qdot + kick / g[G_DT]
     if q_out is not None:  # following a way out of a trap (controller/escape.py): its path, not the law's step
         qn, flags, ev_next, at_next = q_out, WAY_OUT, ev, False
+    elif monitor is not None and monitor.fine > 1:  # a held robot's law integrated finer (controller/reach.py)
+        qn, flags, ev_next, at_next = _fine_steps(
+            P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware, monitor.fine
+        )
     else:
         qn, _fraction, flags, ev_next, at_next = advance(
             P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware
@@ -170,6 +174,24 @@ def control_period(
         monitor.observe(q, qn, target, float(info.error))
         monitor.explain(info, float(g[G_THR]), stability_aware)
     return qn, info, snap, flags
+
+
+def _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, aware, k):
+    """One period as k guarded Euler steps of dt/k, the law re-evaluated at each (the first from q's ``ev`` and
+    ``qdot``).  Returns (q_next, the steps' flags or-ed, the evaluation at q_next if made, whether it is there)."""
+    gf = g.copy()
+    gf[G_DT] = g[G_DT] / k
+    flags = 0
+    ev_next, at_next = ev, True
+    for j in range(k):
+        if j > 0:
+            ev = ev_next if at_next else evaluate_model(P, q, gf, mode, max_step, _NO_STEPS)
+            if ev.code != 0:
+                break
+            qdot, _info = law(ev, q, target, gf, lim, mode)
+        q, _fraction, f, ev_next, at_next = advance(P, q, ev, qdot, target, gf, lim, mode, max_step, aware)
+        flags |= f
+    return q, flags, ev_next, at_next
 
 
 def reach_limit(limits: JointLimits) -> float:

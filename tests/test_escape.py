@@ -62,14 +62,36 @@ def test_a_trapped_robot_gets_out_through_the_unwound_home_and_reaches_the_targe
     assert steps[:, :3].max() <= math.radians(90.0) * 0.005 + 1e-12 and steps[:, 3:].max() <= 10e-3 * 0.005 + 1e-12
 
 
-def test_held_again_after_the_way_out_it_says_so_and_tries_once(table3):
-    """At S* = 2 (18, 0, 55) mm is out of the barrier's reach from anywhere the law goes: the way out through home
-    leads back to the same hold, and that is said; S ≥ S* all along."""
-    res = simulate(table3, Regulation((18e-3, 0.0, 55e-3), 20.0), gains=Gains(threshold=2.0), way_out=True)
+def test_a_hold_of_the_5ms_law_is_left_in_place_by_finer_steps(table3):
+    """At S* = 2 the 5 ms law is held 24.7 mm short of (18, 0, 55) mm, every step cut by the no-overshoot rule;
+    the same law at 2 or 1 ms reaches it with S ≥ 2.12.  So a held robot first takes 1 ms sub-steps, in place:
+    it reaches the target without a retreat, S ≥ S* all along."""
+    target = (18e-3, 0.0, 55e-3)
+    held = simulate(table3, Regulation(target, 20.0), gains=Gains(threshold=2.0))
+    assert not held.summary["reachable"] and held.summary["final_model_error_mm"] > 10.0
+    assert np.all(held.log["guard"][-50:].astype(int) & 8)  # OVERSHOOT: the step is cut every period
+    res = simulate(table3, Regulation(target, 20.0), gains=Gains(threshold=2.0), way_out=True)
     s = res.summary
-    assert not s["reachable"] and s["held_by"].endswith("; a stable way out through home led back here")
-    assert len(_runs((res.log["guard"].astype(int) & WAY_OUT) > 0)) == 1
+    assert s["reachable"] and s["final_model_error_mm"] < 0.01 and s["snaps"] == 0
     assert np.all(res.log["stability"] >= 2.0)
+    assert not np.any(res.log["guard"].astype(int) & WAY_OUT)  # no retreat was needed
+
+
+def test_held_again_after_a_way_out_it_says_so():
+    """Monitor.explain: once this target's way out has ended, a new hold says how, and no new one is planned."""
+    from types import SimpleNamespace
+
+    from ctr_core.controller.reach import Monitor
+
+    info = SimpleNamespace(alpha=np.zeros(3), phi_rotation=0.9, phi_translation=0.1, S=2.17, limits_locked=1)
+    for ended, said in (("done", "; a stable way out through home led back here"), ("x", "; no way out: x")):
+        m = Monitor(0.12, plan_way_out=True)
+        m.reachable, m.way_out_ended = False, ended
+        m.explain(info, 2.0, True)
+        assert m.held_by == "the stability barrier (S = 2.170, S* = 2) and r_1's limit" + said
+        g = Gains(threshold=2.0).to_array()
+        assert m.way_out_step(None, np.zeros(6), g, np.zeros((2, 3)), DEFAULT_STEP, True, 0.02) is None
+        assert m.way_out is None
 
 
 def test_the_planner_spends_at_most_its_budget_per_period_and_every_node_is_stable(table3):
@@ -99,16 +121,28 @@ def test_the_unwound_home_turns_each_tube_by_at_most_half_a_turn():
         assert g[0] == q[0] and np.all(g[3:] == 0.02)
 
 
+def _trap_session(sess, name):
+    """Put a stepped Session's robot (model and physical) at one of TRAPS, S* 0, target (1, 1, 55) mm."""
+    from ctr_core.plant import Plant
+    from ctr_core.simulate import ModelCache
+
+    sess.set_mode(stability_aware=True, threshold=0.0)
+    R = sess._loop.robot  # the test's thread is the loop's (the Session is stepped, not running)
+    R.q = _q(name)
+    R.plant = Plant(R.tubes, R.q.copy(), max_step=DEFAULT_STEP)
+    R.cache = ModelCache()
+    sess.set_target(TARGET)
+
+
 def test_a_live_session_plans_follows_and_logs_the_way_out(sess):
-    """The live loop has the way out on: its events, the state's line, and the hold said after it."""
+    """The live loop has the way out on: the finer steps first, then the plan, its events, the state's line."""
     from conftest import run_steps
 
     from app.live.api.state import state_json
 
-    sess.set_mode(stability_aware=True, threshold=2.0)
-    sess.set_target((18e-3, 0.0, 55e-3))
+    _trap_session(sess, "r1-limit")
     notes = set()
-    for _ in range(500):
+    for _ in range(400):
         run_steps(sess, 10)
         notes.add(state_json(sess)["way_out"])
     kinds = [e["kind"] for e in sess.log.events()]
@@ -118,7 +152,7 @@ def test_a_live_session_plans_follows_and_logs_the_way_out(sess):
     assert any(n and n.startswith("held: planning a stable way out") for n in notes)
     assert any(n and n.startswith("retreating through home along a stable path") for n in notes)
     st = state_json(sess)
-    assert st["way_out"] is None and st["held_by"].endswith("led back here")
+    assert st["way_out"] is None and st["reachable"] and st["model_error_mm"] < 0.01
 
 
 def test_with_the_way_out_off_a_held_robot_stays_held_and_the_switch_is_in_the_api(app):
@@ -140,8 +174,8 @@ def test_a_session_with_the_way_out_off_stays_held(sess):
 
     from app.live.api.state import state_json
 
-    sess.set_mode(stability_aware=True, threshold=2.0, way_out=False)
-    sess.set_target((18e-3, 0.0, 55e-3))
+    _trap_session(sess, "r1-limit")
+    sess.set_mode(way_out=False)
     run_steps(sess, 3000)
     st = state_json(sess)
     assert not st["reachable"] and st["held_by"].startswith("the stability barrier") and st["way_out"] is None

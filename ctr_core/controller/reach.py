@@ -48,6 +48,7 @@ MAX_KICKS = 3  # saddle escapes per target
 PROBE = math.radians(20.0)  # [rad] rotation along an escape direction at which aware mode compares S
 TARGET_MOVED = 1e-4  # [m] a target that moved more than this is a new target
 HELD_PHI = 0.25  # φ_s (eq 24) above which a settled robot is held by the stability barrier, not by its reach
+FINE_DT = 1e-3  # [s] the Euler sub-step a held robot's law is integrated with first (Monitor.way_out_step)
 
 
 @dataclass
@@ -67,6 +68,7 @@ class Monitor:
     plan_way_out: bool = False  # plan a way out of a trap (controller/escape.py): the live loop's default
     way_out: WayOut | None = None  # the way out being planned or followed
     way_out_ended: str = ""  # how this target's one way out ended ("": none tried)
+    fine: int = 1  # Euler sub-steps per period (FINE_DT each) for the present target: > 1 once held at a coarser dt
     _target: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     @property
@@ -84,6 +86,7 @@ class Monitor:
             self.tested = False
             self.way_out = None
             self.way_out_ended = ""
+            self.fine = 1
 
     def escape(
         self, P, q: np.ndarray, target: np.ndarray, error: float, h_max: float, aware: bool = False
@@ -175,7 +178,11 @@ class Monitor:
 
     def way_out_step(self, P, q: np.ndarray, g: np.ndarray, lim: np.ndarray, h_max: float, aware: bool, r_home: float):
         """Before each period's step: the joints (2N,) to take instead of the law's step while a way out is
-        planned (q: the robot holds where its path starts) or followed, else None.  Starts planning once the robot is held by the barrier (and ``plan_way_out`` is on), plans
+        planned (q: the robot holds where its path starts) or followed, else None.  A robot held at a period
+        longer than FINE_DT is first given ``fine`` Euler sub-steps of the same law per period (the caller takes
+        them): at 5 ms the no-overshoot cut can hold the law where its continuous flow goes on — at S* = 2 on
+        Table 3 (18, 0, 55) mm is held 24.7 mm short at 5 ms and reached at 2 and 1 ms, S ≥ 2.12.  Held again,
+        the way out is planned.  Starts planning once the robot is held by the barrier (and ``plan_way_out`` is on), plans
         EVALS stability solves per 5 ms, drops the way out when the mode or S* changes (a new one may start then) (a new target drops it in
         :meth:`_new_target`)."""
         w = self.way_out
@@ -189,6 +196,10 @@ class Monitor:
                 and self.held_by.startswith("the stability barrier")
                 and not self.way_out_ended
             ):
+                return None
+            k = math.ceil(float(g[G_DT]) / FINE_DT - 1e-9)
+            if self.fine == 1 and k > 1:  # first the same law integrated finer, in place: the tip stays put
+                self.fine, self.still, self.tested, self.held_by = k, 0, False, ""
                 return None
             goal = unwound_home(q, np.clip(r_home, lim[0], lim[1]))
             w = self.way_out = WayOut(P, q, goal, float(g[G_THR]), lim, h_max, (g[G_PSIDOT], g[G_RDOT]))
