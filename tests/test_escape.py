@@ -146,6 +146,8 @@ def test_a_live_session_plans_follows_and_logs_the_way_out(sess):
         run_steps(sess, 10)
         notes.add(state_json(sess)["way_out"])
     kinds = [e["kind"] for e in sess.log.events()]
+    assert kinds.count("way_out_fine") == 1  # the finer steps first: held again, then the plan
+    assert kinds.index("way_out_fine") < kinds.index("way_out_planning")
     assert kinds.count("way_out_planning") == 1 and kinds.count("way_out_path") == 1
     end = [e for e in sess.log.events() if e["kind"] == "way_out_end"]
     assert len(end) == 1 and end[0]["how"] == "done"

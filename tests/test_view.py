@@ -155,6 +155,11 @@ def test_the_readout_shows_the_numbers_the_api_answers(sess):
     assert f"physical S = {st['physical_stability']:.3f}" in text
     gone = {**st, "sigma_c_mm_per_n": None, "physical_stability": None}
     assert "σ_C = — mm/N" in readout_html(gone) and "physical S = —" in readout_html(gone)
+    held = {**st, "reachable": False, "out_of_reach_mm": 3.19, "held_by": "the stability barrier (S = 0.114, S* = 0)"}
+    assert "it may be reachable another way" in readout_html(held)
+    retreat = {**held, "way_out": "held: planning a stable way out through home (S > 0.05)"}
+    text = readout_html(retreat)
+    assert "<b>way out of the trap</b>: held: planning a stable way out" in text and "another way" not in text
 
 
 def test_at_home_the_gizmo_is_turned_so_its_arrows_clear_the_tubes(sess):

@@ -40,10 +40,17 @@ class Period:
         self._gains_of, self._gains_array = None, None
         self._phys = None  # the physical robot's last Solution (its σ_C and C_f)
         self._way_out = (None, "")  # the way out of a trap last seen (ctr_core/controller/escape.py), its state
+        self._fine, self._held_by = 1, ""  # the Monitor's sub-steps per period last seen, and its last hold
 
     def _way_out_events(self, R: Robot, t: float) -> None:
-        """An event each time a way out of a trap starts, finds its path, and ends (how, and why)."""
+        """An event each time a held robot's law is integrated finer, and each time a way out of a trap starts,
+        finds its path, and ends (how, and why)."""
         m = R.monitor
+        if m.fine != self._fine:
+            if m.fine > 1:
+                self.loop.log.event("way_out_fine", t, substeps=m.fine, held_by=self._held_by)
+            self._fine = m.fine
+        self._held_by = m.held_by
         w = m.way_out
         seen, state = self._way_out
         if w is seen and (w is None or w.state == state):
