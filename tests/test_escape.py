@@ -109,6 +109,29 @@ def test_the_planner_spends_at_most_its_budget_per_period_and_every_node_is_stab
     assert np.allclose(w.path[0], q) and np.allclose(w.path[-1], w.goal)
     assert all(_stable_s(table3.params, p, DEFAULT_STEP) > w.floor for p in w.path)
     assert np.all(w.path[:, 3:] >= 1e-3) and np.all(w.path[:, 3:] <= 40e-3)
+    below_zero = WayOut(table3.params, q, w.goal, -1.0, lim, DEFAULT_STEP)  # S* < 0: the path still keeps S > 0
+    assert below_zero.floor == pytest.approx(0.05) and below_zero.bound == 0.0
+
+
+def test_a_way_out_to_an_unstable_goal_gives_up_and_says_why(table3, monkeypatch):
+    """No path exists into an unstable goal (tube 2 turned half a turn against the others): the planner stops at
+    its node budget, having spent at most EVALS solves per period, and the way out is "failed" with the reason."""
+    import ctr_core.controller.escape as escape
+
+    monkeypatch.setattr(escape, "MAX_NODES", 120)
+    q = _q("r1-limit")
+    lim = np.array([[1e-3] * 3, [40e-3] * 3])
+    goal = np.array([0.0, math.pi, 0.0, 0.02, 0.02, 0.02])
+    assert _stable_s(table3.params, goal, DEFAULT_STEP) == -math.inf
+    w = WayOut(table3.params, q, goal, 0.0, lim, DEFAULT_STEP)
+    for _ in range(100_000):
+        before = w.evals
+        w.work()
+        assert w.evals - before <= EVALS
+        if w.state != "planning":
+            break
+    assert w.state == "failed" and w.reason == "no stable path found in 120 nodes" and w.path is None
+    assert w.next_q(0.005) is None
 
 
 def test_the_unwound_home_turns_each_tube_by_at_most_half_a_turn():

@@ -9,8 +9,8 @@ to the home tip both lead back to the same trap on the Table 3 robot; straight j
 So a held robot plans, in joint space, a path to the **unwound home** — every tube at one common angle (the
 nearest copy of tube 1's angle, each tube turning by at most 180°: S and the shape depend only on the relative
 angles, and a common rotation only turns the robot about z), and r at home — along which S stays above
-``floor`` = S* + ``MARGIN`` (or halfway from S* to the present S when that is closer) at every point checked, and
-no conjugate point appears (the guard's own test, :func:`ctr_core.controller.guard.advance`).  The planner is
+``floor`` = max(S*, 0) + ``MARGIN`` (or halfway from there to the present S when that is closer) at every
+point checked, and no conjugate point appears (the guard's own test, :func:`ctr_core.controller.guard.advance`).  The planner is
 RRT-connect (Kuffner & LaValle 2000) in the time metric x = q / rate (``RATE_PSI``, ``RATE_R``: one unit is one
 second of motion at the escape's speed), with edges checked every ``CHECK`` and r within its limits.  It runs
 ``EVALS`` stability solves per control period, so no period is longer for it (the robot holds still meanwhile,
@@ -37,7 +37,7 @@ RATE_R = 10e-3  # [m/s] the escape's speed in r
 CHECK = 0.01  # metric units between the points an edge is checked at (0.9° and 0.1 mm)
 STEP = 0.05  # metric units: the longest edge the tree grows by
 EVALS = 16  # stability solves per control period of 5 ms
-MAX_NODES = 4000  # nodes of the two trees together after which the planner gives up
+MAX_NODES = 4000  # nodes of the two trees together after which the planner gives up (nearest: ~30 µs)
 _EMPTY = np.empty(0, np.int64)
 
 
@@ -65,10 +65,11 @@ class WayOut:
     def __init__(self, P, q, goal, threshold: float, lim, h_max: float, rate_cap=(math.inf, math.inf), seed: int = 0):
         n = q.shape[0] // 2
         self.P, self.h_max, self.threshold, self.n = P, h_max, float(threshold), n
+        self.bound = max(self.threshold, 0.0)  # S must stay above S* and above 0 (stable) at every point
         self.lim = np.asarray(lim, dtype=np.float64)
         self.scale = np.r_[np.full(n, min(RATE_PSI, rate_cap[0])), np.full(n, min(RATE_R, rate_cap[1]))]
         S0 = _stable_s(P, q, h_max)
-        self.floor = float(self.threshold + min(MARGIN, 0.5 * (S0 - self.threshold))) if S0 > threshold else math.nan
+        self.floor = float(self.bound + min(MARGIN, 0.5 * (S0 - self.bound))) if S0 > self.bound else math.nan
         self.start, self.goal = np.array(q, dtype=np.float64), np.array(goal, dtype=np.float64)
         self.state = "planning" if math.isfinite(self.floor) else "failed"
         self.reason = "" if self.state == "planning" else "S is not above S* here"
@@ -82,7 +83,9 @@ class WayOut:
     def work(self, evals: int = EVALS) -> None:
         """Go on planning for up to ``evals`` stability solves (nothing once the plan is made or given up)."""
         budget = self.evals + evals
-        while self.state == "planning" and self.evals < budget:
+        for _ in range(4 * evals):  # a point outside the r limits costs no solve: the loop is bounded anyway
+            if self.state != "planning" or self.evals >= budget:
+                break
             try:
                 next(self._plan)
             except StopIteration:
@@ -104,12 +107,19 @@ class WayOut:
         lo = np.minimum(x0, xg) - np.r_[np.full(n, half_turn), np.zeros(n)]
         hi = np.maximum(x0, xg) + np.r_[np.full(n, half_turn), np.zeros(n)]
         lo[n:], hi[n:] = self.lim[0] / self.scale[n:], self.lim[1] / self.scale[n:]
-        trees = [([x0], [-1]), ([xg], [-1])]  # (nodes, parents): 0 grows from the start, 1 from the goal
+        m = x0.shape[0]
+        # each tree: (nodes (MAX_NODES, 2N) in the metric, parents, [count]); 0 grows from the start, 1 from the goal
+        trees = []
+        for root in (x0, xg):
+            nodes, parents = np.empty((MAX_NODES, m)), np.full(MAX_NODES, -1, np.int64)
+            nodes[0] = root
+            trees.append((nodes, parents, [1]))
 
         def extend(tree, x):
             """Grow ``tree`` by one edge toward x; yields per solve, returns (new index or None, reached x)."""
-            nodes, parents = tree
-            i = int(np.argmin(np.linalg.norm(np.asarray(nodes) - x, axis=1)))
+            nodes, parents, count = tree
+            d2 = nodes[: count[0]] - x
+            i = int(np.argmin(np.einsum("ij,ij->i", d2, d2)))
             a = nodes[i]
             d = x - a
             length = float(np.linalg.norm(d))
@@ -120,20 +130,21 @@ class WayOut:
                 yield
                 if not ok:
                     return None, False
-            nodes.append(b)
-            parents.append(i)
-            return len(nodes) - 1, length <= STEP
+            k = count[0]
+            nodes[k], parents[k] = b, i
+            count[0] = k + 1
+            return k, length <= STEP
 
         def branch(tree, i):
-            nodes, parents = tree
+            nodes, parents, _count = tree
             out = []
             while i >= 0:
-                out.append(nodes[i])
-                i = parents[i]
+                out.append(nodes[i].copy())
+                i = int(parents[i])
             return out
 
         swapped = False
-        while len(trees[0][0]) + len(trees[1][0]) < MAX_NODES:
+        while trees[0][2][0] + trees[1][2][0] < MAX_NODES - 1:
             a, b = trees[1], trees[0]
             a, b = (b, a) if not swapped else (a, b)
             j, _ = yield from extend(a, rng.uniform(lo, hi))
@@ -175,7 +186,7 @@ class WayOut:
         w = (self._s - self._cum[k]) / max(self._cum[k + 1] - self._cum[k], 1e-300)
         q = self.path[k] + (self.path[k + 1] - self.path[k]) * min(1.0, w)
         q[self.n :] = np.clip(q[self.n :], self.lim[0], self.lim[1])
-        if not _stable_s(self.P, q, self.h_max) > self.threshold:
+        if not _stable_s(self.P, q, self.h_max) > self.bound:
             self.state, self.reason = "failed", "a point of the path was not stable when reached"
             return None
         if self._s >= self._cum[-1]:
