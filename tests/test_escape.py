@@ -206,3 +206,39 @@ def test_a_session_with_the_way_out_off_stays_held(sess):
     assert not st["reachable"] and st["held_by"].startswith("the stability barrier") and st["way_out"] is None
     assert "led back" not in st["held_by"]
     assert not [e for e in sess.log.events() if e["kind"].startswith("way_out")]
+
+
+def test_after_random_aware_commands_a_reachable_target_is_reached_again(tmp_path):
+    """The issue's pass: 45 s of random stability-aware commands (targets in and out of reach, S* in [0, 3],
+    compliance modes), then S* 0, compliance off and (1, 1, 55) mm.  This seed left the law alone 3.19 mm short
+    for good (S = 0.114, r_1 at 40 mm); the live loop gets out and reaches it."""
+    from conftest import run_steps
+
+    from app.live.control.session import Session
+
+    rng = np.random.default_rng(14)
+    s = Session("table3", tmp_path)
+    try:
+        t = 0.0
+        while t < 45.0:
+            k = int(rng.integers(4))
+            if k == 0:
+                s.set_target(rng.uniform([-0.05, -0.05, 0.0], [0.05, 0.05, 0.09]))
+            elif k == 1:
+                s.set_target(np.array([0, 0, 0.06]) + rng.uniform([-0.025, -0.025, -0.02], [0.025, 0.025, 0.02]))
+            elif k == 2:
+                c = str(rng.choice(["off", "max", "min"]))
+                s.set_mode(stability_aware=True, compliance=c, threshold=float(rng.uniform(0, 3)))
+            else:
+                s.set_mode(stability_aware=True, threshold=float(rng.uniform(0, 3)))
+            n = int(rng.integers(100, 600))
+            run_steps(s, n)
+            t += n * 0.005
+        s.set_mode(stability_aware=True, compliance="off", threshold=0.0)
+        s.set_target(TARGET)
+        run_steps(s, 8000)  # 40 s
+        snap = s.snapshot()
+        assert snap.reachable and snap.error_model < 1e-5 and snap.snaps == ()
+        assert any(e["kind"] == "way_out_path" for e in s.log.events())
+    finally:
+        s.stop()

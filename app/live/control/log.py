@@ -258,6 +258,21 @@ class RowBuffer:
     def drop_oldest(self) -> None:
         self.drop(1)
 
+    def take(self, src: RowBuffer) -> int:
+        """Move every row of ``src`` (same layout and capacity) to the end of this one, leaving ``src`` empty; the
+        oldest rows here make room if they must.  Returns how many were dropped for it."""
+        k = src.rows
+        over = min(self.rows, max(0, self.rows + k - self.numbers.shape[0]))
+        if over:
+            self.drop(over)
+        self.numbers[self.rows : self.rows + k] = src.numbers[:k]
+        for key, t in src.texts.items():
+            self.texts[key].extend(t[:k])
+            t.clear()
+        self.rows += k
+        src.rows = 0
+        return over
+
     def csv(self, k: int) -> bytes:
         """The first k rows as CSV lines (no header), in logschema column order, full precision."""
         arrays, names = [], []
@@ -316,9 +331,13 @@ class SessionLog(LogReading):
         self.error: str | None = None
         self.compact_error: str | None = None
         self.dropped = 0  # rows lost because the disk refused them for longer than MAX_PENDING rows
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the rows the control thread adds, the events
         self._buf = RowBuffer(n, MAX_PENDING)
-        self._buf.csv(0)  # pyarrow's CSV writer initialises itself on first use (0.2 s): not in the first period
+        # the writer's side, under its own lock so that a flush never holds up append(): the rows taken from _buf
+        # and not yet on disk, the journal file
+        self._wlock = threading.Lock()
+        self._wbuf = RowBuffer(n, MAX_PENDING)
+        self._wbuf.csv(0)  # pyarrow's CSV writer initialises itself on first use (0.2 s): not in the first period
         self._events: list[dict] = []
         self.events_recorded = 0
         self.journal_bytes = 0  # CSV text written to the journals (all parts, before compaction)
@@ -401,9 +420,10 @@ class SessionLog(LogReading):
         while not self._stop_writer.wait(FLUSH_S):
             self.flush()
 
-    def _flush_locked(self, now: float) -> None:
+    def _write_pending(self, now: float) -> None:
+        """Write the writer's rows to the journal (under ``_wlock``; the control thread goes on adding rows)."""
         self._last_flush = now
-        buf = self._buf
+        buf = self._wbuf
         while buf.rows:
             room = PART_ROWS - self._part_rows
             take = min(room, buf.rows)
@@ -426,10 +446,14 @@ class SessionLog(LogReading):
         self.error = None
 
     def flush(self) -> None:
-        """Write every buffered row to the journal now (any thread)."""
-        with self._lock:
-            if not self._closed:
-                self._flush_locked(time.monotonic())
+        """Write every buffered row to the journal now (any thread).  The rows are taken from the control thread's
+        buffer in one copy; turning them into CSV and writing them holds only the writer's lock."""
+        with self._wlock:
+            with self._lock:
+                if self._closed:
+                    return
+                self.dropped += self._wbuf.take(self._buf)
+            self._write_pending(time.monotonic())
 
     def event(self, kind: str, time_s: float, /, **fields) -> dict:
         """Record one event (``kind``: command, refused, snap, resync, preset, ...); values SI, JSON-able."""
@@ -475,11 +499,13 @@ class SessionLog(LogReading):
         self._stop_writer.set()
         if self._writer.is_alive() and threading.current_thread() is not self._writer:
             self._writer.join(10.0)
-        with self._lock:
-            if self._closed:
-                return
-            self._flush_locked(time.monotonic())
-            self._closed = True
+        with self._wlock:
+            with self._lock:
+                if self._closed:
+                    return
+                self.dropped += self._wbuf.take(self._buf)
+                self._closed = True  # append() and event() write nothing from here on
+            self._write_pending(time.monotonic())
             if self._fd >= 0:
                 os.close(self._fd)
                 self._fd = -1
@@ -516,7 +542,7 @@ class SessionLog(LogReading):
     # ------------------------------------------------------------------ reading (any thread)
     def _sync(self) -> tuple[int, int]:
         self.flush()
-        with self._lock:
+        with self._wlock:
             return self._part, self._size
 
 
