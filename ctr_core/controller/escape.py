@@ -5,18 +5,20 @@ eq 15 (φ_s of eq 24 well above 0) and a joint limit, or by the barrier alone (:
 .Monitor` names what holds it).  The law is local: from there, every rate that lowers the tracking error lowers S
 into the barrier.  Raising S* while the tip holds its place (the law's own null-space motion) and driving the tip
 to the home tip both lead back to the same trap on the Table 3 robot; straight joint paths to home cross S = 0.
+(Before any of this the Monitor gives the law 1 ms Euler sub-steps, in place: a hold of the 5 ms step is left that
+way; only a hold of the law itself comes here.)
 
-So a held robot plans, in joint space, a path to the **unwound home** — every tube at one common angle (the
-nearest copy of tube 1's angle, each tube turning by at most 180°: S and the shape depend only on the relative
-angles, and a common rotation only turns the robot about z), and r at home — along which S stays above
-``floor`` = max(S*, 0) + ``MARGIN`` (or halfway from there to the present S when that is closer) at every
-point checked, and no conjugate point appears (the guard's own test, :func:`ctr_core.controller.guard.advance`).  The planner is
-RRT-connect (Kuffner & LaValle 2000) in the time metric x = q / rate (``RATE_PSI``, ``RATE_R``: one unit is one
-second of motion at the escape's speed), with edges checked every ``CHECK`` and r within its limits.  It runs
-``EVALS`` stability solves per control period, so no period is longer for it (the robot holds still meanwhile,
-where the path starts), and with fixed seeds, so a run is reproducible.  The robot then follows the path at the escape's speed (every point checked once more before it is
-taken) and the law resumes at home, from where it drives to the target again.  One way out per target: held again,
-the Monitor says so, and that no way out through home reached the target.
+So a held robot plans, in joint space, a path to the **unwound home** — every tube at one common angle (the nearest
+copy of tube 1's angle, each tube turning by at most 180°: S and the shape depend only on the relative angles, and a
+common rotation only turns the robot about z), and r at home — along which S stays above ``floor`` = max(S*, 0) +
+``MARGIN`` (or halfway from there to the present S when that is closer) at every point checked, and no conjugate
+point appears (the guard's own test, :func:`ctr_core.controller.guard.advance`).  The planner is RRT-connect
+(Kuffner & LaValle 2000) in the time metric x = q / rate (``RATE_PSI``, ``RATE_R``: one unit is one second of motion
+at the escape's speed), with edges checked every ``CHECK`` and r within its limits.  It runs ``EVALS`` stability
+solves per control period, so no period is longer for it (the robot holds still meanwhile, where the path starts),
+and with fixed seeds, so a run is reproducible.  The robot then follows the path at the escape's speed (every point
+checked once more before it is taken) and the law resumes at home, from where it drives to the target again.  One
+way out per target: held again, the Monitor says so, and that no way out through home reached the target.
 
 Units: SI (q (2N,) in rad and m, S raw).
 """

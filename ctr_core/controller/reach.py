@@ -181,10 +181,9 @@ class Monitor:
         planned (q: the robot holds where its path starts) or followed, else None.  A robot held at a period
         longer than FINE_DT is first given ``fine`` Euler sub-steps of the same law per period (the caller takes
         them): at 5 ms the no-overshoot cut can hold the law where its continuous flow goes on — at S* = 2 on
-        Table 3 (18, 0, 55) mm is held 24.7 mm short at 5 ms and reached at 2 and 1 ms, S ≥ 2.12.  Held again,
-        the way out is planned.  Starts planning once the robot is held by the barrier (and ``plan_way_out`` is on), plans
-        EVALS stability solves per 5 ms, drops the way out when the mode or S* changes (a new one may start then) (a new target drops it in
-        :meth:`_new_target`)."""
+        Table 3 (18, 0, 55) mm is held 24.7 mm short at 5 ms and reached at 2 and 1 ms, S ≥ 2.12.  Held again
+        (and with ``plan_way_out`` on), the way out is planned, EVALS stability solves per 5 ms.  A change of mode
+        or S* drops it (a new one may start then), as a new target does (:meth:`_new_target`)."""
         w = self.way_out
         if w is not None and (not aware or w.threshold != g[G_THR]):
             self.way_out, self.way_out_ended = None, ""  # under the new mode a new way out may be planned
