@@ -8,6 +8,7 @@ wdls.py        eq 6 assembled (with the joint limits as a constraint), eqs 23–
 priority.py    beyond the paper: tracking first, σ_C tuned in the tracking null space (MODE_PRIORITY)
 guard.py       what one Euler step may do: rate limits, no step into instability, no overshoot
 reach.py       settling, reach and the saddle escape over several periods
+escape.py      beyond the paper: a way out of a trap, a stable joint path through home (RRT-connect)
 """
 
 from ..joints import JointLimits
