@@ -241,9 +241,9 @@ def simulate(
     fraction done.  ``resync``: the model takes the physical robot's state after each snap.  ``paper_limits``: eq 13's
     joint-limit weight literally (``reproduce`` uses it), else only toward a limit.  ``priority``: how compliance
     meets tracking, "weighted" (eq 6, the paper; ``reproduce``) or "tracking" (σ_C tuned in the tracking null space,
-    controller/priority.py; the live app's default).  ``way_out``: a robot held by the stability barrier plans a stable way
-    out through home and drives to the target again (controller/escape.py; beyond the paper, the live app's
-    default).  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
+    controller/priority.py; the live app's default).  ``way_out``: a robot held by the stability barrier retries
+    with finer steps, then plans a stable way out through home and drives to the target again (controller/reach.py,
+    controller/escape.py; beyond the paper, the live app's default).  Bad arguments raise ValueError.  If the run cannot go on (a non-finite target, a failed
     control step, a plant that finds no landing), it stops there: the log keeps every step already made and
     ``summary["failed"]`` says why.
     """

@@ -28,9 +28,15 @@ def _scene():
     return sc, notices
 
 
-def _snap(reachable, target=(0.0, 0.0, 0.05), held_by="", **kw):
+def _snap(reachable, target=(0.0, 0.0, 0.05), held_by="", way_out_on=True, **kw):
     return SimpleNamespace(
-        reachable=reachable, target=np.array(target), tip_model=np.zeros(3), out_of_reach=2e-3, held_by=held_by, **kw
+        reachable=reachable,
+        target=np.array(target),
+        tip_model=np.zeros(3),
+        out_of_reach=2e-3,
+        held_by=held_by,
+        way_out_on=way_out_on,
+        **kw,
     )
 
 
@@ -56,6 +62,9 @@ def test_a_wavering_reach_flag_gives_one_notice_and_a_new_episode_another(monkey
     sc, notices = _scene()  # held again after the way out: no promise of another
     led_back = "the stability barrier (S = 2.168, S* = 2); a stable way out through home led back here"
     Notices.reach(sc, _snap(False, held_by=led_back))
+    assert "plans a stable way out" not in sc._texts[-1] and "reachable another way" in sc._texts[-1]
+    sc, notices = _scene()  # the way out turned off: no promise of one either
+    Notices.reach(sc, _snap(False, held_by="the stability barrier (S = 2.168, S* = 2)", way_out_on=False))
     assert "plans a stable way out" not in sc._texts[-1] and "reachable another way" in sc._texts[-1]
 
 

@@ -147,8 +147,7 @@ class WayOut:
 
         swapped = False
         while trees[0][2][0] + trees[1][2][0] < MAX_NODES - 1:
-            a, b = trees[1], trees[0]
-            a, b = (b, a) if not swapped else (a, b)
+            a, b = (trees[1], trees[0]) if swapped else (trees[0], trees[1])
             j, _ = yield from extend(a, rng.uniform(lo, hi))
             if j is not None:
                 while True:  # connect the other tree toward the new node

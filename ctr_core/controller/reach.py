@@ -47,6 +47,8 @@ KICK = 0.05  # [rad] saddle-escape displacement of ψ_L (also the Hessian's diff
 MAX_KICKS = 3  # saddle escapes per target
 PROBE = math.radians(20.0)  # [rad] rotation along an escape direction at which aware mode compares S
 TARGET_MOVED = 1e-4  # [m] a target that moved more than this is a new target
+LED_BACK = "a stable way out through home led back here"  # held_by's ending once this target's way out is done
+NO_WAY_OUT = "no way out"  # … once it failed (with the reason)
 HELD_PHI = 0.25  # φ_s (eq 24) above which a settled robot is held by the stability barrier, not by its reach
 FINE_DT = 1e-3  # [s] the Euler sub-step a held robot's law is integrated with first (Monitor.way_out_step)
 
@@ -160,9 +162,9 @@ class Monitor:
             parts.append(" and ".join(locked))
         self.held_by = " and ".join(parts)
         if self.held_by and self.way_out_ended == "done":
-            self.held_by += "; a stable way out through home led back here"
+            self.held_by += f"; {LED_BACK}"
         elif self.held_by and self.way_out_ended:
-            self.held_by += f"; no way out: {self.way_out_ended}"
+            self.held_by += f"; {NO_WAY_OUT}: {self.way_out_ended}"
 
     @property
     def way_out_note(self) -> str:
@@ -183,10 +185,11 @@ class Monitor:
         them): at 5 ms the no-overshoot cut can hold the law where its continuous flow goes on — at S* = 2 on
         Table 3 (18, 0, 55) mm is held 24.7 mm short at 5 ms and reached at 2 and 1 ms, S ≥ 2.12.  Held again
         (and with ``plan_way_out`` on), the way out is planned, EVALS stability solves per 5 ms.  A change of mode
-        or S* drops it (a new one may start then), as a new target does (:meth:`_new_target`)."""
+        or S*, or ``plan_way_out`` turned off, drops it where it is (a new one may start under the new mode), as a
+        new target does (:meth:`_new_target`)."""
         w = self.way_out
-        if w is not None and (not aware or w.threshold != g[G_THR]):
-            self.way_out, self.way_out_ended = None, ""  # under the new mode a new way out may be planned
+        if w is not None and (not aware or not self.plan_way_out or w.threshold != g[G_THR]):
+            self.way_out, self.way_out_ended = None, ""  # it stops where it is; under a new mode one may start
             return None
         if w is None:
             if not (

@@ -77,7 +77,7 @@ class Robot:
             gains,
             aware,
             compliance,
-            monitor=Monitor(reach_limit(limits), gains.dt, plan_way_out=True),
+            monitor=Monitor(reach_limit(limits), gains.dt),
         )
 
     def target_box(self) -> float:
@@ -295,9 +295,7 @@ class SetMode(Command):
         if self.priority is not None:
             R.priority = self.priority
         if self.way_out is not None:
-            R.way_out = R.monitor.plan_way_out = self.way_out
-            if not self.way_out:
-                R.monitor.way_out = None  # a way out being planned or followed stops where it is
+            R.way_out = self.way_out
 
 
 LIVE_DT = (1e-3, 2e-2)  # s: the control periods the real-time loop runs (1 kHz, the haptic rate, … 50 Hz)
@@ -352,7 +350,7 @@ class SetPreset(Command):
             self.preset, R.gains, R.stability_aware, R.compliance, world.max_step, self.tubes, self.limits
         )
         new.time, new.step, new.auto_resync, new.priority = R.time, R.step, R.auto_resync, R.priority
-        new.way_out = new.monitor.plan_way_out = R.way_out
+        new.way_out = R.way_out
         world.replace_robot(new, self.new_log)
 
     def as_dict(self) -> dict:
@@ -398,7 +396,7 @@ class Play(Command):
         R = world.robot
         R.trajectory, R.trajectory_name, R.trajectory_t0 = self.trajectory, self.kind, R.time
         R.held = False
-        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt, plan_way_out=R.way_out)  # a fresh start, as simulate()
+        R.monitor = Monitor(reach_limit(R.limits), R.gains.dt)  # a fresh start, as simulate() makes
 
     def as_dict(self) -> dict:
         return {"command": "Play", "trajectory": self.kind, "parameters": repr(self.trajectory)}
@@ -430,5 +428,5 @@ class Reset(Command):
         new = Robot.at_home(R.preset, R.gains, R.stability_aware, R.compliance, world.max_step, R.tubes, R.limits)
         new.time, new.step = R.time, R.step
         new.auto_resync, new.held, new.priority = R.auto_resync, True, R.priority
-        new.way_out = new.monitor.plan_way_out = R.way_out
+        new.way_out = R.way_out
         world.replace_robot(new)

@@ -142,6 +142,7 @@ class Period:
             target = R.target
         trajectory_name = R.trajectory_name or ""
         sign = COMPLIANCE_MODES[R.compliance]
+        R.monitor.plan_way_out = R.way_out  # the mode is the Robot's; the Monitor is made afresh now and then
         if self._gains_of is not g:  # Gains are immutable: their array is made once per change
             self._gains_of, self._gains_array = g, g.to_array()
         qn, info, ev, flags = control_period(

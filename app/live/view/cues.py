@@ -22,6 +22,7 @@ from app.live.view.drawing import (
     load_arrow,
 )
 from ctr_core.controller.priority import HOLD_LIMIT, HOLD_NAMES, HOLD_OPTIMUM, HOLD_STABILITY
+from ctr_core.controller.reach import LED_BACK, NO_WAY_OUT
 
 
 class Notices:
@@ -61,9 +62,10 @@ class Notices:
                         "Held short of the target",
                         f"{snap.out_of_reach * 1e3:.1f} mm short, held by {snap.held_by}; "
                         + (
-                            "the target may be reachable another way"
-                            if "led back" in snap.held_by or "no way out" in snap.held_by
-                            else "the robot plans a stable way out through home, then drives to the target again"
+                            "the robot retries with finer steps, then plans a stable way out through home and "
+                            "drives to the target again"
+                            if snap.way_out_on and LED_BACK not in snap.held_by and NO_WAY_OUT not in snap.held_by
+                            else "the target may be reachable another way"
                         ),
                         "yellow",
                     )
