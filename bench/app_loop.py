@@ -3,10 +3,15 @@
     python bench/app_loop.py [--drags 20] [--tabs 2]
 
 A served App (the control loop in its own process, as `serve` runs it) with ``--tabs`` headless Debian chromium
-tabs on the 3D view; the first one drags the gizmo's x arrow.  For each drag: the time from Python issuing the
-mouse moves to (a) the server receiving the gizmo update and (b) the physical tip starting to move toward it
-(+0.05 mm along the drag), as median and p95.  Baseline in the same run: the same drags with only the dragging
-tab open.  (The loop's periods with tabs open: bench/realtime.py tabs.)
+tabs on the 3D view; the first one, in front, drags the gizmo's x arrow.  For each drag: the time from Python
+issuing the mouse moves to (a) the server receiving the gizmo update and (b) the physical tip starting to move
+toward it (+0.05 mm along the drag), as median and p95.  Baseline in the same run: the same drags with only the
+dragging tab open.  (The loop's periods with tabs open: bench/realtime.py tabs.)
+
+Every tab renders every frame, as if each were in a window of its own on screen: chromium's throttling of
+background tabs is off (``RENDER_ALL``).  With it on, a tab that is not in front draws about once a second and
+handles its pointer's events only then (measured: 1 frame/s, a drag's first update after 210-540 ms), which is
+what this benchmark measured before it brought the dragging tab to the front.
 """
 
 from __future__ import annotations
@@ -25,6 +30,12 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 from browser import browser_page, chromium_available, open_viewer, project, wait_until, x_arrow_point  # noqa: E402
 
 from app.live.server import App  # noqa: E402
+
+RENDER_ALL = (
+    "--disable-renderer-backgrounding",
+    "--disable-background-timer-throttling",
+    "--disable-backgrounding-occluded-windows",
+)
 
 
 def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
@@ -86,7 +97,7 @@ def main(argv=None):
         app = App(port=0, api_port=0, sessions_dir=d).start()
         url = f"http://127.0.0.1:{app.port}/?hideViserLogo"
         try:
-            with browser_page(url) as cm:
+            with browser_page(url, extra_args=RENDER_ALL) as cm:
                 client = open_viewer(app, cm)
                 time.sleep(2.0)
                 srv, mot = drag_latency(app, client, cm[1], args.drags)
@@ -97,6 +108,7 @@ def main(argv=None):
                     pg.set_viewport_size({"width": 1280, "height": 800})
                     pg.goto(url)
                     more.append(pg)
+                cm[1].bring_to_front()
                 if True:
                     wait_until(lambda: len(app.viewer.server.get_clients()) >= args.tabs, 60)
                     time.sleep(3.0)

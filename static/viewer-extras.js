@@ -16,6 +16,11 @@
 //    charts from viser's `window.__viserTestpoints.uplots`; tests/test_browser.py fails if that moves.
 // 4. A file chosen again is uploaded again: a file input whose value is unchanged fires no "change", so after
 //    each choice (once viser's own handler has the file) its value is cleared.
+// 5. On a software WebGL renderer (SwiftShader, llvmpipe: no GPU, as in a VM or headless chromium) the 3D view is
+//    drawn without multisample antialiasing, unless the page's address has `antialias=1`.  Software GL pays for
+//    every sample: at 1280×800 a frame of the moving robot took 133 ms with it and 50 ms without (headless
+//    chromium, 2 cores), and the pointer's events wait for the frame in progress, so a gizmo drag lagged by a
+//    frame.  A hardware renderer is left as viser makes it.  window.__ctrSoftwareGL says which case held.
 (() => {
   "use strict";
   const cfg = window.__CTR_TELEOP__ || {};
@@ -227,6 +232,34 @@
       window.__ctrPlotResets = (window.__ctrPlotResets || 0) + 1;
     }
   }, 200);
+
+  // ------------------------------------------------------------------ 5. no antialiasing on software WebGL
+  const getContext = HTMLCanvasElement.prototype.getContext;
+  const SOFTWARE = /swiftshader|llvmpipe|softpipe|software/i;
+  let software = null; // unknown until the first WebGL context is asked for
+  const isSoftware = () => {
+    if (software === null) {
+      software = false;
+      try {
+        const gl = getContext.call(document.createElement("canvas"), "webgl");
+        const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+        software = !!info && SOFTWARE.test(String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)));
+        const lose = gl && gl.getExtension("WEBGL_lose_context");
+        if (lose) lose.loseContext();
+      } catch (err) {
+        software = false;
+      }
+      window.__ctrSoftwareGL = software;
+    }
+    return software;
+  };
+  const keepAntialias = new URLSearchParams(location.search).get("antialias") === "1";
+  HTMLCanvasElement.prototype.getContext = function (type, attrs) {
+    if (!keepAntialias && /webgl/.test(String(type)) && isSoftware()) {
+      attrs = Object.assign({}, attrs || {}, { antialias: false });
+    }
+    return getContext.call(this, type, attrs);
+  };
 
   // ------------------------------------------------------------------ 4. the same file can be chosen again
   window.addEventListener(

@@ -39,8 +39,8 @@ def wait_until(fn, timeout=10.0, every=0.02):
 
 
 @contextmanager
-def browser_page(url, viewport=(1280, 800)):
-    """A fresh-profile chromium page on url (yields (context, page))."""
+def browser_page(url, viewport=(1280, 800), extra_args=()):
+    """A fresh-profile chromium page on url (yields (context, page)); ``extra_args``: more chromium switches."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p, tempfile.TemporaryDirectory() as udd:
@@ -48,7 +48,7 @@ def browser_page(url, viewport=(1280, 800)):
             udd,
             executable_path=CHROMIUM,
             headless=True,
-            args=ARGS,
+            args=ARGS + list(extra_args),
             viewport={"width": viewport[0], "height": viewport[1]},
             accept_downloads=True,
         )

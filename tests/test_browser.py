@@ -324,6 +324,88 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     assert wait_until(lambda: v.plane is None, 10)
 
 
+def test_a_robot_at_rest_is_not_sent_again(live):
+    """Each scene update makes every open view render for a while (software WebGL: a frame is tens of ms): the
+    meshes of a robot at rest, which still creeps by micrometres in its null space, are not sent again, and a
+    moving robot's are sent every frame."""
+    app, _, _ = live
+    api = app.viewer.server.scene
+    sent = []
+    real = api._queue_scene_message
+
+    def counting(message):
+        if getattr(message, "name", "").startswith("/robot/tube"):
+            sent.append(message.name)
+        return real(message)
+
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-6, 20)
+    time.sleep(0.5)
+    api._queue_scene_message = counting
+    try:
+        time.sleep(2.0)
+        at_rest = len(sent)
+        sent.clear()
+        app.session.set_target([0.01, -0.03, 0.05])
+        time.sleep(1.0)
+        moving = len(sent)
+    finally:
+        api._queue_scene_message = real
+    n = app.session.snapshot().n
+    assert at_rest <= n, at_rest  # at most one redraw in 2 s (the creep passes 0.01 mm once)
+    assert moving >= 10 * n, moving  # 30 frames a second while it moves
+
+
+def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
+    """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
+    turned) to bring it back, and the tip with it; unticked, "Follow the robot" leaves the camera alone; Reset
+    view puts the camera back on the framing of the robot as it stands."""
+    from app.live.view.follow import box, view_coords
+
+    app, page, client = live
+    page.get_by_role("tab", name="Control").click()
+    follow = app.viewer.scene.follow
+    assert follow.on
+
+    def where(p):
+        c = client.camera
+        return view_coords(c.position, c.wxyz, c.fov, c.image_width, c.image_height, p)
+
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    time.sleep(1.5)
+    moves, wxyz = follow.moves, np.asarray(client.camera.wxyz).copy()
+    far = np.array([0.03, -0.02, 0.062])
+    x, y = where(far)
+    left, right, half = box(client.camera.image_width)
+    assert not (left <= x <= right and abs(y) <= half), (x, y)  # the test's premise: it leaves the free part
+    app.session.set_target(far)
+    assert wait_until(lambda: follow.moves > moves, 10)
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+
+    def centred():
+        xy = where(app.session.snapshot().tip_physical)
+        return xy is not None and abs(xy[0] - (left + right) / 2) < 0.05 and abs(xy[1]) < 0.05
+
+    assert wait_until(centred, 10), where(app.session.snapshot().tip_physical)
+    assert np.allclose(np.abs(np.dot(client.camera.wxyz, wxyz)), 1.0, atol=1e-6)  # moved, not turned
+
+    page.get_by_label("Follow the robot").click()
+    assert wait_until(lambda: not follow.on, 10)
+    moves, cam = follow.moves, np.asarray(client.camera.position).copy()
+    app.session.set_target([0.0, -0.03, 0.045])
+    assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    time.sleep(1.0)
+    assert follow.moves == moves and np.allclose(client.camera.position, cam, atol=1e-9)
+
+    page.get_by_role("button", name="Reset view").click()
+    pos, look = app.viewer.scene.framing(app.session.snapshot())
+    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), 10), (client.camera.position, pos)
+    assert np.allclose(client.camera.look_at, look, atol=1e-4)
+    page.get_by_label("Follow the robot").click()
+    assert wait_until(lambda: follow.on, 10)
+
+
 def test_refused_request_leaves_the_state_unchanged(live):
     app, page, _ = live
     before = app.session.snapshot()

@@ -221,3 +221,32 @@ def test_every_character_the_app_draws_has_a_glyph():
             if not subprocess.run(["fc-list", f":charset={ord(c):x}"], capture_output=True, text=True).stdout.strip()
         ]
         assert lacking == [], [hex(ord(c)) for c in lacking]
+
+
+def test_the_camera_follow_puts_the_point_at_the_centre_of_the_free_box():
+    """follow.recentre translates the camera (orientation kept) so that the point lands at the centre of the part
+    of the view left of the control panel, at the same depth; outside() tells what leaves that part."""
+    import viser.transforms as vtf
+
+    from app.live.view.follow import box, outside, recentre, view_coords
+
+    rng = np.random.default_rng(3)
+    for width, height in ((1280, 800), (700, 900)):
+        left, right, half = box(width)
+        assert -1 < left < right <= 0.55 and 0 < half < 1
+        if width > 1100:
+            assert right < 1 - 2 * 400 / width  # never under the panel
+        for _ in range(20):
+            wxyz = vtf.SO3.sample_uniform(rng).wxyz
+            pos = rng.normal(size=3) * 0.05
+            R = vtf.SO3(wxyz).as_matrix()
+            p = pos + R @ np.array([*rng.uniform(-0.02, 0.02, 2), 0.08])  # in front of the camera
+            fov = 0.9
+            d = recentre(pos, wxyz, fov, width, height, p)
+            x, y = view_coords(pos + d, wxyz, fov, width, height, p)
+            assert abs(x - (left + right) / 2) < 1e-9 and abs(y) < 1e-9
+            assert not outside((x, y), width)
+            depth = lambda c: (R.T @ (p - c))[2]  # noqa: E731
+            assert abs(depth(pos + d) - depth(pos)) < 1e-12  # not zoomed
+    assert outside(None, 1280) and outside((0.0, 0.6), 1280) and outside((0.5, 0.0), 1280)
+    assert not outside((-0.5, 0.45), 1280)

@@ -103,6 +103,10 @@ class ClientGuard:
             self.refused[("handshake", why)] += 1
             await live.close(1008, f"ctr-teleop: connection refused: {why}"[:120])
 
+    def dragging(self, client_id: int) -> bool:
+        """Whether the view ``client_id`` is dragging one of the gizmos (between its drag start and end)."""
+        return any(d[0] == client_id for d in list(self._dragging))
+
     async def _on_disconnect(self, conn) -> None:
         cid = conn.client_id
         self._dragging = {d for d in self._dragging if d[0] != cid}

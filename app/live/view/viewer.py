@@ -37,6 +37,7 @@ KEY_STEP_MM = 1.0  # one arrow-key press moves the target this much (Shift ×5, 
 RENDER_HZ = 30.0
 PLOT_EVERY = 6  # frames between plot updates (5 Hz; each one goes to every open tab)
 READOUT_EVERY = 3  # frames between readout updates (10 Hz)
+FOLLOW_EVERY = 6  # frames between the camera follow's looks at each view (5 Hz)
 
 
 class Viewer:
@@ -79,6 +80,7 @@ class Viewer:
         if not self.replay:
             self.guard.uploads |= {self.control.up_scene._impl.uuid}
         self.guard.on_refused = self._refused
+        self.scene.follow.dragging = self.guard.dragging
         if self.replay:  # the plots hold the whole recording from the start; a marker follows the replay time
             from app.live.replay.session import history_rows
 
@@ -187,6 +189,8 @@ class Viewer:
             self.plots.draw()
         if self.frames_rendered % READOUT_EVERY == 0:
             self._render_readouts(snap)
+        if self.frames_rendered % FOLLOW_EVERY == 0:
+            self.scene.follow.update(snap.tip_physical, snap.target)
         self.frames_rendered += 1
 
     def _render_readouts(self, snap) -> None:

@@ -53,6 +53,12 @@ class ControlTab:
                 hint="the tip's deflection C_f·f for every force f of the magnitude below, drawn to scale",
             )
             self.num_force = g.add_number("Ellipsoid force (N)", ELLIPSOID_N, min=0.01, max=10.0, step=0.05)
+            self.cb_follow = g.add_checkbox(
+                "Follow the robot",
+                scene.follow.on,
+                hint="when the tip or its target nears the edge of the view, move the camera (not turn it) to bring "
+                "them back to the middle; never during a drag",
+            )
         self._wire_view()
         if replay:
             return
@@ -203,6 +209,11 @@ class ControlTab:
 
         self.cb_ellipsoid.on_update(self.callbacks(ellipsoid))
         self.num_force.on_update(self.callbacks(ellipsoid))
+
+        def follow(e):
+            self.scene.follow.on = bool(self.cb_follow.value)
+
+        self.cb_follow.on_update(self.callbacks(follow))
 
     def _wire_rest(self) -> None:
         s, guarded = self.session, self.callbacks
