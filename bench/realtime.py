@@ -3,7 +3,7 @@
 
     python bench/realtime.py cold            # first start on an empty numba cache, then a warm start
     python bench/realtime.py warm [--pairs 5]  # warm starts: control process first against the old order
-    python bench/realtime.py first-minutes   # on an empty cache: ports, then the operator's first minutes
+    python bench/realtime.py first-minutes [--tabs 2]  # empty cache: ports, then the operator's first minutes
     python bench/realtime.py tabs [--seconds 60] [--tabs 2]   # 200 Hz, headless Chromium tabs, random operator
     python bench/realtime.py khz [--seconds 30] [--tabs 0]    # 1 kHz (dt = 1 ms)
     python bench/realtime.py checks          # eight concurrent tube checks of a 6-tube robot
@@ -204,13 +204,24 @@ def warm(args) -> None:
 
 # ---------------------------------------------------------------------------------------------- first minutes
 def first_minutes(args) -> None:
+    """On an empty numba cache, ``args.tabs`` Chromium tabs open the 3D view as soon as it answers (a user who
+    opens the page while the kernels compile) and stay open through the operator's first minutes."""
+    from soak import browsers
+
     cache = tempfile.mkdtemp(prefix="ctr-numba-")
     s = Server(cache)
     codes: dict[int, int] = {}
+    stop, status = threading.Event(), {}
     try:
         ports = ports_answer(s)
+        if args.tabs:
+            threading.Thread(target=browsers, args=(s.view, args.tabs, stop, status), daemon=True).start()
         running = s.wait_running()
-        print(f"ports after {ports:.1f} s, loop running after {running:.1f} s (empty cache)", flush=True)
+        print(
+            f"ports after {ports:.1f} s, loop running after {running:.1f} s (empty cache; "
+            f"{status.get('browsers', 0)} of {args.tabs} tabs open by then)",
+            flush=True,
+        )
         w0 = time.time()
 
         def call(method, path, **kw):
@@ -243,8 +254,9 @@ def first_minutes(args) -> None:
         snaps = s.client.get("/api/state").json()["snaps"]
         p = s.periods(w0)
         print("first minutes: " + summarise(p["wall"], p["step"], 0.005, (50.0,)), flush=True)
-        print(f"  snaps {snaps}, HTTP {dict(sorted(codes.items()))}", flush=True)
+        print(f"  snaps {snaps}, HTTP {dict(sorted(codes.items()))}, tabs {status.get('browsers', 0)}", flush=True)
     finally:
+        stop.set()
         s.stop()
         shutil.rmtree(cache, ignore_errors=True)
 
