@@ -26,6 +26,10 @@ CUE_OK, CUE_NEAR, CUE_DANGER = (60, 170, 75), (245, 165, 0), (220, 30, 30)
 CUE_MARGIN = 1.0  # S within this of S* (or of 0) is "near"
 MARK_COLOUR = (25, 25, 30)
 MARKS_EVERY = 3  # frames between updates of the stripes (10 Hz: new line geometry is costly to a software renderer)
+# A change of the drawn robot below these is not sent: each scene update makes every open view render for a
+# quarter second (viser's settle window), and a robot at rest still creeps in its null space (~3 um/s at home).
+DRAW_TOL = 1e-5  # m (a hundredth of a millimetre: well under a pixel at any framing of the robot)
+TURN_TOL = 1e-4  # rad, of the rotation stripes (0.1 um at a tube's surface)
 MARK_LENGTH = 12e-3  # m: the rotation stripe at each tube's distal end
 TARGET_OK = (230, 30, 30)  # the target ball; amber when the robot cannot reach it
 TARGET_OUT = (250, 180, 0)
@@ -119,3 +123,25 @@ def gizmo_turn_scores(tangent, view) -> np.ndarray:
             overlap += max(0.0, float(np.dot(a, behind)))  # |a| cos(angle): long arrows along the tubes weigh most
         out.append(-overlap)
     return np.asarray(out)
+
+
+class LastSent:
+    """What was last sent of one drawn thing (a tuple of arrays, each with its tolerance): :meth:`changed` says
+    whether the new arrays differ from it by a tolerance or more anywhere (or in shape, or in being None), and
+    remembers them when they do."""
+
+    def __init__(self, *tols: float):
+        self.tols, self.sent = tols, None
+
+    def changed(self, *arrays) -> bool:
+        new = tuple(None if a is None else np.array(a, dtype=np.float64) for a in arrays)
+        if self.sent is not None and all(map(_near, new, self.sent, self.tols)):
+            return False
+        self.sent = new
+        return True
+
+
+def _near(a, b, tol: float) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a.shape == b.shape and float(np.max(np.abs(a - b), initial=0.0)) < tol

@@ -16,6 +16,7 @@ import viser
 from app.live.view.cues import LoadArrow, Notices, SceneMeshView, SnapMarks
 from app.live.view.drawing import (
     CUE_OK,
+    DRAW_TOL,
     FRAME_DISTANCE,
     FRAME_MIN,
     GIZMO_SCALE,
@@ -25,6 +26,8 @@ from app.live.view.drawing import (
     PLATE_HALF,
     TARGET_OK,
     TUBE_COLOURS,
+    TURN_TOL,
+    LastSent,
     cue_colour,
     ellipsoid_vertices,
     gizmo_turn_scores,
@@ -34,18 +37,6 @@ from app.live.view.drawing import (
 from app.live.view.follow import CameraFollow
 from app.live.view.meshes import RINGS, SIDES, tube_faces, tube_vertices
 from ctr_core import presets
-
-# A change of the drawn robot below these is not sent: each scene update makes every open view render for a
-# quarter second (viser's settle window), and a robot at rest still creeps in its null space (~3 um/s at home).
-DRAW_TOL = 1e-5  # m (a hundredth of a millimetre: well under a pixel at any framing of the robot)
-TURN_TOL = 1e-4  # rad, of the rotation stripes (0.1 um at a tube's surface)
-
-
-def _near(a, b, tol: float = DRAW_TOL) -> bool:
-    """Both None, or the same shape and within ``tol`` everywhere."""
-    if a is None or b is None:
-        return a is b
-    return a.shape == b.shape and float(np.max(np.abs(a - b), initial=0.0)) < tol
 
 
 class RobotScene:
@@ -61,7 +52,7 @@ class RobotScene:
         self._drag_noticed = False
         self._faces = tube_faces()
         self._preset_drawn = None
-        self._drawn = None  # (backbone, model backbone, tube ends, radii) last sent to the browsers
+        self._sent_tubes = LastSent(DRAW_TOL, DRAW_TOL, DRAW_TOL, DRAW_TOL)  # backbone, model's, tube ends, radii
         self._target_trail = collections.deque(maxlen=120)
         self._build(light)
 
@@ -103,7 +94,7 @@ class RobotScene:
         self._tip = sc.add_icosphere("/tip", radius=0.0011, color=CUE_OK, cast_shadow=False, receive_shadow=False)
         self._tip_colour = CUE_OK
         self._marks = None  # rotation marks, one stripe per tube
-        self._marks_key = None  # (tube rotations [rad], backbone [m]) they show
+        self._sent_marks = LastSent(TURN_TOL, DRAW_TOL)  # the tube rotations [rad] and backbone [m] they show
         self._cue_frames = 0
         self._ellipsoid = None
         self.ellipsoid_force = 0.0  # N; 0: not drawn (the Control tab's toggle sets it)
@@ -258,15 +249,10 @@ class RobotScene:
         if rebuilt:
             self.rebuild_tubes(snap)
         radii = snap.outer_diameters / 2
-        shape = tuple(
-            None if a is None else np.asarray(a, dtype=np.float64)
-            for a in (snap.backbone_physical, snap.backbone_model, snap.tube_ends, radii)
-        )
-        moved = rebuilt or self._drawn is None or not all(map(_near, shape, self._drawn))
+        moved = self._sent_tubes.changed(snap.backbone_physical, snap.backbone_model, snap.tube_ends, radii)
         ghost = snap.backbone_model is not None
         with self.server.atomic():
-            if moved:
-                self._drawn = tuple(None if a is None else a.copy() for a in shape)
+            if moved or rebuilt:
                 for i, h in enumerate(self._tube_handles):
                     h.vertices = tube_vertices(
                         snap.backbone_physical, snap.backbone_physical_s, snap.tube_ends[i], radii[i]
@@ -317,12 +303,8 @@ class RobotScene:
             self._tip.color = self._tip_colour = colour
         self._cue_frames += 1
         psi = np.asarray(snap.psi_drawn if snap.psi_drawn is not None else snap.q_physical[: snap.n], np.float64)
-        key = (psi, np.asarray(snap.backbone_physical, np.float64))
-        turned = self._marks_key is None or not all(map(_near, key, self._marks_key, (TURN_TOL, DRAW_TOL)))
-        if snap.frames_physical is not None and (
-            self._marks is None or (turned and self._cue_frames % MARKS_EVERY == 0)
-        ):
-            self._marks_key = tuple(a.copy() for a in key)
+        due = self._marks is None or self._cue_frames % MARKS_EVERY == 0
+        if snap.frames_physical is not None and due and self._sent_marks.changed(psi, snap.backbone_physical):
             segs, cols = rotation_marks(
                 snap.backbone_physical, snap.backbone_physical_s, snap.frames_physical, psi, snap.tube_ends, radii
             )
