@@ -338,13 +338,18 @@ def test_a_robot_at_rest_is_not_sent_again(live):
             sent.append(message.name)
         return real(message)
 
+    # From Reset (home, exactly), as a robot met after the earlier tests may still be unwinding in its null space
+    # (~1 deg/s of psi_1 after the click test): that robot moves, and its meshes are rightly sent.
+    app.session.reset()
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-6, 20)
     time.sleep(0.5)
+    q0 = app.session.snapshot().q_physical.copy()
     api._queue_scene_message = counting
     try:
         time.sleep(2.0)
         at_rest = len(sent)
+        crept = np.abs(app.session.snapshot().q_physical - q0).max()
         sent.clear()
         app.session.set_target([0.01, -0.03, 0.05])
         time.sleep(1.0)
@@ -352,6 +357,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     finally:
         api._queue_scene_message = real
     n = app.session.snapshot().n
+    assert crept < 1e-4, crept  # the test's premise: the robot is at rest (rad or m, per joint, over the 2 s)
     assert at_rest <= n, at_rest  # at most one redraw in 2 s (the creep passes 0.01 mm once)
     assert moving >= 10 * n, moving  # 30 frames a second while it moves
 
