@@ -45,6 +45,39 @@ def rss_mb(pid: int) -> float:
         return float("nan")
 
 
+def memory_parts(pid: int) -> dict[str, float]:
+    """Resident memory [MB] by process and kind: ``<role>_anon`` (heap, stacks: what a leak grows) and
+    ``<role>_file`` (mapped files: libraries, memory-mapped log parts) for the server and each process it started,
+    named as :func:`_role` says (the control process is the first child; pool workers start on first use)."""
+    import psutil
+
+    out: dict[str, float] = {}
+    try:
+        p = psutil.Process(pid)
+        procs = [("server", p)] + [(_role(q), q) for q in p.children(recursive=True)]
+    except psutil.Error:
+        return out
+    for role, q in procs:
+        try:
+            with open(f"/proc/{q.pid}/status") as f:
+                fields = dict(line.split(":", 1) for line in f if line.startswith(("RssAnon", "RssFile", "RssShmem")))
+        except OSError:
+            continue
+        for kind, key in (("anon", "RssAnon"), ("file", "RssFile")):
+            kb = float(fields.get(key, "0 kB").split()[0])
+            out[f"{role}_{kind}"] = out.get(f"{role}_{kind}", 0.0) + kb / 1024
+    return out
+
+
+def _role(q) -> str:
+    """``tracker`` (multiprocessing's resource tracker) or ``child<pid>`` (the control process, a pool worker)."""
+    try:
+        cmd = " ".join(q.cmdline())
+    except Exception:
+        cmd = ""
+    return "tracker" if "resource_tracker" in cmd else f"child{q.pid}"
+
+
 def free_port() -> int:
     import socket
 
@@ -206,6 +239,12 @@ def main(argv=None) -> int:
                 problems=len(h["reasons"]),
             )
             rows.append(row)
+            parts = memory_parts(proc.pid)
+            row["parts"] = parts
+            print(
+                "        memory MB: " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(parts.items())),
+                flush=True,
+            )
             print(
                 f"{minute:6d}  {row['rss_mb']:6.1f}  {row['steps']:6d}  {late:4d}  {stall:8.1f}  "
                 f"{export_stall:15.1f}  {d5:8d}  {d422:11d}  {row['failures']:8d}  {row['problems']:8d}",
@@ -236,6 +275,14 @@ def main(argv=None) -> int:
     rss = np.array([r["rss_mb"] for r in rows])
     slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 2 else float("nan")
     half = rss[len(rss) // 2 :]
+    keys = sorted({k for r in rows for k in r.get("parts", {})})
+    late_rows = rows[len(rows) // 2 :]
+    for k in keys:  # which process, and which kind of memory, grows over the second half
+        v = [r["parts"][k] for r in late_rows if k in r.get("parts", {})]
+        if len(v) > 2:
+            print(
+                f"second-half slope {k}: {np.polyfit(np.arange(len(v)), v, 1)[0]:+.2f} MB/min ({v[0]:.1f} -> {v[-1]:.1f})"
+            )
     slope2 = float(np.polyfit(np.arange(len(half)), half, 1)[0]) if len(half) > 2 else float("nan")
     summary = {
         "minutes": minute,

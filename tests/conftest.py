@@ -31,7 +31,22 @@ def full_overlap_pair(length):
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _kernels_compiled():
+def _temporary_files_stay_in_pytests_folder(tmp_path_factory):
+    """Every temporary file of the run (this process's and every process a test starts: servers, browsers, Dask
+    workers) goes under pytest's own temporary folder: a server a test kills with SIGKILL cannot remove its client
+    page folder, and that folder must not stay behind in the machine's /tmp."""
+    import tempfile
+
+    mp = pytest.MonkeyPatch()
+    mp.setenv("TMPDIR", str(tmp_path_factory.mktemp("tmp")))
+    tempfile.tempdir = None  # gettempdir() reads TMPDIR again
+    yield
+    mp.undo()
+    tempfile.tempdir = None
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_compiled(_temporary_files_stay_in_pytests_folder):
     """Compile (or load) every kernel once before the first test, so a live loop under test never waits for numba
     in the middle of a timed check (a served app does the same in two parts, tests/test_session.py)."""
     from ctr_core import warm_up
