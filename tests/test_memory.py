@@ -23,7 +23,7 @@ def test_the_trim_gives_back_freed_blocks_held_inside_the_heap():
     libc = ctypes.CDLL("libc.so.6")
     libc.malloc.restype = ctypes.c_void_p
     libc.free.argtypes = [ctypes.c_void_p]
-    memory.settle_allocators()
+    memory.settle_allocators("test")
     before = rss_mb()
     blocks = [libc.malloc(64 * 1024) for _ in range(2048)]
     for b in blocks:

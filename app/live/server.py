@@ -124,7 +124,7 @@ class App:
     def start(self, wait: bool = True) -> App:
         """Open both ports and compile the kernels; the loop runs once they are loaded.  ``wait``: return only
         then (StartError if it cannot); else at once (``ready`` is set when the loop runs)."""
-        settle_allocators()
+        settle_allocators("server")
         self._trimmer = Trimmer().start()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
         self._panel = StartPanel(self.server, self.kernels)

@@ -123,7 +123,7 @@ def child_main(cmd, out, slots, preload=()) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server stops us (Ctrl-C reaches the whole group)
     from app.live.control.memory import settle_allocators
 
-    settle_allocators()
+    settle_allocators("control")
     try:  # every thread of this process (sender, log writer) above the server and the browsers: one that holds
         # the interpreter lock the control thread waits for must not be preempted; the loop's own thread asks
         # for a higher priority still (loop.ControlLoop._raise_priority)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import threading
+import time
 
 M_ARENA_MAX = -8
 M_MMAP_THRESHOLD = -3
@@ -39,7 +40,10 @@ def _glibc():
         return None
 
 
-def settle_allocators(threshold: int = 128 * 1024, arenas: int = 2) -> None:
+def settle_allocators(role: str, threshold: int = 128 * 1024, arenas: int = 2) -> None:
+    """Set the allocators of this process as the module docstring says; ``role`` ("server", "control", "pool")
+    names the process for :func:`profile_if_asked`."""
+    profile_if_asked(role)
     libc = _glibc()
     if libc is not None:
         libc.mallopt(M_MMAP_THRESHOLD, threshold)  # setting it also stops glibc adjusting it
@@ -74,3 +78,35 @@ class Trimmer:
     def _run(self) -> None:
         while not self._stop.wait(self.every_s):
             trim()
+
+
+PROFILE_ENV = "CTR_MEMORY_PROFILE"  # a folder: every process of `serve` writes tracemalloc snapshots there
+PROFILE_EVERY_S = 60.0
+PROFILE_FRAMES = 12
+
+
+def profile_if_asked(role: str) -> None:
+    """With ``CTR_MEMORY_PROFILE=<folder>`` in the environment (a diagnosis, never in normal use: tracing slows
+    every allocation), trace Python's allocations in this process and write a snapshot to
+    ``<folder>/<role>-<pid>-<k>.tracemalloc`` every minute (``python -m tracemalloc``'s format, read by
+    ``bench/memory_diff.py``)."""
+    import os
+
+    folder = os.environ.get(PROFILE_ENV)
+    if not folder:
+        return
+    import tracemalloc
+    from pathlib import Path
+
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    tracemalloc.start(PROFILE_FRAMES)
+    prefix = Path(folder) / f"{role}-{os.getpid()}"
+
+    def run() -> None:
+        k = 0
+        while True:
+            time.sleep(PROFILE_EVERY_S)
+            k += 1
+            tracemalloc.take_snapshot().dump(f"{prefix}-{k:03d}.tracemalloc")
+
+    threading.Thread(target=run, name="ctr-memory-profile", daemon=True).start()

@@ -34,7 +34,7 @@ class Busy(RuntimeError):
 def _init() -> None:
     from app.live.control.memory import settle_allocators
 
-    settle_allocators()
+    settle_allocators("pool")
     _exit_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the terminal's whole group: the server stops us
     try:
