@@ -1,17 +1,20 @@
-"""Where a process's Python memory grew: compare two tracemalloc snapshots of ``serve``.
+"""Where a process of ``serve`` grew: its memory figures, and its Python allocations by site.
 
     CTR_MEMORY_PROFILE=/tmp/prof python bench/soak.py --minutes 8 --browsers 1
+    CTR_MEMORY_PROFILE=/tmp/prof CTR_MEMORY_TRACE=1 python bench/soak.py ...   # with tracemalloc (slow)
     python bench/memory_diff.py /tmp/prof [--role server] [--top 15]
 
-Every process of ``serve`` writes a snapshot a minute there (app/live/control/memory.py: profile_if_asked).  For
-each process (role and pid) this prints the growth from its second snapshot (start-up done) to its last, by
-allocation site (the innermost frames in this project, or the innermost frame where none is), largest first.
-Growth that tracemalloc does not see (native: numba, pyarrow, glibc's free pages) is the RSS slope minus this.
+Every process of ``serve`` writes its figures there each minute (app/live/control/memory.py: profile_if_asked).
+For each process (role and pid) this prints, from its second minute (start-up done) to its last, the slope of
+its anonymous resident memory and of glibc's heap: in use (``uordblks``: live native and Python blocks), free
+inside the heaps (``fordblks``: fragmentation) and mmapped (``hblkhd``).  With tracing, the growth of Python's
+heap by allocation site (the innermost frame in this project, with the innermost frame of all), largest first.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import tracemalloc
 from collections import defaultdict
@@ -37,6 +40,25 @@ def main(argv=None) -> int:
     ap.add_argument("--role", default=None)
     ap.add_argument("--top", type=int, default=15)
     args = ap.parse_args(argv)
+    for p in sorted(Path(args.folder).glob("*.jsonl")):
+        if args.role is not None and not p.name.startswith(args.role + "-"):
+            continue
+        rows = [json.loads(line) for line in p.read_text().splitlines()][1:]
+        if len(rows) < 2:
+            print(f"{p.stem}: {len(rows)} minute(s) after start-up, too few")
+            continue
+        span = rows[-1]["minute"] - rows[0]["minute"]
+        parts = []
+        for key, label in (
+            ("RssAnon", "anon RSS"),
+            ("uordblks", "heap in use"),
+            ("fordblks", "heap free"),
+            ("hblkhd", "mmapped"),
+        ):
+            if key in rows[0]:
+                d = (rows[-1][key] - rows[0][key]) / 2**20
+                parts.append(f"{label} {rows[-1][key] / 2**20:.1f} MB ({d / span:+.2f} MB/min)")
+        print(f"{p.stem}: " + ", ".join(parts))
     runs: dict[str, list[Path]] = defaultdict(list)
     for p in sorted(Path(args.folder).glob("*.tracemalloc")):
         m = re.match(r"(.+)-(\d+)-(\d+)\.tracemalloc$", p.name)

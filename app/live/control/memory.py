@@ -80,16 +80,37 @@ class Trimmer:
             trim()
 
 
-PROFILE_ENV = "CTR_MEMORY_PROFILE"  # a folder: every process of `serve` writes tracemalloc snapshots there
+PROFILE_ENV = "CTR_MEMORY_PROFILE"  # a folder: every process of `serve` writes its memory figures there
+TRACE_ENV = "CTR_MEMORY_TRACE"  # "1": also trace Python's allocations (tracemalloc; slows every allocation)
 PROFILE_EVERY_S = 60.0
 PROFILE_FRAMES = 12
+MALLINFO2 = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")
+
+
+def malloc_stats() -> dict[str, int] | None:
+    """glibc's heap figures [bytes] over every arena (``mallinfo2``): ``uordblks`` in use, ``fordblks`` free
+    inside the heaps, ``hblkhd`` in mmapped blocks; None elsewhere than glibc >= 2.33."""
+    import ctypes
+
+    libc = _glibc()
+    if libc is None or not hasattr(libc, "mallinfo2"):
+        return None
+
+    class Info(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in MALLINFO2]
+
+    libc.mallinfo2.restype = Info
+    info = libc.mallinfo2()
+    return {name: int(getattr(info, name)) for name in MALLINFO2}
 
 
 def profile_if_asked(role: str) -> None:
-    """With ``CTR_MEMORY_PROFILE=<folder>`` in the environment (a diagnosis, never in normal use: tracing slows
-    every allocation), trace Python's allocations in this process and write a snapshot to
-    ``<folder>/<role>-<pid>-<k>.tracemalloc`` every minute (``python -m tracemalloc``'s format, read by
-    ``bench/memory_diff.py``)."""
+    """A diagnosis, never in normal use.  With ``CTR_MEMORY_PROFILE=<folder>`` in the environment, this process
+    appends its resident memory and glibc's heap figures (:func:`malloc_stats`) to
+    ``<folder>/<role>-<pid>.jsonl`` every minute; with ``CTR_MEMORY_TRACE=1`` as well, it traces Python's
+    allocations and writes a tracemalloc snapshot, ``<folder>/<role>-<pid>-<k>.tracemalloc``, each minute.
+    ``bench/memory_diff.py`` reads both."""
+    import json
     import os
 
     folder = os.environ.get(PROFILE_ENV)
@@ -99,7 +120,9 @@ def profile_if_asked(role: str) -> None:
     from pathlib import Path
 
     Path(folder).mkdir(parents=True, exist_ok=True)
-    tracemalloc.start(PROFILE_FRAMES)
+    trace = os.environ.get(TRACE_ENV) == "1"
+    if trace:
+        tracemalloc.start(PROFILE_FRAMES)
     prefix = Path(folder) / f"{role}-{os.getpid()}"
 
     def run() -> None:
@@ -107,6 +130,12 @@ def profile_if_asked(role: str) -> None:
         while True:
             time.sleep(PROFILE_EVERY_S)
             k += 1
-            tracemalloc.take_snapshot().dump(f"{prefix}-{k:03d}.tracemalloc")
+            with open(f"/proc/{os.getpid()}/status") as f:
+                rss = {a: int(b.split()[0]) * 1024 for a, b in (ln.split(":", 1) for ln in f) if a.startswith("Rss")}
+            line = {"minute": k, **rss, **(malloc_stats() or {})}
+            with open(f"{prefix}.jsonl", "a") as f:
+                f.write(json.dumps(line) + "\n")
+            if trace:
+                tracemalloc.take_snapshot().dump(f"{prefix}-{k:03d}.tracemalloc")
 
     threading.Thread(target=run, name="ctr-memory-profile", daemon=True).start()
