@@ -51,13 +51,19 @@ def main(argv=None) -> int:
         parts = []
         for key, label in (
             ("RssAnon", "anon RSS"),
-            ("uordblks", "heap in use"),
-            ("fordblks", "heap free"),
-            ("hblkhd", "mmapped"),
+            ("anon_heap", "[heap]"),
+            ("anon_other", "unnamed"),
+            ("uordblks", "glibc in use"),
+            ("fordblks", "glibc free"),
+            ("hblkhd", "glibc mmapped"),
         ):
-            if key in rows[0]:
+            if key in rows[0] and key in rows[-1]:
                 d = (rows[-1][key] - rows[0][key]) / 2**20
                 parts.append(f"{label} {rows[-1][key] / 2**20:.1f} MB ({d / span:+.2f} MB/min)")
+        if "py_blocks" in rows[0]:
+            parts.append(
+                f"Python blocks {rows[-1]['py_blocks']} ({(rows[-1]['py_blocks'] - rows[0]['py_blocks']) / span:+.0f}/min)"
+            )
         print(f"{p.stem}: " + ", ".join(parts))
     runs: dict[str, list[Path]] = defaultdict(list)
     for p in sorted(Path(args.folder).glob("*.tracemalloc")):

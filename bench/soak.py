@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -272,6 +273,7 @@ def main(argv=None) -> int:
     h = op.c.get("/api/health").json()
     proc.terminate()
     proc.wait(30)
+    shutil.rmtree(sessions, ignore_errors=True)  # the session log (tens of MB an hour): nothing stays in /tmp
     rss = np.array([r["rss_mb"] for r in rows])
     slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 2 else float("nan")
     half = rss[len(rss) // 2 :]

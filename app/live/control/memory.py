@@ -21,6 +21,7 @@ Measured with `bench/soak.py` (the README's Benchmarks section).  Elsewhere than
 from __future__ import annotations
 
 import functools
+import sys
 import threading
 import time
 
@@ -104,6 +105,31 @@ def malloc_stats() -> dict[str, int] | None:
     return {name: int(getattr(info, name)) for name in MALLINFO2}
 
 
+def anon_by_mapping() -> dict[str, int]:
+    """This process's anonymous resident memory [bytes] by mapping (/proc/self/smaps): ``anon_heap`` (glibc's
+    main arena, ``[heap]``), ``anon_stack`` (the main thread's), ``anon_other`` (unnamed mappings: the other glibc
+    arenas, mmapped blocks, Python's object arenas, thread stacks, JIT code) and ``anon_in_files`` (private
+    copies of file pages); ``anon_maps``: how many unnamed mappings hold some."""
+    out = {"anon_heap": 0, "anon_stack": 0, "anon_other": 0, "anon_in_files": 0, "anon_maps": 0}
+    key = "anon_other"
+    try:
+        with open("/proc/self/smaps") as f:
+            for line in f:
+                head = line.split(maxsplit=6)
+                if "-" in head[0] and len(head) >= 5 and ":" in head[3]:  # a mapping's first line
+                    name = head[5].strip() if len(head) > 5 else ""
+                    key = {"[heap]": "anon_heap", "[stack]": "anon_stack", "": "anon_other"}.get(
+                        name, "anon_in_files" if name.startswith("/") else "anon_other"
+                    )
+                elif head[0] == "Anonymous:":
+                    kb = int(head[1])
+                    out[key] += kb * 1024
+                    out["anon_maps"] += key == "anon_other" and kb > 0
+    except OSError:
+        pass
+    return out
+
+
 def profile_if_asked(role: str) -> None:
     """A diagnosis, never in normal use.  With ``CTR_MEMORY_PROFILE=<folder>`` in the environment, this process
     appends its resident memory and glibc's heap figures (:func:`malloc_stats`) to
@@ -132,7 +158,8 @@ def profile_if_asked(role: str) -> None:
             k += 1
             with open(f"/proc/{os.getpid()}/status") as f:
                 rss = {a: int(b.split()[0]) * 1024 for a, b in (ln.split(":", 1) for ln in f) if a.startswith("Rss")}
-            line = {"minute": k, **rss, **(malloc_stats() or {})}
+            line = {"minute": k, **rss, **anon_by_mapping(), "py_blocks": sys.getallocatedblocks()}
+            line.update(malloc_stats() or {})
             with open(f"{prefix}.jsonl", "a") as f:
                 f.write(json.dumps(line) + "\n")
             if trace:
