@@ -8,11 +8,12 @@ a new target every 0.2–1 s anywhere in (and beyond) the workspace, S*, gains, 
 changed mid-motion, trajectories started and stopped, a preset switch every 2 minutes, the whole log exported as
 CSV and JSON every 30 s.  Prints one line per minute:
 
-    minute  rss_mb  steps  late  stall_ms  export_stall_ms  http_5xx  refused_422  failures  problems
+    minute  rss_mb  steps  late  stall_ms  export_stall_ms  http_5xx  refused_422  failures  problems  api_p99_ms
 
 ``stall_ms``: the longest gap between two control steps in the minute, minus the 5 ms period (the loop's own
 ``max_gap_ms``, sampled every second over its last 1000 steps); ``export_stall_ms``: the same, right after an
-export.  ``late``: missed deadlines in the minute.  At the end: RSS growth per minute (a line fit), totals, and
+export.  ``late``: missed deadlines in the minute.  ``api_p99_ms``: the 99th percentile of the operator's
+requests in the minute (issue 23's bound: 50 ms during the soak with a tab).  At the end: RSS growth per minute (a line fit), totals, and
 whether the server stayed healthy.  The baseline in the same run is the first minute.
 """
 
@@ -94,9 +95,12 @@ class Operator:
         self.c = httpx.Client(base_url=api, timeout=10.0)
         self.rng = np.random.default_rng(seed)
         self.codes: dict[int, int] = {}
+        self.latency_ms: list[float] = []
         self.presets = ["table3", "table4", "table3-stiffness"]
 
     def call(self, method: str, path: str, **kw):
+        """One request; its latency [ms] goes to ``latency_ms`` (the operator's commands, not the exports)."""
+        t = time.perf_counter()
         try:
             r = self.c.request(method, path, **kw)
             self.codes[r.status_code] = self.codes.get(r.status_code, 0) + 1
@@ -104,6 +108,8 @@ class Operator:
         except httpx.HTTPError:
             self.codes[-1] = self.codes.get(-1, 0) + 1
             return None
+        finally:
+            self.latency_ms.append((time.perf_counter() - t) * 1e3)
 
     def act(self) -> None:
         rng = self.rng
@@ -186,7 +192,9 @@ def main(argv=None) -> int:
         bt = threading.Thread(target=browsers, args=(f"http://127.0.0.1:{view_port}/", args.browsers, stop, status))
         bt.start()
     print(f"soak: {args.minutes:g} min, {args.browsers} browser(s), seed {args.seed}, server pid {proc.pid}")
-    print("minute  rss_mb  steps  late  stall_ms  export_stall_ms  http_5xx  refused_422  failures  problems")
+    print(
+        "minute  rss_mb  steps  late  stall_ms  export_stall_ms  http_5xx  refused_422  failures  problems  api_p99_ms"
+    )
     start = time.monotonic()
     minute = 0
     rows = []
@@ -226,6 +234,8 @@ def main(argv=None) -> int:
                 v for k, v in last["codes"].items() if k >= 500 or k < 0
             )
             d422 = codes.get(422, 0) - last["codes"].get(422, 0)
+            minute_ms = op.latency_ms[last.get("calls", 0) :]
+            api_p99 = float(np.percentile(minute_ms, 99)) if minute_ms else float("nan")
             late = s["loop"]["missed_deadlines"] - last["late"] if s["loop"]["steps"] >= last["steps"] else 0
             row = dict(
                 minute=minute,
@@ -248,10 +258,12 @@ def main(argv=None) -> int:
             )
             print(
                 f"{minute:6d}  {row['rss_mb']:6.1f}  {row['steps']:6d}  {late:4d}  {stall:8.1f}  "
-                f"{export_stall:15.1f}  {d5:8d}  {d422:11d}  {row['failures']:8d}  {row['problems']:8d}",
+                f"{export_stall:15.1f}  {d5:8d}  {d422:11d}  {row['failures']:8d}  {row['problems']:8d}  "
+                f"{api_p99:10.1f}",
                 flush=True,
             )
             last = {"late": s["loop"]["missed_deadlines"], "steps": s["loop"]["steps"], "codes": dict(codes)}
+            last["calls"] = len(op.latency_ms)
             stall = export_stall = 0.0
         time.sleep(0.02)
     stop.set()
@@ -297,6 +309,12 @@ def main(argv=None) -> int:
         "late_steps": sum(r["late"] for r in rows),
         "http_5xx_or_dropped": sum(r["http_5xx"] for r in rows),
         "refused_422": sum(r["refused_422"] for r in rows),
+        "api_ms": {
+            "calls": len(op.latency_ms),
+            "p50": float(np.percentile(op.latency_ms, 50)) if op.latency_ms else None,
+            "p99": float(np.percentile(op.latency_ms, 99)) if op.latency_ms else None,
+            "max": float(np.max(op.latency_ms)) if op.latency_ms else None,
+        },
         "browser_reconnects": status.get("reconnects", 0),
         "quiet_gap_ms": quiet_before,
         "export_rows": rows_now,
