@@ -43,3 +43,44 @@ def test_the_trimmer_thread_stops():
     t.stop()
     t._thread.join(2.0)
     assert not t._thread.is_alive()
+
+
+def test_the_memory_figures_count_what_is_allocated(monkeypatch, tmp_path):
+    """The profile's figures (bench/memory_diff.py reads them) move with memory made and freed: glibc's in-use
+    bytes and the anonymous memory by a 64 MB block touched; the mappings add up to the anonymous RSS; each
+    profile line carries every figure."""
+    import json
+    import time
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.malloc.restype = ctypes.c_void_p
+    libc.free.argtypes = [ctypes.c_void_p]
+    before, anon0 = memory.malloc_stats(), memory.anon_by_mapping()
+    block = libc.malloc(64 * 2**20)
+    ctypes.memset(block, 1, 64 * 2**20)
+    during, anon1 = memory.malloc_stats(), memory.anon_by_mapping()
+    libc.free(block)
+    # from a mapping of its own or, after the test above freed 128 MB inside the heap, from that free space
+    assert (during["uordblks"] + during["hblkhd"]) - (before["uordblks"] + before["hblkhd"]) >= 64 * 2**20
+    grown = sum(anon1[k] - anon0[k] for k in ("anon_heap", "anon_other"))
+    assert grown >= 60 * 2**20, (anon0, anon1)
+    with open("/proc/self/status") as f:
+        rss_anon = next(int(line.split()[1]) * 1024 for line in f if line.startswith("RssAnon"))
+    parts = sum(v for k, v in memory.anon_by_mapping().items() if k != "anon_maps")
+    assert abs(parts - rss_anon) < 0.1 * rss_anon  # the mappings add up to the process's anonymous RSS
+
+    monkeypatch.setenv(memory.PROFILE_ENV, str(tmp_path))
+    monkeypatch.setattr(memory, "PROFILE_EVERY_S", 0.05)
+    stop = memory.profile_if_asked("test")
+    lines = []
+    try:
+        for _ in range(100):
+            files = list(tmp_path.glob("test-*.jsonl"))
+            lines = files[0].read_text().splitlines() if files else []
+            if len(lines) >= 2:
+                break
+            time.sleep(0.05)
+    finally:
+        stop.set()
+    row = json.loads(lines[0])
+    assert {"RssAnon", "anon_other", "uordblks", "fordblks", "py_blocks"} <= set(row)

@@ -23,7 +23,6 @@ from __future__ import annotations
 import functools
 import sys
 import threading
-import time
 
 M_ARENA_MAX = -8
 M_MMAP_THRESHOLD = -3
@@ -130,18 +129,18 @@ def anon_by_mapping() -> dict[str, int]:
     return out
 
 
-def profile_if_asked(role: str) -> None:
+def profile_if_asked(role: str) -> threading.Event | None:
     """A diagnosis, never in normal use.  With ``CTR_MEMORY_PROFILE=<folder>`` in the environment, this process
     appends its resident memory and glibc's heap figures (:func:`malloc_stats`) to
     ``<folder>/<role>-<pid>.jsonl`` every minute; with ``CTR_MEMORY_TRACE=1`` as well, it traces Python's
     allocations and writes a tracemalloc snapshot, ``<folder>/<role>-<pid>-<k>.tracemalloc``, each minute.
-    ``bench/memory_diff.py`` reads both."""
+    ``bench/memory_diff.py`` reads both.  Returns an Event that stops the profile when set (None: not asked)."""
     import json
     import os
 
     folder = os.environ.get(PROFILE_ENV)
     if not folder:
-        return
+        return None
     import tracemalloc
     from pathlib import Path
 
@@ -151,10 +150,11 @@ def profile_if_asked(role: str) -> None:
         tracemalloc.start(PROFILE_FRAMES)
     prefix = Path(folder) / f"{role}-{os.getpid()}"
 
+    stop = threading.Event()
+
     def run() -> None:
         k = 0
-        while True:
-            time.sleep(PROFILE_EVERY_S)
+        while not stop.wait(PROFILE_EVERY_S):
             k += 1
             with open(f"/proc/{os.getpid()}/status") as f:
                 rss = {a: int(b.split()[0]) * 1024 for a, b in (ln.split(":", 1) for ln in f) if a.startswith("Rss")}
@@ -166,3 +166,4 @@ def profile_if_asked(role: str) -> None:
                 tracemalloc.take_snapshot().dump(f"{prefix}-{k:03d}.tracemalloc")
 
     threading.Thread(target=run, name="ctr-memory-profile", daemon=True).start()
+    return stop
