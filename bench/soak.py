@@ -53,6 +53,8 @@ def memory_parts(pid: int) -> dict[str, float]:
     named as :func:`_role` says (the control process is the first child; pool workers start on first use)."""
     import psutil
 
+    from app.live.control.memory import status_rss
+
     out: dict[str, float] = {}
     try:
         p = psutil.Process(pid)
@@ -60,14 +62,11 @@ def memory_parts(pid: int) -> dict[str, float]:
     except psutil.Error:
         return out
     for role, q in procs:
-        try:
-            with open(f"/proc/{q.pid}/status") as f:
-                fields = dict(line.split(":", 1) for line in f if line.startswith(("RssAnon", "RssFile", "RssShmem")))
-        except OSError:
+        fields = status_rss(q.pid)
+        if not fields:
             continue
         for kind, key in (("anon", "RssAnon"), ("file", "RssFile")):
-            kb = float(fields.get(key, "0 kB").split()[0])
-            out[f"{role}_{kind}"] = out.get(f"{role}_{kind}", 0.0) + kb / 1024
+            out[f"{role}_{kind}"] = out.get(f"{role}_{kind}", 0.0) + fields.get(key, 0) / 2**20
     return out
 
 

@@ -64,8 +64,7 @@ def test_the_memory_figures_count_what_is_allocated(monkeypatch, tmp_path):
     assert (during["uordblks"] + during["hblkhd"]) - (before["uordblks"] + before["hblkhd"]) >= 64 * 2**20
     grown = sum(anon1[k] - anon0[k] for k in ("anon_heap", "anon_other"))
     assert grown >= 60 * 2**20, (anon0, anon1)
-    with open("/proc/self/status") as f:
-        rss_anon = next(int(line.split()[1]) * 1024 for line in f if line.startswith("RssAnon"))
+    rss_anon = memory.status_rss()["RssAnon"]
     parts = sum(v for k, v in memory.anon_by_mapping().items() if k != "anon_maps")
     assert abs(parts - rss_anon) < 0.1 * rss_anon  # the mappings add up to the process's anonymous RSS
 

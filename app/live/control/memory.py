@@ -104,6 +104,16 @@ def malloc_stats() -> dict[str, int] | None:
     return {name: int(getattr(info, name)) for name in MALLINFO2}
 
 
+def status_rss(pid: int | str = "self") -> dict[str, int]:
+    """A process's resident memory [bytes] as the kernel counts it (/proc/<pid>/status): ``RssAnon``,
+    ``RssFile``, ``RssShmem``; empty when the process is gone or this is not Linux."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return {a: int(b.split()[0]) * 1024 for a, b in (ln.split(":", 1) for ln in f) if a.startswith("Rss")}
+    except OSError:
+        return {}
+
+
 def anon_by_mapping() -> dict[str, int]:
     """This process's anonymous resident memory [bytes] by mapping (/proc/self/smaps): ``anon_heap`` (glibc's
     main arena, ``[heap]``), ``anon_stack`` (the main thread's), ``anon_other`` (unnamed mappings: the other glibc
@@ -156,9 +166,7 @@ def profile_if_asked(role: str) -> threading.Event | None:
         k = 0
         while not stop.wait(PROFILE_EVERY_S):
             k += 1
-            with open(f"/proc/{os.getpid()}/status") as f:
-                rss = {a: int(b.split()[0]) * 1024 for a, b in (ln.split(":", 1) for ln in f) if a.startswith("Rss")}
-            line = {"minute": k, **rss, **anon_by_mapping(), "py_blocks": sys.getallocatedblocks()}
+            line = {"minute": k, **status_rss(), **anon_by_mapping(), "py_blocks": sys.getallocatedblocks()}
             line.update(malloc_stats() or {})
             with open(f"{prefix}.jsonl", "a") as f:
                 f.write(json.dumps(line) + "\n")

@@ -257,11 +257,8 @@ class RobotScene:
                     h.vertices = tube_vertices(
                         snap.backbone_physical, snap.backbone_physical_s, snap.tube_ends[i], radii[i]
                     )
-                for i, h in enumerate(self._ghost_handles):
-                    if ghost:
-                        h.vertices = tube_vertices(
-                            snap.backbone_model, snap.backbone_model_s, snap.tube_ends[i], radii[i]
-                        )
+                for i, h in enumerate(self._ghost_handles if ghost else ()):
+                    h.vertices = tube_vertices(snap.backbone_model, snap.backbone_model_s, snap.tube_ends[i], radii[i])
             for h in self._ghost_handles:
                 if h.visible != ghost:
                     h.visible = ghost
