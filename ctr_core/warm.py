@@ -13,6 +13,9 @@ the program then only *loads* each family (well under a second) in its own proce
 group: a server stopped during the first start leaves it to finish, so what it compiled is cached for the next
 start (a compile cut short is never cached), and the server's own shutdown never interrupts LLVM.
 
+A worker holds a lock on its family while it compiles (:func:`compile_alone`): two programs starting together
+on an empty cache compile each family once, the second loading what the first compiled.
+
 A family that finished is stamped in the cache folder (keyed on the sources, numba and Python), so a warm start
 loads without starting any worker.  The stamp only saves time: a family whose cache turns out stale is simply
 compiled in-process when it is loaded.
@@ -396,11 +399,28 @@ class Compiler:
             job.done.set()
 
 
+def compile_alone(target: str) -> None:
+    """Warm family ``target`` holding a lock on it in the cache folder, so that two programs starting at once on
+    an empty cache (two servers, two test workers) never compile one family twice: the second waits for the
+    first, then only loads what it compiled.  Without a cache folder it just warms."""
+    d = _stamp_dir()
+    if d is None:
+        _call(target)
+        return
+    import fcntl
+
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / f".{target.replace(':', '.')}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or when the process dies
+        _call(target)
+
+
 def main(argv=None) -> int:
-    """``python -m ctr_core.warm MODULE:FUNCTION …``: warm those families in this process (a compile worker)."""
+    """``python -m ctr_core.warm MODULE:FUNCTION …``: warm those families in this process (a compile worker),
+    each under its lock (:func:`compile_alone`)."""
     argv = sys.argv[1:] if argv is None else argv
     for target in argv:
-        _call(target)
+        compile_alone(target)
     return 0
 
 

@@ -28,6 +28,11 @@ def quick():
     CALLS.append("quick")
 def fail():
     raise RuntimeError("this family cannot compile")
+def timed():
+    t0 = time.time()
+    time.sleep(0.5)
+    with open(os.environ["CTR_TEST_RELEASE"] + ".spans", "a") as f:
+        f.write(f"{t0} {time.time()}\\n")
 """
 
 
@@ -70,6 +75,19 @@ def test_a_family_that_cannot_compile_is_reported(fams):
     c = Compiler([Family("bad", f"{name}:fail", "a broken one")], jobs=1)
     with pytest.raises(RuntimeError, match="a broken one"):
         c.run()
+
+
+def test_two_programs_starting_at_once_compile_a_family_one_after_the_other(fams):
+    """Two compilers (two servers or two test workers on an empty cache) each start a worker for the same family:
+    the workers hold the family's lock, so they run one after the other (the second then loads from numba's
+    cache what the first compiled) instead of compiling it twice side by side."""
+    name, release = fams
+    fam = Family("timed", f"{name}:timed", "a family two programs want")
+    a, b = Compiler([fam], jobs=1, load=[]).start(), Compiler([fam], jobs=1, load=[]).start()
+    assert a.wait(["timed"], 60) and b.wait(["timed"], 60)
+    spans = sorted(tuple(map(float, ln.split())) for ln in (release.parent / "release.spans").read_text().splitlines())
+    assert len(spans) == 2, spans  # each compiler's worker ran it (neither was stamped when it started)
+    assert spans[1][0] >= spans[0][1], f"the two workers overlapped: {spans}"
 
 
 def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):
