@@ -60,7 +60,7 @@ CORE_FAMILIES = (
     Family("landing", "ctr_core.warm:warm_landing", "the landing search after a snap", ("loop",)),
     Family("reach", "ctr_core.warm:warm_reach", "reach judgement and the saddle escape", ("loop",)),
     Family("entry", "ctr_core.warm:warm_entry", "the Python entry points (solve, wdls_step, simulate)", ("loop",)),
-    Family("maps", "ctr_core.warm:warm_maps", "the S and compliance maps and the tube-set check", ("loop",)),
+    Family("maps", "ctr_core.warm:warm_maps", "the S and compliance maps, the tube-set check, the workspace", ("loop",)),
 )
 
 
@@ -165,7 +165,10 @@ def warm_entry() -> None:
 
 
 def warm_maps() -> None:
-    """The relative-angle maps (S, σ_C) and the tube-set check."""
+    """The relative-angle maps (S, σ_C), the tube-set check and the workspace (its grid solve, the flood fill and
+    the refinement of the cells the grid left empty), on a small grid."""
+    from . import workspace as W
+    from .controller import JointLimits
     from .maps import relative_angle_map
     from .snapcheck import _min_over_angles
 
@@ -174,6 +177,9 @@ def warm_maps() -> None:
     relative_angle_map(ts, r, resolution=2, compliance=True)
     relative_angle_map(ts, r, resolution=2, compliance=False)
     _min_over_angles(ts, r, {2: 3, 3: 3}, 3)
+    grid = W.grid_for(ts, JointLimits.uniform(ts.n, 1e-3, 40e-3), 4, 3)
+    out = W.solve_block(ts, grid.r_combos(), grid.thetas, 0.5)
+    W.classify(grid, *(out[k] for k in ("S", "sigma_c", "R", "z", "ok")), 0.5, 2e-3, tubes=ts)
 
 
 # ---------------------------------------------------------------------------------------------- loading

@@ -56,6 +56,7 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
+@pytest.mark.alone
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
@@ -140,6 +141,7 @@ def _legend_t(page) -> list[float]:
     return out
 
 
+@pytest.mark.alone
 def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
     app, page, _ = live
     page.get_by_role("tab", name="Plots").click()  # shown once early, then hidden while the session goes on:
@@ -252,6 +254,7 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
     app.session.set_mode(threshold=0.0)
 
 
+@pytest.mark.alone
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
@@ -282,6 +285,7 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
+@pytest.mark.alone
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
     (projected from the browser's own camera) drives the tip to that cell, stability-aware, without a snap."""
@@ -324,6 +328,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     assert wait_until(lambda: v.plane is None, 10)
 
 
+@pytest.mark.alone
 def test_a_robot_at_rest_is_not_sent_again(live):
     """Each scene update makes every open view render for a while (software WebGL: a frame is tens of ms): the
     meshes of a robot at rest, which still creeps by micrometres in its null space, are not sent again, and a
@@ -362,6 +367,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     assert moving >= 10 * n, moving  # 30 frames a second while it moves
 
 
+@pytest.mark.alone
 def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
     turned) to bring it back, and the tip with it; unticked, "Follow the robot" leaves the camera alone; Reset
@@ -525,6 +531,7 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_role("tab", name="Control").click()
 
 
+@pytest.mark.alone
 def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),
     the force arrow's handle dragged with the mouse changes the force, Remove the load takes it off."""
