@@ -60,7 +60,7 @@ CORE_FAMILIES = (
     Family("landing", "ctr_core.warm:warm_landing", "the landing search after a snap", ("loop",)),
     Family("reach", "ctr_core.warm:warm_reach", "reach judgement and the saddle escape", ("loop",)),
     Family("entry", "ctr_core.warm:warm_entry", "the Python entry points (solve, wdls_step, simulate)", ("loop",)),
-    Family("maps", "ctr_core.warm:warm_maps", "the S and compliance maps, the tube-set check, the workspace", ("loop",)),
+    Family("maps", "ctr_core.warm:warm_maps", "the S and σ_C maps, the tube-set check, the workspace", ("loop",)),
 )
 
 
