@@ -14,7 +14,7 @@ group: a server stopped during the first start leaves it to finish, so what it c
 start (a compile cut short is never cached), and the server's own shutdown never interrupts LLVM.
 
 A worker holds a lock on its family while it compiles (:func:`compile_alone`): two programs starting together
-on an empty cache compile each family once, the second loading what the first compiled.
+on an empty cache compile each family once; the second's worker waits, finds the family stamped and returns.
 
 A family that finished is stamped in the cache folder (keyed on the sources, numba and Python), so a warm start
 loads without starting any worker.  The stamp only saves time: a family whose cache turns out stale is simply
@@ -370,7 +370,7 @@ class Compiler:
         job.started = time.monotonic()
         job.err = tempfile.TemporaryFile()  # not a pipe: a worker's warnings could fill it and block the worker
         job.proc = subprocess.Popen(
-            [sys.executable, "-m", "ctr_core.warm", job.family.target],
+            [sys.executable, "-m", "ctr_core.warm", f"{job.family.name}={job.family.target}"],
             env=env,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
@@ -405,28 +405,32 @@ class Compiler:
             job.done.set()
 
 
-def compile_alone(target: str) -> None:
-    """Warm family ``target`` holding a lock on it in the cache folder, so that two programs starting at once on
-    an empty cache (two servers, two test workers) never compile one family twice: the second waits for the
-    first, then only loads what it compiled.  Without a cache folder it just warms."""
+def compile_alone(family: Family) -> None:
+    """Warm ``family`` holding a lock on it in the cache folder, so that two programs starting at once on an empty
+    cache (two servers, two test workers) never compile one family twice: the second waits for the first, finds
+    its stamp and returns without loading anything (its program loads the family itself).  The stamp is written
+    here, under the lock.  Without a cache folder it just warms."""
     d = _stamp_dir()
     if d is None:
-        _call(target)
+        _call(family.target)
         return
     import fcntl
 
     d.mkdir(parents=True, exist_ok=True)
-    with open(d / f".{target.replace(':', '.')}.lock", "w") as lock:
+    with open(d / f".{family.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or when the process dies
-        _call(target)
+        if not stamped(family):
+            _call(family.target)
+            _stamp(family)
 
 
 def main(argv=None) -> int:
-    """``python -m ctr_core.warm MODULE:FUNCTION …``: warm those families in this process (a compile worker),
+    """``python -m ctr_core.warm NAME=MODULE:FUNCTION …``: warm those families in this process (a compile worker),
     each under its lock (:func:`compile_alone`)."""
     argv = sys.argv[1:] if argv is None else argv
-    for target in argv:
-        compile_alone(target)
+    for arg in argv:
+        name, _, target = arg.rpartition("=")
+        compile_alone(Family(name or target, target, target))
     return 0
 
 

@@ -141,6 +141,7 @@ def _legend_t(page) -> list[float]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.alone
 def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
     app, page, _ = live
@@ -285,6 +286,7 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
+@pytest.mark.slow
 @pytest.mark.alone
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
@@ -367,6 +369,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     assert moving >= 10 * n, moving  # 30 frames a second while it moves
 
 
+@pytest.mark.slow
 @pytest.mark.alone
 def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
@@ -531,6 +534,7 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_role("tab", name="Control").click()
 
 
+@pytest.mark.slow
 @pytest.mark.alone
 def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),

@@ -28,6 +28,7 @@ def _readout_t_tip(page):
     return t, np.array(tip)
 
 
+@pytest.mark.slow
 def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
     """Record a live session, replay its folder: while it plays, scrubbed to the end and back to the start, the
     page shows at each time it names the tip the log recorded at that time (to the readout's 0.001 mm)."""

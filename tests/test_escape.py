@@ -208,6 +208,7 @@ def test_a_session_with_the_way_out_off_stays_held(sess):
     assert not [e for e in sess.log.events() if e["kind"].startswith("way_out")]
 
 
+@pytest.mark.slow
 def test_after_random_aware_commands_a_reachable_target_is_reached_again(tmp_path):
     """The issue's pass: 45 s of random stability-aware commands (targets in and out of reach, S* in [0, 3],
     compliance modes), then S* 0, compliance off and (1, 1, 55) mm.  This seed left the law alone 3.19 mm short

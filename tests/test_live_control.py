@@ -350,6 +350,7 @@ def test_http_threshold_excursion(live):
 
 
 # ------------------------------------------------------------------------------------------ randomized operator
+@pytest.mark.slow
 def test_random_operator_aware_never_snaps(sess):
     """60 s of an impatient operator: random targets (reachable and not), S* in [0, 3], gains anywhere in their
     valid ranges, compliance modes, Home, Reset and re-sync, every 0.1–1.5 s, aware throughout: no snap, finite

@@ -54,6 +54,7 @@ def test_zero_load_is_the_unloaded_robot(table3):
     assert np.all(ld.deflection == 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_loaded_solve_matches_the_reference_at_random_poses_and_loads_up_to_1N(table3, seed):
     """Random stable poses (S > 0.5) and loads of 0.05–1 N: where the reference finds the equilibrium ours is the
@@ -128,6 +129,7 @@ def test_small_loads_give_the_compliance_prediction(table3):
             np.testing.assert_allclose(ld.linear_deflection, lin, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_load_past_a_fold_is_refused_and_the_reference_finds_no_equilibrium_either(table3):
     """At this pose (S = 4.5) the robot carries 0.6 of this 0.67 N load and snaps before 0.75 of it."""
     q = np.array([-0.53337658, 0.33451826, 1.08916706, 21.143208 * MM, 12.016636 * MM, 37.278356 * MM])

@@ -77,17 +77,18 @@ def test_a_family_that_cannot_compile_is_reported(fams):
         c.run()
 
 
-def test_two_programs_starting_at_once_compile_a_family_one_after_the_other(fams):
-    """Two compilers (two servers or two test workers on an empty cache) each start a worker for the same family:
-    the workers hold the family's lock, so they run one after the other (the second then loads from numba's
-    cache what the first compiled) instead of compiling it twice side by side."""
+def test_two_programs_starting_at_once_compile_a_family_once(fams):
+    """Two compilers (two servers or two test workers on an empty cache) each start a worker for the same family
+    (neither finds it stamped): the workers take the family's lock, so the second waits for the first, finds the
+    stamp it wrote and returns without running the family again."""
     name, release = fams
     fam = Family("timed", f"{name}:timed", "a family two programs want")
     a, b = Compiler([fam], jobs=1, load=[]).start(), Compiler([fam], jobs=1, load=[]).start()
     assert a.wait(["timed"], 60) and b.wait(["timed"], 60)
-    spans = sorted(tuple(map(float, ln.split())) for ln in (release.parent / "release.spans").read_text().splitlines())
-    assert len(spans) == 2, spans  # each compiler's worker ran it (neither was stamped when it started)
-    assert spans[1][0] >= spans[0][1], f"the two workers overlapped: {spans}"
+    assert a._jobs["timed"].proc is not None and b._jobs["timed"].proc is not None  # both started a worker
+    assert a.error is None and b.error is None
+    spans = (release.parent / "release.spans").read_text().splitlines()
+    assert len(spans) == 1, f"the family ran {len(spans)} times: {spans}"
 
 
 def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):

@@ -148,6 +148,7 @@ def test_killing_a_worker_mid_sweep_loses_no_rows(tmp_path, external_cluster):
     assert len(read_rows(out / "parts")) == 6
 
 
+@pytest.mark.slow
 def test_map_on_two_workers_equals_serial():
     par = bigmap.compute("stability", "table3", r=(0.018, 0.021, 0.019), resolution=41, chunk=200, workers=2)
     ser = bigmap.compute("stability", "table3", r=(0.018, 0.021, 0.019), resolution=41, chunk=200, serial=True)
