@@ -73,6 +73,38 @@ def open_viewer(app, page_cm):
     return next(iter(server.get_clients().values()))
 
 
+def settled_camera(client, quiet: float = 0.6, timeout: float = 15.0) -> bool:
+    """Wait until the camera the browser reports (``client.camera``) has not changed for ``quiet`` seconds: viser
+    moves a camera with a transition and the page reports it some frames later (more under load), so a pixel
+    projected from a camera still moving is not where the page draws the point.  False after ``timeout``."""
+    t0 = since = time.monotonic()
+    last = None
+    while time.monotonic() - t0 < timeout:
+        cam = client.camera
+        pose = np.r_[np.asarray(cam.position, float), np.asarray(cam.wxyz, float)]
+        if last is None or not np.allclose(pose, last, rtol=0.0, atol=1e-9):
+            last, since = pose, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@contextmanager
+def camera_held(app, client):
+    """The camera-follow off for the block (restored after) and the browser's camera settled: for tests that
+    press on points projected from the camera (a drag, a click) or check that something else leaves the camera
+    alone.  The follow itself is tested on its own (test_browser.py)."""
+    follow = app.viewer.scene.follow
+    was = follow.on
+    follow.on = False
+    try:
+        assert settled_camera(client), "the browser's camera never settled"
+        yield
+    finally:
+        follow.on = was
+
+
 def project(client, p_world) -> tuple[float, float]:
     """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention)."""
     import viser.transforms as vtf
@@ -95,6 +127,7 @@ def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
     """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
     `pixels` to the right with the real mouse."""
     handle = app.viewer.gizmo if handle is None else handle
+    assert settled_camera(client), "the browser's camera never settled"
     p = x_arrow_point(handle)
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)

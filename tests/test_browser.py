@@ -9,7 +9,16 @@ import time
 import httpx
 import numpy as np
 import pytest
-from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, wait_until
+from browser import (
+    browser_page,
+    camera_held,
+    chromium_available,
+    drag_gizmo_x,
+    open_viewer,
+    project,
+    settled_camera,
+    wait_until,
+)
 from PIL import Image
 
 from app.live.server import App
@@ -56,18 +65,18 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
-@pytest.mark.alone
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     before = app.session.snapshot()
     app.viewer.events.clear()
-    for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
-        time.sleep(1.0)
-        drag_gizmo_x(app, client, page, pixels=60)
-        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
-            break
+    with camera_held(app, client):
+        for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
+            time.sleep(1.0)
+            drag_gizmo_x(app, client, page, pixels=60)
+            if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
+                break
     assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
     moved = app.session.snapshot().target
     dx = moved - before.target
@@ -142,7 +151,6 @@ def _legend_t(page) -> list[float]:
 
 
 @pytest.mark.slow
-@pytest.mark.alone
 def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
     app, page, _ = live
     page.get_by_role("tab", name="Plots").click()  # shown once early, then hidden while the session goes on:
@@ -255,10 +263,14 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
     app.session.set_mode(threshold=0.0)
 
 
-@pytest.mark.alone
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
+    with camera_held(app, client):  # what moves the camera here would be the keys, not the follow
+        _keys_move_the_target(app, page, client)
+
+
+def _keys_move_the_target(app, page, client):
     page.evaluate(
         "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
     )
@@ -287,7 +299,6 @@ def test_keyboard_moves_the_target_not_the_camera(live):
 
 
 @pytest.mark.slow
-@pytest.mark.alone
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
     (projected from the browser's own camera) drives the tip to that cell, stability-aware, without a snap."""
@@ -301,6 +312,13 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
+    with camera_held(app, client):
+        _click_a_connected_cell(app, page, client, v)
+    page.get_by_label("Show it in the 3D view").click()
+    assert wait_until(lambda: v.plane is None, 10)
+
+
+def _click_a_connected_cell(app, page, client, v):
     phi = v.plane_phi
     d = v.data
     tip = app.session.snapshot().tip_physical
@@ -326,11 +344,8 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
     s = app.session.snapshot()
     assert len(s.snaps) == snaps and s.stability_aware
-    page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is None, 10)
 
 
-@pytest.mark.alone
 def test_a_robot_at_rest_is_not_sent_again(live):
     """Each scene update makes every open view render for a while (software WebGL: a frame is tens of ms): the
     meshes of a robot at rest, which still creeps by micrometres in its null space, are not sent again, and a
@@ -370,7 +385,6 @@ def test_a_robot_at_rest_is_not_sent_again(live):
 
 
 @pytest.mark.slow
-@pytest.mark.alone
 def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
     turned) to bring it back, and the tip with it; unticked, "Follow the robot" leaves the camera alone; Reset
@@ -388,7 +402,11 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
 
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
-    time.sleep(1.5)
+    page.get_by_role("button", name="Reset view").click()  # from the framing of the robot, whatever came before
+    pos, _ = app.viewer.scene.framing(app.session.snapshot())
+    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), 10), (client.camera.position, pos)
+    assert settled_camera(client)
+    time.sleep(1.0)
     moves, wxyz = follow.moves, np.asarray(client.camera.wxyz).copy()
     far = np.array([0.03, -0.02, 0.062])
     x, y = where(far)
@@ -535,7 +553,6 @@ def test_maps_for_two_and_four_tubes(live):
 
 
 @pytest.mark.slow
-@pytest.mark.alone
 def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),
     the force arrow's handle dragged with the mouse changes the force, Remove the load takes it off."""
@@ -558,11 +575,12 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_label("Drag a force arrow").click()
     assert wait_until(lambda: app.viewer.scene.load_handle.visible, 5)
     app.viewer.events.clear()
-    for attempt in range(3):
-        time.sleep(1.0)
-        drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
-        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
-            break
+    with camera_held(app, client):
+        for attempt in range(3):
+            time.sleep(1.0)
+            drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
+            if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
+                break
     assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
     assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, 10)  # dragged along +x: a +x force
     page.get_by_role("button", name="Remove the load").click()
