@@ -65,6 +65,7 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
+@pytest.mark.alone
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
@@ -298,6 +299,7 @@ def _keys_move_the_target(app, page, client):
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
@@ -384,6 +386,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     assert moving >= 10 * n, moving  # 30 frames a second while it moves
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
@@ -552,6 +555,7 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_role("tab", name="Control").click()
 
 
+@pytest.mark.alone
 @pytest.mark.slow
 def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),
