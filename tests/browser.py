@@ -91,18 +91,34 @@ def settled_camera(client, quiet: float = 0.6, timeout: float = 15.0) -> bool:
 
 
 @contextmanager
-def camera_held(app, client):
-    """The camera-follow off for the block (restored after) and the browser's camera settled: for tests that
-    press on points projected from the camera (a drag, a click) or check that something else leaves the camera
-    alone.  The follow itself is tested on its own (test_browser.py)."""
+def camera_held(app, client, page):
+    """The camera-follow off for the block (restored after), and the server's copy of the browser's camera made
+    current: for tests that press on points projected from ``client.camera`` (a drag, a click) or check that
+    something else leaves the camera alone.  The server's copy is the last camera the page reported; after a
+    camera move the server sent (the follow, Reset view), which the page makes as a transition, that copy can be
+    left at a pose the page has already moved on from (in parallel runs clicks landed on another cell).  A wheel
+    tick over the view (a dolly of a fraction of a millimetre) makes the page report where its camera is; the
+    block starts once that report has come and the camera has been still for a while.  The follow itself is
+    tested on its own (test_browser.py)."""
     follow = app.viewer.scene.follow
     was = follow.on
     follow.on = False
     try:
-        assert settled_camera(client), "the browser's camera never settled"
+        report_camera(client, page)
         yield
     finally:
         follow.on = was
+
+
+def report_camera(client, page) -> None:
+    """Make the page report where its camera is (a wheel tick over the 3D view) and wait until that report has
+    come and the camera has been still for a while (:func:`camera_held`)."""
+    assert settled_camera(client), "the browser's camera never settled"
+    stamp = client.camera.update_timestamp
+    page.mouse.move(640, 400)
+    page.mouse.wheel(0, 1)
+    assert wait_until(lambda: client.camera.update_timestamp > stamp, 10), "the page did not report its camera"
+    assert settled_camera(client), "the browser's camera never settled"
 
 
 def project(client, p_world) -> tuple[float, float]:

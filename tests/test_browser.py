@@ -16,7 +16,7 @@ from browser import (
     drag_gizmo_x,
     open_viewer,
     project,
-    settled_camera,
+    report_camera,
     wait_until,
 )
 from PIL import Image
@@ -65,20 +65,23 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
-@pytest.mark.alone
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     before = app.session.snapshot()
     app.viewer.events.clear()
-    with camera_held(app, client):
-        for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
+    with camera_held(app, client, page):
+        for attempt in range(5):  # software WebGL draws the moved gizmo late; a user would simply grab it again
             time.sleep(1.0)
+            if attempt:
+                report_camera(client, page)
             drag_gizmo_x(app, client, page, pixels=60)
             if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
                 break
-    assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
+    assert any(e[1] == "gizmo-end" for e in app.viewer.events), (
+        f"no drag registered in {attempt + 1} tries; the view's last events: {list(app.viewer.events)[-10:]}"
+    )
     moved = app.session.snapshot().target
     dx = moved - before.target
     assert np.linalg.norm(dx) > 2e-3 and abs(dx[0]) > 0.8 * np.linalg.norm(dx)  # along +x, by millimetres
@@ -267,7 +270,7 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
-    with camera_held(app, client):  # what moves the camera here would be the keys, not the follow
+    with camera_held(app, client, page):  # what moves the camera here would be the keys, not the follow
         _keys_move_the_target(app, page, client)
 
 
@@ -299,7 +302,6 @@ def _keys_move_the_target(app, page, client):
     np.testing.assert_allclose(client.camera.position, cam0, atol=1e-9)  # the camera did not move
 
 
-@pytest.mark.alone
 @pytest.mark.slow
 def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live):
     """Maps tab: Compute the workspace, Show it in the 3D view; a real click on a connected cell of the half-plane
@@ -314,7 +316,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
-    with camera_held(app, client):
+    with camera_held(app, client, page):
         _click_a_connected_cell(app, page, client, v)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is None, 10)
@@ -386,7 +388,6 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     assert moving >= 10 * n, moving  # 30 frames a second while it moves
 
 
-@pytest.mark.alone
 @pytest.mark.slow
 def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     """A target far up and to the side leaves the part of the view the panel leaves free: the camera is moved (not
@@ -408,8 +409,8 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     page.get_by_role("button", name="Reset view").click()  # from the framing of the robot, whatever came before
     pos, _ = app.viewer.scene.framing(app.session.snapshot())
     assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), 10), (client.camera.position, pos)
-    assert settled_camera(client)
     time.sleep(1.0)
+    report_camera(client, page)  # the premise below is computed from the page's own camera
     moves, wxyz = follow.moves, np.asarray(client.camera.wxyz).copy()
     far = np.array([0.03, -0.02, 0.062])
     x, y = where(far)
@@ -555,7 +556,6 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_role("tab", name="Control").click()
 
 
-@pytest.mark.alone
 @pytest.mark.slow
 def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     """The Tip load folder: Hang the mass bends the physical robot (the readout gives the deflection beside C_f·f),
@@ -579,9 +579,11 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_label("Drag a force arrow").click()
     assert wait_until(lambda: app.viewer.scene.load_handle.visible, 5)
     app.viewer.events.clear()
-    with camera_held(app, client):
-        for attempt in range(3):
+    with camera_held(app, client, page):
+        for attempt in range(5):
             time.sleep(1.0)
+            if attempt:
+                report_camera(client, page)
             drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
             if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
                 break
