@@ -91,19 +91,23 @@ def settled_camera(client, quiet: float = 0.6, timeout: float = 15.0) -> bool:
 
 
 @contextmanager
-def camera_held(app, client, page):
+def camera_held(app, client, page, frame: bool = False):
     """The camera-follow off for the block (restored after), and the server's copy of the browser's camera made
     current: for tests that press on points projected from ``client.camera`` (a drag, a click) or check that
     something else leaves the camera alone.  The server's copy is the last camera the page reported; after a
     camera move the server sent (the follow, Reset view), which the page makes as a transition, that copy can be
-    left at a pose the page has already moved on from (in parallel runs clicks landed on another cell).  A wheel
-    tick over the view (a dolly of a fraction of a millimetre) makes the page report where its camera is; the
-    block starts once that report has come and the camera has been still for a while.  The follow itself is
+    left at a pose the page has already moved on from (in parallel runs clicks landed on another cell, and once
+    the page's camera showed no part of the workspace at all).  So a wheel tick over the view makes the page
+    report where its camera is, and the block starts once that report has come and the camera has been still for
+    a while; with ``frame`` it starts from Reset view (the robot framed, wherever earlier moves left the camera).  The follow itself is
     tested on its own (test_browser.py)."""
     follow = app.viewer.scene.follow
     was = follow.on
     follow.on = False
     try:
+        if frame:
+            app.viewer.scene.frame(client)  # Reset view: the robot framed, wherever earlier moves left the camera
+            time.sleep(0.5)
         report_camera(client, page)
         yield
     finally:

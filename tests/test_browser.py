@@ -316,7 +316,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
-    with camera_held(app, client, page):
+    with camera_held(app, client, page, frame=True):
         _click_a_connected_cell(app, page, client, v)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is None, 10)
