@@ -135,17 +135,46 @@ def project(client, p_world) -> tuple[float, float]:
     return float(f * pc[0] / pc[2] + cam.image_width / 2), float(f * pc[1] / pc[2] + cam.image_height / 2)
 
 
-def x_arrow_point(handle, along: float = 0.6) -> np.ndarray:
-    """A point [m] on the x arrow of a transform control, ``along`` of its length out; the gizmo may be turned
-    (app/live/view/scene.py: _orient_gizmo), so the arrow is R(q)·x̂."""
-    w, x, y, z = (float(v) for v in handle.wxyz)
-    arrow = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
-    return np.asarray(handle.position) + along * float(handle.scale) * arrow
+def arrow(handle, axis: int) -> np.ndarray:
+    """The world direction of arrow ``axis`` (0 x, 1 y, 2 z) of a transform control: the gizmo may be turned
+    (app/live/view/scene.py: _orient_gizmo), so it is R(q)·ê_axis."""
+    import viser.transforms as vtf
+
+    return vtf.SO3(np.asarray(handle.wxyz, dtype=np.float64)).as_matrix()[:, axis]
+
+
+def x_arrow_point(handle, along: float = 0.6, axis: int = 0) -> np.ndarray:
+    """A point [m] on arrow ``axis`` of a transform control, ``along`` of its length out."""
+    return np.asarray(handle.position) + along * float(handle.scale) * arrow(handle, axis)
+
+
+def drag_gizmo(app, client, page, pixels=60, steps=10, handle=None, axis=None) -> np.ndarray:
+    """Press on an arrow of the target gizmo (or of another transform control ``handle``) and drag it ``pixels``
+    outwards along the arrow as the page draws it, with the real mouse.  ``axis`` None: the arrow that looks
+    longest from the camera (a camera may look along one, which then cannot be grabbed).  Returns the arrow's
+    world direction."""
+    handle = app.viewer.gizmo if handle is None else handle
+    assert settled_camera(client), "the browser's camera never settled"
+    centre = np.array(project(client, handle.position))
+    ends = {a: np.array(project(client, x_arrow_point(handle, 0.6, a))) for a in (0, 1, 2)}
+    axis = max(ends, key=lambda a: np.linalg.norm(ends[a] - centre)) if axis is None else axis
+    x0, y0 = ends[axis]
+    u = (ends[axis] - centre) / max(np.linalg.norm(ends[axis] - centre), 1e-9)  # the arrow on the screen
+    page.mouse.move(x0 - 5 * u[0], y0 - 5 * u[1])
+    page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move
+    time.sleep(0.5)
+    page.mouse.down()
+    time.sleep(0.2)
+    for k in range(1, steps + 1):
+        page.mouse.move(x0 + pixels * u[0] * k / steps, y0 + pixels * u[1] * k / steps)
+        time.sleep(0.05)
+    time.sleep(0.2)
+    page.mouse.up()
+    return arrow(handle, axis)
 
 
 def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
-    """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
-    `pixels` to the right with the real mouse."""
+    """:func:`drag_gizmo` on the +X arrow, dragged to the right of the page (the force arrow's test)."""
     handle = app.viewer.gizmo if handle is None else handle
     assert settled_camera(client), "the browser's camera never settled"
     p = x_arrow_point(handle)

@@ -13,6 +13,7 @@ from browser import (
     browser_page,
     camera_held,
     chromium_available,
+    drag_gizmo,
     drag_gizmo_x,
     open_viewer,
     project,
@@ -71,12 +72,12 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     before = app.session.snapshot()
     app.viewer.events.clear()
-    with camera_held(app, client, page):
+    with camera_held(app, client, page, frame=True):
         for attempt in range(5):  # software WebGL draws the moved gizmo late; a user would simply grab it again
             time.sleep(1.0)
             if attempt:
                 report_camera(client, page)
-            drag_gizmo_x(app, client, page, pixels=60)
+            along = drag_gizmo(app, client, page, pixels=60)  # the arrow that looks longest from this camera
             if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
                 break
     assert any(e[1] == "gizmo-end" for e in app.viewer.events), (
@@ -84,10 +85,10 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     )
     moved = app.session.snapshot().target
     dx = moved - before.target
-    assert np.linalg.norm(dx) > 2e-3 and abs(dx[0]) > 0.8 * np.linalg.norm(dx)  # along +x, by millimetres
+    assert np.linalg.norm(dx) > 2e-3 and dx @ along > 0.8 * np.linalg.norm(dx)  # out along that arrow, by mm
     # the robot follows: its tip ends up at the dragged target
     assert wait_until(lambda: np.linalg.norm(app.session.snapshot().tip_physical - moved) < 1e-4, 30)
-    assert app.session.snapshot().tip_physical[0] > before.tip_physical[0] + 1e-3
+    assert (app.session.snapshot().tip_physical - before.tip_physical) @ along > 1e-3
 
 
 def _read_export(fmt: str, data: bytes) -> int:
