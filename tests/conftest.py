@@ -1,5 +1,3 @@
-import os
-
 import numpy as np
 import pytest
 
@@ -45,30 +43,6 @@ def _temporary_files_stay_in_pytests_folder(tmp_path_factory):
     yield
     mp.undo()
     tempfile.tempdir = None
-
-
-@pytest.fixture(autouse=True)
-def _alone_when_marked(request, tmp_path_factory):
-    """Tests marked ``alone`` run with no test of another worker beside them: the gizmo drag, which failed in
-    parallel runs (no press on the arrow registered in five tries) while it passes in every run in one process.  Every other test holds a shared lock on one file
-    of the run's temporary folder (shared by the xdist workers) and an ``alone`` test an exclusive one, so the
-    other worker waits for it at its next test; without xdist the lock is only ever this process's.  A turnstile
-    (a second lock, taken by an ``alone`` test while it waits) keeps a run of short tests from starving it."""
-    import fcntl
-
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent  # the workers' folders gw0, gw1 … share their parent
-    alone = request.node.get_closest_marker("alone") is not None
-    with open(root / "alone.turnstile", "a") as gate, open(root / "alone.lock", "a") as lock:
-        fcntl.flock(gate, fcntl.LOCK_EX)
-        if alone:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            fcntl.flock(gate, fcntl.LOCK_UN)
-        else:
-            fcntl.flock(gate, fcntl.LOCK_UN)
-            fcntl.flock(lock, fcntl.LOCK_SH)
-        yield
 
 
 @pytest.fixture(scope="session", autouse=True)

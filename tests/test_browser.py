@@ -66,7 +66,6 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
-@pytest.mark.alone
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
