@@ -73,58 +73,6 @@ def open_viewer(app, page_cm):
     return next(iter(server.get_clients().values()))
 
 
-def settled_camera(client, quiet: float = 0.6, timeout: float = 15.0) -> bool:
-    """Wait until the camera the browser reports (``client.camera``) has not changed for ``quiet`` seconds: viser
-    moves a camera with a transition and the page reports it some frames later (more under load), so a pixel
-    projected from a camera still moving is not where the page draws the point.  False after ``timeout``."""
-    t0 = since = time.monotonic()
-    last = None
-    while time.monotonic() - t0 < timeout:
-        cam = client.camera
-        pose = np.r_[np.asarray(cam.position, float), np.asarray(cam.wxyz, float)]
-        if last is None or not np.allclose(pose, last, rtol=0.0, atol=1e-9):
-            last, since = pose, time.monotonic()
-        elif time.monotonic() - since >= quiet:
-            return True
-        time.sleep(0.05)
-    return False
-
-
-@contextmanager
-def camera_held(app, client, page, frame: bool = False):
-    """The camera-follow off for the block (restored after), and the server's copy of the browser's camera made
-    current: for tests that press on points projected from ``client.camera`` (a drag, a click) or check that
-    something else leaves the camera alone.  The server's copy is the last camera the page reported; after a
-    camera move the server sent (the follow, Reset view), which the page makes as a transition, that copy can be
-    left at a pose the page has already moved on from (in parallel runs clicks landed on another cell, and once
-    the page's camera showed no part of the workspace at all).  So a wheel tick over the view makes the page
-    report where its camera is, and the block starts once that report has come and the camera has been still for
-    a while; with ``frame`` it starts from Reset view (the robot framed, wherever earlier moves left the camera).  The follow itself is
-    tested on its own (test_browser.py)."""
-    follow = app.viewer.scene.follow
-    was = follow.on
-    follow.on = False
-    try:
-        if frame:
-            app.viewer.scene.frame(client)  # Reset view: the robot framed, wherever earlier moves left the camera
-            time.sleep(0.5)
-        report_camera(client, page)
-        yield
-    finally:
-        follow.on = was
-
-
-def report_camera(client, page) -> None:
-    """Make the page report where its camera is (a wheel tick over the 3D view) and wait until that report has
-    come and the camera has been still for a while (:func:`camera_held`)."""
-    assert settled_camera(client), "the browser's camera never settled"
-    stamp = client.camera.update_timestamp
-    page.mouse.move(640, 400)
-    page.mouse.wheel(0, 1)
-    assert wait_until(lambda: client.camera.update_timestamp > stamp, 10), "the page did not report its camera"
-    assert settled_camera(client), "the browser's camera never settled"
-
-
 def project(client, p_world) -> tuple[float, float]:
     """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention)."""
     import viser.transforms as vtf
@@ -135,48 +83,18 @@ def project(client, p_world) -> tuple[float, float]:
     return float(f * pc[0] / pc[2] + cam.image_width / 2), float(f * pc[1] / pc[2] + cam.image_height / 2)
 
 
-def arrow(handle, axis: int) -> np.ndarray:
-    """The world direction of arrow ``axis`` (0 x, 1 y, 2 z) of a transform control: the gizmo may be turned
-    (app/live/view/scene.py: _orient_gizmo), so it is R(q)·ê_axis."""
-    import viser.transforms as vtf
-
-    return vtf.SO3(np.asarray(handle.wxyz, dtype=np.float64)).as_matrix()[:, axis]
-
-
-def x_arrow_point(handle, along: float = 0.6, axis: int = 0) -> np.ndarray:
-    """A point [m] on arrow ``axis`` of a transform control, ``along`` of its length out."""
-    return np.asarray(handle.position) + along * float(handle.scale) * arrow(handle, axis)
-
-
-def drag_gizmo(app, client, page, pixels=60, steps=10, handle=None, axis=None) -> np.ndarray:
-    """Press on an arrow of the target gizmo (or of another transform control ``handle``) and drag it ``pixels``
-    outwards along the arrow as the page draws it, with the real mouse.  ``axis`` None: the arrow that looks
-    longest from the camera (a camera may look along one, which then cannot be grabbed).  Returns the arrow's
-    world direction."""
-    handle = app.viewer.gizmo if handle is None else handle
-    assert settled_camera(client), "the browser's camera never settled"
-    centre = np.array(project(client, handle.position))
-    ends = {a: np.array(project(client, x_arrow_point(handle, 0.6, a))) for a in (0, 1, 2)}
-    axis = max(ends, key=lambda a: np.linalg.norm(ends[a] - centre)) if axis is None else axis
-    x0, y0 = ends[axis]
-    u = (ends[axis] - centre) / max(np.linalg.norm(ends[axis] - centre), 1e-9)  # the arrow on the screen
-    page.mouse.move(x0 - 5 * u[0], y0 - 5 * u[1])
-    page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move
-    time.sleep(0.5)
-    page.mouse.down()
-    time.sleep(0.2)
-    for k in range(1, steps + 1):
-        page.mouse.move(x0 + pixels * u[0] * k / steps, y0 + pixels * u[1] * k / steps)
-        time.sleep(0.05)
-    time.sleep(0.2)
-    page.mouse.up()
-    return arrow(handle, axis)
+def x_arrow_point(handle, along: float = 0.6) -> np.ndarray:
+    """A point [m] on the x arrow of a transform control, ``along`` of its length out; the gizmo may be turned
+    (app/live/view/scene.py: _orient_gizmo), so the arrow is R(q)·x̂."""
+    w, x, y, z = (float(v) for v in handle.wxyz)
+    arrow = np.array([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)])
+    return np.asarray(handle.position) + along * float(handle.scale) * arrow
 
 
 def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
-    """:func:`drag_gizmo` on the +X arrow, dragged to the right of the page (the force arrow's test)."""
+    """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
+    `pixels` to the right with the real mouse."""
     handle = app.viewer.gizmo if handle is None else handle
-    assert settled_camera(client), "the browser's camera never settled"
     p = x_arrow_point(handle)
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)

@@ -9,17 +9,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from browser import (
-    browser_page,
-    camera_held,
-    chromium_available,
-    drag_gizmo,
-    drag_gizmo_x,
-    open_viewer,
-    project,
-    report_camera,
-    wait_until,
-)
+from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, wait_until
 from PIL import Image
 
 from app.live.server import App
@@ -72,23 +62,18 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     before = app.session.snapshot()
     app.viewer.events.clear()
-    with camera_held(app, client, page, frame=True):
-        for attempt in range(5):  # software WebGL draws the moved gizmo late; a user would simply grab it again
-            time.sleep(1.0)
-            if attempt:
-                report_camera(client, page)
-            along = drag_gizmo(app, client, page, pixels=60)  # the arrow that looks longest from this camera
-            if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
-                break
-    assert any(e[1] == "gizmo-end" for e in app.viewer.events), (
-        f"no drag registered in {attempt + 1} tries; the view's last events: {list(app.viewer.events)[-10:]}"
-    )
+    for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
+        time.sleep(1.0)
+        drag_gizmo_x(app, client, page, pixels=60)
+        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
+            break
+    assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
     moved = app.session.snapshot().target
     dx = moved - before.target
-    assert np.linalg.norm(dx) > 2e-3 and dx @ along > 0.8 * np.linalg.norm(dx)  # out along that arrow, by mm
+    assert np.linalg.norm(dx) > 2e-3 and abs(dx[0]) > 0.8 * np.linalg.norm(dx)  # along +x, by millimetres
     # the robot follows: its tip ends up at the dragged target
     assert wait_until(lambda: np.linalg.norm(app.session.snapshot().tip_physical - moved) < 1e-4, 30)
-    assert (app.session.snapshot().tip_physical - before.tip_physical) @ along > 1e-3
+    assert app.session.snapshot().tip_physical[0] > before.tip_physical[0] + 1e-3
 
 
 def _read_export(fmt: str, data: bytes) -> int:
@@ -271,11 +256,6 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
 def test_keyboard_moves_the_target_not_the_camera(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
-    with camera_held(app, client, page):  # what moves the camera here would be the keys, not the follow
-        _keys_move_the_target(app, page, client)
-
-
-def _keys_move_the_target(app, page, client):
     page.evaluate(
         "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
     )
@@ -317,13 +297,6 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
-    with camera_held(app, client, page, frame=True):
-        _click_a_connected_cell(app, page, client, v)
-    page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is None, 10)
-
-
-def _click_a_connected_cell(app, page, client, v):
     phi = v.plane_phi
     d = v.data
     tip = app.session.snapshot().tip_physical
@@ -349,6 +322,8 @@ def _click_a_connected_cell(app, page, client, v):
     assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
     s = app.session.snapshot()
     assert len(s.snaps) == snaps and s.stability_aware
+    page.get_by_label("Show it in the 3D view").click()
+    assert wait_until(lambda: v.plane is None, 10)
 
 
 def test_a_robot_at_rest_is_not_sent_again(live):
@@ -407,11 +382,7 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
 
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
-    page.get_by_role("button", name="Reset view").click()  # from the framing of the robot, whatever came before
-    pos, _ = app.viewer.scene.framing(app.session.snapshot())
-    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), 10), (client.camera.position, pos)
-    time.sleep(1.0)
-    report_camera(client, page)  # the premise below is computed from the page's own camera
+    time.sleep(1.5)
     moves, wxyz = follow.moves, np.asarray(client.camera.wxyz).copy()
     far = np.array([0.03, -0.02, 0.062])
     x, y = where(far)
@@ -580,14 +551,11 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_label("Drag a force arrow").click()
     assert wait_until(lambda: app.viewer.scene.load_handle.visible, 5)
     app.viewer.events.clear()
-    with camera_held(app, client, page):
-        for attempt in range(5):
-            time.sleep(1.0)
-            if attempt:
-                report_camera(client, page)
-            drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
-            if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
-                break
+    for attempt in range(3):
+        time.sleep(1.0)
+        drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
+        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
+            break
     assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
     assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, 10)  # dragged along +x: a +x force
     page.get_by_role("button", name="Remove the load").click()
