@@ -261,8 +261,12 @@ def main(argv=None) -> int:
                 f"{api_p99:10.1f}",
                 flush=True,
             )
-            last = {"late": s["loop"]["missed_deadlines"], "steps": s["loop"]["steps"], "codes": dict(codes)}
-            last["calls"] = len(op.latency_ms)
+            last = {
+                "late": s["loop"]["missed_deadlines"],
+                "steps": s["loop"]["steps"],
+                "codes": dict(codes),
+                "calls": len(op.latency_ms),
+            }
             stall = export_stall = 0.0
         time.sleep(0.02)
     stop.set()

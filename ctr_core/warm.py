@@ -347,9 +347,7 @@ class Compiler:
                 if rc is None:
                     continue
                 running.remove(job)
-                if rc == 0:
-                    _stamp(job.family)
-                else:  # not stamped: loading it here compiles it instead
+                if rc != 0:  # not stamped (the worker stamps what it compiled): loading it here compiles it
                     job.err.seek(0)
                     err = job.err.read().decode(errors="replace").strip().splitlines()
                     job.error = err[-1] if err else f"exit code {rc}"

@@ -28,11 +28,10 @@ def quick():
     CALLS.append("quick")
 def fail():
     raise RuntimeError("this family cannot compile")
-def timed():
-    t0 = time.time()
-    time.sleep(0.5)
-    with open(os.environ["CTR_TEST_RELEASE"] + ".spans", "a") as f:
-        f.write(f"{t0} {time.time()}\\n")
+def counted():
+    time.sleep(0.5)  # long enough that the second program starts its worker before the first one stamps
+    with open(os.environ["CTR_TEST_RELEASE"] + ".runs", "a") as f:
+        f.write("ran\\n")
 """
 
 
@@ -82,13 +81,13 @@ def test_two_programs_starting_at_once_compile_a_family_once(fams):
     (neither finds it stamped): the workers take the family's lock, so the second waits for the first, finds the
     stamp it wrote and returns without running the family again."""
     name, release = fams
-    fam = Family("timed", f"{name}:timed", "a family two programs want")
+    fam = Family("counted", f"{name}:counted", "a family two programs want")
     a, b = Compiler([fam], jobs=1, load=[]).start(), Compiler([fam], jobs=1, load=[]).start()
-    assert a.wait(["timed"], 60) and b.wait(["timed"], 60)
-    assert a._jobs["timed"].proc is not None and b._jobs["timed"].proc is not None  # both started a worker
+    assert a.wait(["counted"], 60) and b.wait(["counted"], 60)
+    assert a._jobs["counted"].proc is not None and b._jobs["counted"].proc is not None  # both started a worker
     assert a.error is None and b.error is None
-    spans = (release.parent / "release.spans").read_text().splitlines()
-    assert len(spans) == 1, f"the family ran {len(spans)} times: {spans}"
+    runs = (release.parent / "release.runs").read_text().splitlines()
+    assert len(runs) == 1, f"the family ran {len(runs)} times"
 
 
 def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):
