@@ -73,6 +73,24 @@ def open_viewer(app, page_cm):
     return next(iter(server.get_clients().values()))
 
 
+def report_camera(client, page, timeout: float = 10.0) -> None:
+    """Have the page send the server its camera as it is drawn, and wait for it.
+
+    After a camera move the server sent (the follow, Reset view), the server's copy holds the pose viser computed
+    for the move until the page reports its own; on a busy machine that report can come seconds later, and a
+    point projected with the server's copy then misses what the page shows by tens of pixels.  A viewport one
+    pixel shorter and back makes the page report (its canvas resize handler), without moving the view."""
+    t0 = client.camera.update_timestamp
+    w, h = page.viewport_size["width"], page.viewport_size["height"]
+    page.set_viewport_size({"width": w, "height": h - 1})
+    assert wait_until(lambda: client.camera.update_timestamp > t0 and client.camera.image_height == h - 1, timeout)
+    t1 = client.camera.update_timestamp
+    page.set_viewport_size({"width": w, "height": h})
+    assert wait_until(lambda: client.camera.update_timestamp > t1 and client.camera.image_height == h, timeout), (
+        "the page did not report its camera"
+    )
+
+
 def project(client, p_world) -> tuple[float, float]:
     """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention)."""
     import viser.transforms as vtf
@@ -95,6 +113,7 @@ def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
     """Press on the +X arrow of the target gizmo (or of another transform control ``handle``) and drag it
     `pixels` to the right with the real mouse."""
     handle = app.viewer.gizmo if handle is None else handle
+    report_camera(client, page)
     p = x_arrow_point(handle)
     x0, y0 = project(client, p)
     page.mouse.move(x0 - 5, y0)

@@ -30,6 +30,18 @@ def full_overlap_pair(length):
     )
 
 
+BROWSER_FILES = ("test_browser.py", "test_browser_replay.py")  # the files that drive chromium (tests/browser.py)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Groups for pytest-xdist's ``--dist loadgroup`` (``./scripts/test -n 2``): each test file is one group (it
+    runs on one worker with its module's server), and the files that drive chromium share one, so two browsers
+    never draw at once (software WebGL takes a core each; a page starved of it reports its camera late)."""
+    for item in items:
+        name = item.path.name
+        item.add_marker(pytest.mark.xdist_group("browser" if name in BROWSER_FILES else name))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _temporary_files_stay_in_pytests_folder(tmp_path_factory):
     """Every temporary file of the run (this process's and every process a test starts: servers, browsers, Dask

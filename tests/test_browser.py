@@ -9,7 +9,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, wait_until
+from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, report_camera, wait_until
 from PIL import Image
 
 from app.live.server import App
@@ -297,6 +297,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     page.get_by_label("Show it in the 3D view").click()
     assert wait_until(lambda: v.plane is not None, 10)
     time.sleep(1.0)
+    report_camera(client, page)  # project with the camera the page draws with
     phi = v.plane_phi
     d = v.data
     tip = app.session.snapshot().tip_physical
@@ -383,6 +384,7 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     time.sleep(1.5)
+    report_camera(client, page)  # the page's own camera, not the pose the server computed for its last move
     moves, wxyz = follow.moves, np.asarray(client.camera.wxyz).copy()
     far = np.array([0.03, -0.02, 0.062])
     x, y = where(far)
@@ -391,6 +393,8 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     app.session.set_target(far)
     assert wait_until(lambda: follow.moves > moves, 10)
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
+    time.sleep(1.0)
+    report_camera(client, page)
 
     def centred():
         xy = where(app.session.snapshot().tip_physical)

@@ -64,8 +64,11 @@ def test_a_client_sees_the_robot_as_the_log_records_it(fox):
         robot = su.entities[0]
         assert robot.id == "robot" and robot.frame_id == "base" and len(robot.lines) == 3
         ts = robot.timestamp.seconds + robot.timestamp.nanos * 1e-9  # the step's simulation time
-        fox.session.log.flush()
-        table = fox.session.log.table()
+        # a snapshot's time is the time after its step (the step's row is stamped with its start), so the row at
+        # ts is the next step's: wait until the log has it
+        tables = []
+        assert _wait(lambda: tables.append(fox.session.log.table()) or tables[-1].column("time").to_numpy().max() >= ts)
+        table = tables[-1]
         k = int(np.argmin(np.abs(table.column("time").to_numpy() - ts)))
         assert table.column("time")[k].as_py() == pytest.approx(ts, abs=1e-9)
         logged_tip = [table.column(f"tip_physical_{a}")[k].as_py() for a in "xyz"]
