@@ -288,7 +288,7 @@ def simulate(
         t = k * dt
         t0 = _time.perf_counter()
         wall_start = _time.time()
-        target = np.asarray(trajectory(t), dtype=np.float64)
+        target = np.array(trajectory(t), dtype=np.float64)  # a copy: a read-only target is another signature
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             failure = f"trajectory gave a non-finite or malformed target {target.tolist()} at t = {t:.3f} s"
             break

@@ -53,6 +53,27 @@ def test_weights_match_equations():
     assert stability_weight(0.6, g.replace(threshold=0.5).to_array())[0] == pytest.approx(math.expm1(10))
 
 
+def test_read_only_and_strided_inputs_reuse_the_compiled_kernels(table3):
+    """solve() and step() copy q and the target: a read-only array (a Solution's tip) or a strided one would be
+    another signature, which numba compiles for seconds (12 s for wdls_step) in the middle of a script."""
+    from ctr_core.controller.wdls import wdls_step
+    from ctr_core.kinematics.kernel import kernel_packed
+
+    target = np.array([0.0, -0.03, 0.04])
+    solve(table3, HOME)
+    step(table3, HOME, target)
+    kernels, steps = len(kernel_packed.signatures), len(wdls_step.signatures)
+    read_only = HOME.copy()
+    read_only.flags.writeable = False
+    strided = np.repeat(HOME, 2)[::2]
+    tip = solve(table3, read_only).tip_position
+    assert not tip.flags.writeable  # the case a script meets: a solved tip as the next target
+    solve(table3, strided)
+    step(table3, read_only, tip)
+    step(table3, strided, tip[::1])
+    assert (len(kernel_packed.signatures), len(wdls_step.signatures)) == (kernels, steps)
+
+
 def test_zero_error_gives_zero_step(table3):
     tip = solve(table3, HOME).tip_position
     r = step(table3, HOME, tip, stability_aware=False)

@@ -304,10 +304,10 @@ def step(
     ts = as_tube_set(tubes)
     gains = gains or Gains()
     limits = limits or JointLimits.uniform(ts.n, 1e-3, 40e-3)
-    qa = np.asarray(q, dtype=np.float64)
+    qa = np.array(q, dtype=np.float64)  # copies: a read-only or strided array is another signature to compile
     if qa.shape != (2 * ts.n,):
         raise ValueError(pose_error(BAD_SHAPE, -1, ts.n, qa))
-    tg = np.asarray(target, dtype=np.float64)
+    tg = np.array(target, dtype=np.float64)
     if tg.shape != (3,) or not np.all(np.isfinite(tg)):
         raise ValueError(f"target must be 3 finite numbers in metres, got {target!r}")
     mode = (

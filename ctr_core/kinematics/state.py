@@ -199,7 +199,7 @@ def solve(
             tubes, q, tip_force, tip_moment, load_from_tip, max_step, smoothing, jacobian, compliance, backbone
         )
     ts = as_tube_set(tubes)
-    qa = np.asarray(q, dtype=np.float64)
+    qa = np.array(q, dtype=np.float64)  # a copy: a read-only or strided q would be another signature to compile
     n = ts.n
     if qa.shape != (2 * n,):
         raise ValueError(pose_error(BAD_SHAPE, -1, n, qa))
