@@ -81,7 +81,7 @@ def tube_vertices(
     points (k,3) [m] and s (k,) increasing arc lengths [m] from the plate; the centreline is resampled linearly.
     """
     s = np.array(s, dtype=np.float64)  # copies: a read-only array (replay's) would be another signature to compile
-    points = np.array(points, dtype=np.float64)
+    points = np.array(points, dtype=np.float64, order="C")
     s_end = float(np.clip(s_end, s[0], s[-1]))
     out = np.empty((rings * sides, 3), dtype=np.float32)
     _vertices(points, s, s_end, float(radius), rings, sides, out)
