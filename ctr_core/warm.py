@@ -99,30 +99,56 @@ def warm_loop() -> None:
         kernel(ts.params, q0, DEFAULT_STEP, 0.0, want, empty, 1e-6)
 
 
-def warm_landing() -> None:
-    """A torus that snaps and lands (the first snap starts at 0.37 s and lands at 0.385 s), and the widened
-    landing search called directly."""
-    from .kinematics import solve
-    from .plant import land_chunk
-    from .simulate import simulate
-    from .trajectories import Torus
+def _periods(trajectory, seconds: float, aware: bool) -> int:
+    """``seconds`` of closed-loop periods on the Table 3 robot through ``simulate.control_period`` (the body of
+    the live loop and of ``simulate()``), with the plant and the reach monitor; returns the snaps.  Not through
+    ``simulate()``: its post-processing (σ_C on every row) belongs to the entry family, and compiled in the
+    families the loop waits for it held up the loop's start."""
+    from .controller import Gains, JointLimits
+    from .controller.reach import Monitor
+    from .kinematics import DEFAULT_STEP
+    from .plant import Plant
+    from .simulate import ModelCache, control_period, home, reach_limit
 
     ts = _table3()
-    simulate(ts, Torus(), duration=0.42, stability_aware=False)
+    gains, limits = Gains(), JointLimits.uniform(ts.n, 1e-3, 40e-3)
+    g, lim = gains.to_array(), limits.to_array()
+    q = home(ts.n, limits)
+    plant = Plant(ts, q, max_step=DEFAULT_STEP)
+    monitor, cache = Monitor(reach_limit(limits), gains.dt), ModelCache()
+    snaps = 0
+    for k in range(round(seconds / gains.dt)):
+        t = k * gains.dt
+        target = np.array(trajectory(t), dtype=np.float64)
+        q, _, ev, _ = control_period(
+            ts.params, plant, q, target, g, lim, aware, 0.0, abs(gains.aC), t, DEFAULT_STEP, monitor, False, cache
+        )
+        snaps += ev is not None
+    return snaps
+
+
+def warm_landing() -> None:
+    """A stability-unaware torus until the robot has snapped and landed (the first snap starts at 0.37 s and
+    lands at 0.385 s), and the widened landing search called directly."""
+    from .kinematics import DEFAULT_STEP, WANT_STABILITY, kernel
+    from .plant import land_chunk
+    from .trajectories import Torus
+
+    if not _periods(Torus(), 0.42, aware=False):  # the premise: a snap, so that the landing search ran
+        raise RuntimeError("the landing family's torus did not snap")
+    P = _table3().params
     q = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
-    alpha = np.array(solve(ts, q, jacobian=False, compliance=False, backbone=False).base_angles)
+    alpha = kernel(P, q, DEFAULT_STEP, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).alpha
     land_chunk(
-        ts.params, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, np.zeros(10),
-        np.zeros(10),
-    )  # fmt: skip
+        P, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, np.zeros(10), np.zeros(10)
+    )
 
 
 def warm_reach() -> None:
     """A regulation at the home tip: the robot settles, the reach monitor judges it and escapes the saddle."""
-    from .simulate import simulate
     from .trajectories import Regulation
 
-    simulate(_table3(), Regulation((0.0, 0.0, 0.06), 2.0), stability_aware=True)
+    _periods(Regulation((0.0, 0.0, 0.06), 2.0), 2.0, aware=True)
 
 
 def warm_loaded() -> None:
