@@ -76,19 +76,18 @@ def open_viewer(app, page_cm):
 def report_camera(client, page, timeout: float = 10.0) -> None:
     """Have the page send the server its camera as it is drawn, and wait for it.
 
-    After a camera move the server sent (the follow, Reset view), the server's copy holds the pose viser computed
-    for the move until the page reports its own; on a busy machine that report can come seconds later, and a
-    point projected with the server's copy then misses what the page shows by tens of pixels.  A viewport one
-    pixel shorter and back makes the page report (its canvas resize handler), without moving the view."""
-    t0 = client.camera.update_timestamp
+    The tests project points with the server's copy of the page's camera; on a busy machine that copy was seconds
+    behind the page after a camera move the server sent (the follow), and a point projected with it missed what
+    the page shows by tens of pixels.  A viewport one pixel shorter and back makes the page report (its canvas
+    resize handler) without moving the view.  The report may still carry the old drawing-buffer height (the
+    renderer resizes it a moment later), so only its arrival is awaited: a pixel of height moves a projected
+    point by well under a pixel."""
     w, h = page.viewport_size["width"], page.viewport_size["height"]
-    page.set_viewport_size({"width": w, "height": h - 1})
-    assert wait_until(lambda: client.camera.update_timestamp > t0 and client.camera.image_height == h - 1, timeout)
-    t1 = client.camera.update_timestamp
-    page.set_viewport_size({"width": w, "height": h})
-    assert wait_until(lambda: client.camera.update_timestamp > t1 and client.camera.image_height == h, timeout), (
-        "the page did not report its camera"
-    )
+    for size in ({"width": w, "height": h - 1}, {"width": w, "height": h}):
+        t0 = client.camera.update_timestamp
+        page.set_viewport_size(size)
+        assert wait_until(lambda: client.camera.update_timestamp > t0, timeout), "the page did not report its camera"
+    wait_until(lambda: client.camera.image_height == h, 2.0)  # the renderer's resize, when it reports it
 
 
 def project(client, p_world) -> tuple[float, float]:
