@@ -71,39 +71,11 @@ def _table3():
     return presets.get("table3")
 
 
-def warm_loop() -> None:
-    """A few closed-loop periods in each mode through ``simulate.control_period`` (the live loop's own body), and
-    the display solves (backbone, compliance)."""
-    from .controller import Gains, JointLimits
-    from .controller.reach import Monitor
-    from .kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
-    from .plant import Plant
-    from .simulate import ModelCache, control_period, home, reach_limit
-
-    ts = _table3()
-    gains, limits = Gains(), JointLimits.uniform(ts.n, 1e-3, 40e-3)
-    g, lim = gains.to_array(), limits.to_array()
-    target = np.array([0.0, -0.01, 0.06])
-    for aware, sign in ((True, 0.0), (False, 0.0), (True, 1.0)):
-        q = home(ts.n, limits)
-        plant = Plant(ts, q, max_step=DEFAULT_STEP)
-        monitor, cache = Monitor(reach_limit(limits)), ModelCache()
-        for k in range(4):
-            q = control_period(
-                ts.params, plant, q, target, g, lim, aware, sign, abs(gains.aC), k * gains.dt, DEFAULT_STEP,
-                monitor, False, cache,
-            )[0]  # fmt: skip
-    empty = np.empty(0, np.int64)
-    q0 = home(ts.n, limits)
-    for want in (WANT_COMPLIANCE | WANT_BACKBONE, WANT_COMPLIANCE, WANT_BACKBONE):
-        kernel(ts.params, q0, DEFAULT_STEP, 0.0, want, empty, 1e-6)
-
-
-def _periods(trajectory, seconds: float, aware: bool) -> int:
+def _periods(trajectory, seconds: float, aware: bool, sign: float = 0.0) -> int:
     """``seconds`` of closed-loop periods on the Table 3 robot through ``simulate.control_period`` (the body of
-    the live loop and of ``simulate()``), with the plant and the reach monitor; returns the snaps.  Not through
-    ``simulate()``: its post-processing (σ_C on every row) belongs to the entry family, and compiled in the
-    families the loop waits for it held up the loop's start."""
+    the live loop and of ``simulate()``), with the plant, the reach monitor and compliance ``sign`` (eq 20);
+    returns the snaps.  Not through ``simulate()``: its post-processing (σ_C on every row) belongs to the entry
+    family, and compiled in the families the loop waits for it held up the loop's start."""
     from .controller import Gains, JointLimits
     from .controller.reach import Monitor
     from .kinematics import DEFAULT_STEP
@@ -121,10 +93,27 @@ def _periods(trajectory, seconds: float, aware: bool) -> int:
         t = k * gains.dt
         target = np.array(trajectory(t), dtype=np.float64)
         q, _, ev, _ = control_period(
-            ts.params, plant, q, target, g, lim, aware, 0.0, abs(gains.aC), t, DEFAULT_STEP, monitor, False, cache
+            ts.params, plant, q, target, g, lim, aware, sign, abs(gains.aC), t, DEFAULT_STEP, monitor, False, cache
         )
         snaps += ev is not None
     return snaps
+
+
+def warm_loop() -> None:
+    """A few closed-loop periods in each mode (:func:`_periods`: the live loop's own body), and the display solves
+    (backbone, compliance)."""
+    from .controller import Gains, JointLimits
+    from .kinematics import DEFAULT_STEP, WANT_BACKBONE, WANT_COMPLIANCE, kernel
+    from .simulate import home
+
+    target = np.array([0.0, -0.01, 0.06])
+    for aware, sign in ((True, 0.0), (False, 0.0), (True, 1.0)):
+        _periods(lambda t: target, 4 * Gains().dt, aware, sign)
+    ts = _table3()
+    empty = np.empty(0, np.int64)
+    q0 = home(ts.n, JointLimits.uniform(ts.n, 1e-3, 40e-3))
+    for want in (WANT_COMPLIANCE | WANT_BACKBONE, WANT_COMPLIANCE, WANT_BACKBONE):
+        kernel(ts.params, q0, DEFAULT_STEP, 0.0, want, empty, 1e-6)
 
 
 def warm_landing() -> None:
