@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from browser import wait_until
 from foxglove_client import FoxgloveClient
 from websockets.exceptions import InvalidStatus
 
@@ -33,15 +34,6 @@ def _client(app, **kw) -> FoxgloveClient:
     return c
 
 
-def _wait(cond, seconds: float = 20.0) -> bool:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_a_client_sees_the_robot_as_the_log_records_it(fox):
     c = _client(fox)
     try:
@@ -64,11 +56,15 @@ def test_a_client_sees_the_robot_as_the_log_records_it(fox):
         robot = su.entities[0]
         assert robot.id == "robot" and robot.frame_id == "base" and len(robot.lines) == 3
         ts = robot.timestamp.seconds + robot.timestamp.nanos * 1e-9  # the step's simulation time
-        # a snapshot's time is the time after its step (the step's row is stamped with its start), so the row at
-        # ts is the next step's: wait until the log has it
-        tables = []
-        assert _wait(lambda: tables.append(fox.session.log.table()) or tables[-1].column("time").to_numpy().max() >= ts)
-        table = tables[-1]
+
+        def table_through_ts():
+            # a snapshot's time is the time after its step (the step's row is stamped with its start), so the row
+            # at ts is the next step's: the log's table once it has that row
+            t = fox.session.log.table()
+            return t if t.column("time").to_numpy().max() >= ts else None
+
+        table = wait_until(table_through_ts, 20.0)
+        assert table is not None, "the log never recorded the step at the snapshot's time"
         k = int(np.argmin(np.abs(table.column("time").to_numpy() - ts)))
         assert table.column("time")[k].as_py() == pytest.approx(ts, abs=1e-9)
         logged_tip = [table.column(f"tip_physical_{a}")[k].as_py() for a in "xyz"]
@@ -98,7 +94,7 @@ def test_a_target_published_on_target_moves_the_robot_and_refusals_are_events(fo
         c.pump(0.3)
         goal = np.array([0.012, -0.006, 0.062])
         c.publish(cid, {"x": goal[0], "y": goal[1], "z": goal[2]})
-        assert _wait(lambda: np.linalg.norm(fox.session.snapshot().tip_physical - goal) < 0.5e-3)
+        assert wait_until(lambda: np.linalg.norm(fox.session.snapshot().tip_physical - goal) < 0.5e-3, 20.0)
         np.testing.assert_allclose(fox.session.snapshot().target, goal)
         c.publish(cid, b"not json")
         c.publish(cid, b"[" * 100_000)  # nested deeper than Python's JSON parser recurses
