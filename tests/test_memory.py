@@ -83,3 +83,37 @@ def test_the_memory_figures_count_what_is_allocated(monkeypatch, tmp_path):
         stop.set()
     row = json.loads(lines[0])
     assert {"RssAnon", "anon_other", "uordblks", "fordblks", "py_blocks"} <= set(row)
+
+
+def test_arrow_writes_the_log_and_its_exports_through_the_system_allocator(tmp_path):
+    """A process that imports the app (as every process of `serve` does) writes its log's Parquet parts and the
+    exports without Arrow's bundled mimalloc: that pool keeps what it frees (app/__init__.py).  Its counter of bytes
+    ever held must stay 0; pyarrow.set_memory_pool alone left the Parquet writer on it (3.8 MB for one part)."""
+    import subprocess
+    import textwrap
+
+    code = textwrap.dedent(
+        f"""
+        import app
+        import pyarrow as pa
+        from app.live.control import formats, log
+        from app.live.control.session import Session
+
+        log.PART_ROWS = 50
+        s = Session("table3", {str(tmp_path)!r})
+        for _ in range(160):
+            s.step_once()
+        s.log.flush()
+        sizes = [len(formats.parquet_bytes(s.log)), len(formats.csv_bytes(s.log))]
+        s.stop()
+        parts = sorted(p.name for p in s.log.path.glob("part-*.parquet"))
+        print(pa.mimalloc_memory_pool().max_memory(), pa.system_memory_pool().max_memory(), len(parts), *sizes)
+        """
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    mimalloc, system, parts, *sizes = (int(x) for x in out.stdout.split()[-5:])
+    assert parts >= 3 and min(sizes) > 0  # the parts were compacted to Parquet and both exports written
+    assert system > 0  # Arrow did allocate, from the system pool
+    assert mimalloc == 0, f"Arrow allocated {mimalloc} bytes from mimalloc"

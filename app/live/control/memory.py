@@ -7,7 +7,10 @@
 - at most two glibc arenas: each thread that allocates under contention otherwise gets an arena of its own
   (up to 8 per core), each fragmenting on its own; the server has some 13 threads.
 - pyarrow allocates from the system allocator (so the two settings above apply to it), not from its bundled
-  mimalloc, which kept every export's buffers: a whole-session export's peak grows with the session.
+  mimalloc, which keeps what it frees: ``ARROW_DEFAULT_MEMORY_POOL=system`` for Arrow's C++ code (the Parquet and
+  CSV writers; set in app/__init__.py, before pyarrow is imported) and :func:`pyarrow.set_memory_pool` for what
+  Python allocates.  With only the latter, writing the log's Parquet parts still went through mimalloc (a 1 GiB
+  reservation in the control process, its resident part growing 1.3 MB a minute).
 
 - :class:`Trimmer`: every few seconds, glibc gives back the free pages inside its heaps (``malloc_trim``).
   Freed small and medium blocks (an export's pieces, a reconnecting tab's messages) otherwise stay in the heap
