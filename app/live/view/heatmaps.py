@@ -7,6 +7,7 @@ the caller at its own rate.
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 
@@ -165,9 +166,14 @@ def _dot(img, theta, box, half, color) -> None:
     img[max(r - half, 0) : r + half + 1, max(c - half, 0) : c + half + 1] = color
 
 
+DECOR_KEPT = 8  # map backgrounds kept: two kinds × a few colour ranges and pairs
+
+
+@functools.lru_cache(maxsize=DECOR_KEPT)
 def _decor(kind: str, lo: float, hi: float, pair=(2, 3)):
     """The static part of a map image (axes in degrees, labels, the colour bar) drawn once by matplotlib, and the
-    axes' pixel box (left, top, right, bottom) that :func:`_render` fills with the map."""
+    axes' pixel box (left, top, right, bottom) that :func:`_render` fills with the map; the last ``DECOR_KEPT``
+    are kept (each σ_C colour range and joint pair is another: unbounded, the pool worker grew with them)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.figure import Figure
@@ -193,9 +199,6 @@ def _decor(kind: str, lo: float, hi: float, pair=(2, 3)):
     return img, (int(np.ceil(x0)), int(np.ceil(h - y1)), int(np.floor(x1)) - 1, int(np.floor(h - y0)) - 1)
 
 
-_DECOR: dict = {}
-
-
 def sigma_range(m) -> tuple[float, float]:
     """Whole decades around the 2nd–98th percentile of σ_C [mm/N] in the stable region (σ_C diverges at the
     boundary, so the extremes would wash out the interior)."""
@@ -215,10 +218,8 @@ def _render(m, threshold: float, sigma_lims: tuple[float, float]) -> tuple[np.nd
     lo, hi = sigma_lims
     out, box = [], None
     for kind in ("S", "sigma"):
-        key = ((kind, lo, hi) if kind == "sigma" else (kind,)) + (m.pair,)
-        if key not in _DECOR:
-            _DECOR[key] = _decor(kind, lo, hi, m.pair)
-        base, box = _DECOR[key]
+        lims = (lo, hi) if kind == "sigma" else (0.0, 1.0)  # S's colour range is fixed
+        base, box = _decor(kind, *lims, tuple(m.pair))
         left, top, right, bottom = box
         w, h = right - left + 1, bottom - top + 1
         n2, n3 = m.stability.shape
