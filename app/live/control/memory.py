@@ -15,8 +15,8 @@
 - :class:`Trimmer`: every few seconds, glibc gives back the free pages inside its heaps (``malloc_trim``).
   Freed small and medium blocks (an export's pieces, a reconnecting tab's messages) otherwise stay in the heap
   as holes that the next allocations do not fill: with exports and preset switches the server's heap held 15 MB
-  free after 3 minutes and its RSS grew 9 MB a minute.  The server trims; the control process
-  does not (a trim holds the allocator's lock for milliseconds, and the loop allocates).
+  free after 3 minutes and its RSS grew 9 MB a minute.  The server and the work pool trim; the control
+  process does not (a trim holds the allocator's lock for milliseconds, and the loop allocates).
 
 Measured with `bench/soak.py` (the README's Benchmarks section).  Elsewhere than glibc: nothing changes.
 """

@@ -32,9 +32,10 @@ class Busy(RuntimeError):
 
 
 def _init() -> None:
-    from app.live.control.memory import settle_allocators
+    from app.live.control.memory import Trimmer, settle_allocators
 
     settle_allocators("pool")
+    Trimmer().start()  # the exports' pieces freed inside the heap: without it a worker grew 3 MB a minute
     _exit_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the terminal's whole group: the server stops us
     try:
