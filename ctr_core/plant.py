@@ -32,7 +32,17 @@ from .kinematics import DEFAULT_STEP, WANT_STABILITY, kernel
 from .kinematics.linalg import det, put, solve_linear
 from .tubes import as_tube_set
 
-__all__ = ["Plant", "SnapEvent", "newton_alpha", "follow", "land", "land_chunk", "LANDING_RULE", "LAND_BUDGET"]
+__all__ = [
+    "Plant",
+    "SnapEvent",
+    "newton_alpha",
+    "follow",
+    "land",
+    "land_chunk",
+    "search_chunk",
+    "LANDING_RULE",
+    "LAND_BUDGET",
+]
 
 TOL = 1e-10  # |α(ψ) − α_cmd|_∞ at convergence [rad]
 MAX_ITER = 40
@@ -51,7 +61,7 @@ LANDING_RULE = (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _newton(P, psi0, r, alpha_cmd, h_max):
     """:func:`newton_alpha` that also returns the number of kernel solves it used (the landing budget's unit)."""
     n = P.shape[0]
@@ -79,7 +89,7 @@ def _newton(P, psi0, r, alpha_cmd, h_max):
     return False, q[:n].copy(), sol.S, sol.min_det, sol.tip_position, used
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def newton_alpha(P, psi0, r, alpha_cmd, h_max):
     """Solve α(ψ_L, β(r)) = α_cmd (N,) [rad] for ψ_L (N,) by Newton from psi0, with A = ∂α/∂ψ_L.
 
@@ -114,7 +124,7 @@ def follow(P, psi0, r0, alpha0, r1, alpha1, h_max):
     return False, last[1], last[2], last[3], last[4]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def land_chunk(P, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget, best, best_b):
     """The widened landing search: Newton from every grid node (ψ_1 fixed, ψ_i + k·GRID for i ≥ 2, |k| ≤ SPAN)
     from node ``idx`` on, until about ``budget`` kernel solves are spent (the start in progress is finished).
@@ -141,7 +151,7 @@ def land_chunk(P, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget
     return idx, used
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def grid_alpha(P, psi_from, r, h_max, idx, budget, out):
     """Actuator angles α (N,) at the multi-start grid nodes (ψ_1 fixed, ψ_i + k·GRID for i ≥ 2, |k| ≤ SPAN), from
     node ``idx`` on, one stability solve each, at most ``budget``; rows of ``out`` (side**(N-1), N) are filled
@@ -276,7 +286,7 @@ def bracket(psi_from, alpha_grid, alpha_cmd):
     return starts
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def refine(P, starts, r, alpha_cmd, exclude, psi_from, direction, h_max, idx, budget, best, best_b):
     """Newton (:func:`newton_alpha`) from ``starts`` (k, N) number ``idx`` on, within about ``budget`` solves,
     keeping the nearest stable candidates ahead / behind the fold in ``best`` / ``best_b`` (see land_chunk).
@@ -290,7 +300,7 @@ def refine(P, starts, r, alpha_cmd, exclude, psi_from, direction, h_max, idx, bu
     return idx, used
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b):
     if not conv or not (S > 0.0) or not (md > 0.0):
         return
@@ -306,6 +316,22 @@ def _keep(conv, psi, S, md, tip, exclude, psi_from, direction, best, best_b):
         slot[3] = md
         put(slot, 4, tip)
         put(slot, 7, psi)
+
+
+@njit(cache=True)
+def search_chunk(P, phase, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget, grid, starts, best, best_b):
+    """One piece of the landing search (:class:`_Search`) from item ``idx`` on, within about ``budget`` solves:
+    ``phase`` 0 fills ``grid`` (:func:`grid_alpha`), 1 runs Newton from ``starts`` (:func:`refine`), 2 from every
+    grid node (:func:`land_chunk`).  Returns (next item, solves used).
+
+    The one compiled entry point of the search: its three phases (inlined here) link the kernel once, where three
+    entry points linked and generated machine code for it three times on a first start."""
+    if phase == 0:
+        nxt = grid_alpha(P, psi_from, r, h_max, idx, budget, grid)
+        return nxt, nxt - idx
+    if phase == 1:
+        return refine(P, starts, r, alpha_cmd, exclude, psi_from, direction, h_max, idx, budget, best, best_b)
+    return land_chunk(P, psi_from, r, alpha_cmd, exclude, direction, h_max, idx, budget, best, best_b)
 
 
 def land(P, psi_from, r, alpha_cmd, exclude, direction, h_max):
@@ -344,7 +370,7 @@ class _Search:
         self.grid = np.full((self.total, n), np.nan)
         self.phase = 0
         self.idx = 0
-        self.starts = None
+        self.starts = np.empty((0, n))  # Newton starts of phase 1 (bracket)
 
     def step(self, P, h_max, budget) -> bool:
         """Spend about ``budget`` kernel solves (``last_spent``: how many; a Newton run in progress is finished, so
@@ -352,54 +378,21 @@ class _Search:
         spent = 0
         self.last_spent = 0
         while spent < budget:
-            left = budget - spent
-            if self.phase == 0:
-                i0 = self.idx
-                self.idx = grid_alpha(P, self.psi_from, self.r, h_max, self.idx, left, self.grid)
-                spent += self.idx - i0
-                self.last_spent = spent
-                if self.idx >= self.total:
-                    self.starts = bracket(self.psi_from, self.grid, self.alpha_cmd)
-                    self.phase, self.idx = 1, 0
-            elif self.phase == 1:
-                self.idx, used = refine(
-                    P,
-                    self.starts,
-                    self.r,
-                    self.alpha_cmd,
-                    self.exclude,
-                    self.psi_from,
-                    self.direction,
-                    h_max,
-                    self.idx,
-                    left,
-                    self.best,
-                    self.best_b,
-                )
-                spent += used
-                self.last_spent = spent
-                if self.idx >= len(self.starts):
-                    if self.best[0] or self.best_b[0]:
-                        return True
-                    self.phase, self.idx = 2, 0  # nothing bracketed: widen to Newton from every grid node
-            else:
-                self.idx, used = land_chunk(
-                    P,
-                    self.psi_from,
-                    self.r,
-                    self.alpha_cmd,
-                    self.exclude,
-                    self.direction,
-                    h_max,
-                    self.idx,
-                    left,
-                    self.best,
-                    self.best_b,
-                )
-                spent += used
-                self.last_spent = spent
-                if self.idx >= self.total:
+            self.idx, used = search_chunk(
+                P, self.phase, self.psi_from, self.r, self.alpha_cmd, self.exclude, self.direction, h_max,
+                self.idx, budget - spent, self.grid, self.starts, self.best, self.best_b,
+            )  # fmt: skip
+            spent += used
+            self.last_spent = spent
+            if self.phase == 0 and self.idx >= self.total:
+                self.starts = bracket(self.psi_from, self.grid, self.alpha_cmd)
+                self.phase, self.idx = 1, 0
+            elif self.phase == 1 and self.idx >= len(self.starts):
+                if self.best[0] or self.best_b[0]:
                     return True
+                self.phase, self.idx = 2, 0  # nothing bracketed: widen to Newton from every grid node
+            elif self.phase == 2 and self.idx >= self.total:
+                return True
         return False
 
     def result(self):

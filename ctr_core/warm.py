@@ -118,9 +118,9 @@ def warm_loop() -> None:
 
 def warm_landing() -> None:
     """A stability-unaware torus until the robot has snapped and landed (the first snap starts at 0.37 s and
-    lands at 0.385 s), and the widened landing search called directly."""
+    lands at 0.385 s), and the widened landing search (phase 2 of plant.search_chunk) called directly."""
     from .kinematics import DEFAULT_STEP, WANT_STABILITY, kernel
-    from .plant import land_chunk
+    from .plant import search_chunk
     from .trajectories import Torus
 
     if not _periods(Torus(), 0.42, aware=False):  # the premise: a snap, so that the landing search ran
@@ -128,9 +128,11 @@ def warm_landing() -> None:
     P = _table3().params
     q = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
     alpha = kernel(P, q, DEFAULT_STEP, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).alpha
-    land_chunk(
-        P, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, np.zeros(10), np.zeros(10)
-    )
+    grid, starts = np.full((17**2, 3), np.nan), np.empty((0, 3))
+    search_chunk(
+        P, 2, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, grid, starts,
+        np.zeros(10), np.zeros(10),
+    )  # fmt: skip
 
 
 def warm_reach() -> None:
