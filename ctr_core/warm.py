@@ -128,9 +128,9 @@ def warm_landing() -> None:
     P = _table3().params
     q = np.array([0.0, 0.0, 0.0, 0.02, 0.02, 0.02])
     alpha = kernel(P, q, DEFAULT_STEP, 0.0, np.int64(WANT_STABILITY), np.empty(0, np.int64), 1e-6).alpha
-    grid, starts = np.full((17**2, 3), np.nan), np.empty((0, 3))
+    unused = np.empty((0, 3))  # phase 2 reads neither the grid nor the starts; same types as the live search's
     search_chunk(
-        P, 2, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, grid, starts,
+        P, 2, q[:3].copy(), q[3:].copy(), alpha, q[None, :3].copy(), np.ones(3), 2e-3, 0, 1, unused, unused,
         np.zeros(10), np.zeros(10),
     )  # fmt: skip
 

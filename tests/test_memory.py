@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 
 import pytest
@@ -106,11 +107,11 @@ def test_arrow_writes_the_log_and_its_exports_through_the_system_allocator(tmp_p
         s.log.flush()
         sizes = [len(formats.parquet_bytes(s.log)), len(formats.csv_bytes(s.log))]
         s.stop()
-        parts = sorted(p.name for p in s.log.path.glob("part-*.parquet"))
-        print(pa.mimalloc_memory_pool().max_memory(), pa.system_memory_pool().max_memory(), len(parts), *sizes)
+        parts = len(list(s.log.path.glob("part-*.parquet")))
+        print(pa.mimalloc_memory_pool().max_memory(), pa.system_memory_pool().max_memory(), parts, *sizes)
         """
     )
-    env = {k: v for k, v in __import__("os").environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
+    env = {k: v for k, v in os.environ.items() if k != "ARROW_DEFAULT_MEMORY_POOL"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     mimalloc, system, parts, *sizes = (int(x) for x in out.stdout.split()[-5:])
