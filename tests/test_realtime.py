@@ -28,6 +28,9 @@ def quick():
     CALLS.append("quick")
 def fail():
     raise RuntimeError("this family cannot compile")
+def held_here():  # loads slowly in the test's own process only; compiles at once in a worker
+    while os.getpid() == int(os.environ["CTR_TEST_HOLD_PID"]) and not os.path.exists(os.environ["CTR_TEST_RELEASE"]):
+        time.sleep(0.02)
 def counted():
     time.sleep(0.5)  # long enough that the second program starts its worker before the first one stamps
     with open(os.environ["CTR_TEST_RELEASE"] + ".runs", "a") as f:
@@ -122,6 +125,36 @@ def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loo
         r = httpx.post(f"{api}/api/target", json={"x": 0, "y": 0, "z": 50}, timeout=5)
         assert r.status_code == 200
         assert "compiling kernels (" in out.getvalue() and "a slow family" in out.getvalue()
+    finally:
+        app.stop()
+
+
+def test_the_robot_moves_while_the_server_still_loads_what_its_view_calls(fams, tmp_path, monkeypatch):
+    """A warm start: the loop runs in its own process as soon as that process has its kernels; the server's own
+    loads (the view's meshes: compiled already) do not hold it up, and the 3D view is built once they are done."""
+    import os
+
+    from app.live.control.kernels import APP_FAMILIES, SERVER_FAMILIES, Kernels
+    from app.live.server import App
+
+    name, release = fams
+    monkeypatch.setenv("CTR_TEST_HOLD_PID", str(os.getpid()))
+    families = APP_FAMILIES + (Family("view", f"{name}:held_here", "a family the view calls"),)
+    kernels = Kernels(families=families, here=SERVER_FAMILIES + ("view",))
+    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s", kernels=kernels).start(wait=False)
+    try:
+        api = f"http://127.0.0.1:{app.api_port}"
+        assert wait_until(lambda: httpx.get(f"{api}/api/health", timeout=5).json()["status"] == "ok", 60)
+        h = httpx.get(f"{api}/api/health", timeout=5).json()
+        assert h["running"] and h["kernels"]["status"] == "background" and "loading" in h["kernels"]["text"]
+        assert app.viewer is None and not app.ready.is_set()  # the view waits for its load
+        tip = httpx.get(f"{api}/api/state", timeout=5).json()["tip_mm"]
+        r = httpx.post(f"{api}/api/target", json={"x": tip[0], "y": tip[1] + 2.0, "z": tip[2]}, timeout=5)
+        assert r.status_code == 200
+        assert wait_until(lambda: httpx.get(f"{api}/api/state", timeout=5).json()["tip_mm"][1] > tip[1] + 1.0, 10)
+        release.write_text("go")
+        assert app.ready.wait(30) and app.boot_error is None and app.viewer is not None
+        assert httpx.get(f"{api}/api/health", timeout=5).json()["kernels"]["status"] in ("ready", "background")
     finally:
         app.stop()
 

@@ -169,28 +169,39 @@ class App:
             return
         a = self._args
         session = Session(a["preset"], a["sessions_dir"], kernels=self.kernels, process=a["process"])
-        while not self.kernels.wait_loop(0.25):
-            if self._stopping.is_set():
-                session.stop()
-                return
         if a["dt"] is not None:
             session.set_gains(dt=a["dt"])
         if a["scene"] is not None:  # an app/obstacles.SceneMesh (--scene)
             session.set_scene(a["scene"])
-        if self._stopping.is_set():
-            session.stop()
+        self.session = session
+        # A loop in a process of its own: Session returned once that process had loaded every kernel the loop
+        # reaches, so the robot moves now, and the API with it, while this process loads what its view calls
+        # (the meshes: compiled already, a load from the cache).  A loop in a thread of this one waits for them.
+        if a["process"] and not self._stopping.is_set():
+            self._start_loop(session)
+        if not self._wait_loop_kernels():
             return
         self._panel.remove()
-        viewer = Viewer(
+        self.viewer = Viewer(
             session, self.host, self.port, light=a["light"], access=self.access, api_port=self.api_port,
             server=self.server, guard=self.guard,
         )  # fmt: skip
-        self.session, self.viewer = session, viewer
-        self._switch.app = make_api(session, self.viewer_url, self.access)
         gc.collect()
         gc.freeze()  # the ~200k objects of the start-up (numba, viser) are never scanned again: shorter GC pauses
+        if not a["process"]:
+            self._start_loop(session)
+        self.viewer.start()
+
+    def _start_loop(self, session: Session) -> None:
         session.start()
-        viewer.start()
+        self._switch.app = make_api(session, self.viewer_url, self.access)
+
+    def _wait_loop_kernels(self) -> bool:
+        """Until this process has loaded its families (True), or a stop (False; App.stop stops the session)."""
+        while not self.kernels.wait_loop(0.25):
+            if self._stopping.is_set():
+                return False
+        return not self._stopping.is_set()
 
     def stop(self) -> None:
         """Stop everything, at any moment (a compile in progress goes on in its worker and is cached)."""

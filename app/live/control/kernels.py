@@ -48,6 +48,12 @@ class Kernels:
         return self.compiler.ready(self.loop_families)
 
     @property
+    def loop_compiled(self) -> bool:
+        """Every family the server reaches is compiled (a loop in a process of its own can run; what this process
+        still loads is a load from the cache, in the background)."""
+        return all(self.compiler.compiled(n) for n in self.loop_families)
+
+    @property
     def ready(self) -> bool:
         return self.compiler.ready([f.name for f in self.families])
 
@@ -64,7 +70,7 @@ class Kernels:
         if self.ready:
             return "ready"
         p = self.compiler.progress()
-        where = "" if not self.loop_ready else " (in the background)"
+        where = "" if not self.loop_compiled else " (in the background)"
         if not p["compiling"]:
             return f"loading the compiled kernels ({p['done']} of {p['total']} ready)"
         return f"compiling kernels ({p['done']} of {p['total']}){where}, {FIRST_START}: {', '.join(p['compiling'])}"
@@ -73,7 +79,7 @@ class Kernels:
         """For /api/health: status, families done of total, what compiles now, seconds since the start."""
         p = self.compiler.progress()
         return {
-            "status": "ready" if self.ready else ("background" if self.loop_ready else "compiling"),
+            "status": "ready" if self.ready else ("background" if self.loop_compiled else "compiling"),
             "done": p["done"],
             "total": p["total"],
             "compiling": p["compiling"],
@@ -99,7 +105,7 @@ class Kernels:
     def wait_compiled(self, timeout: float | None = None) -> bool:
         """Every family the server reaches is compiled into the cache (another process may load it now)."""
         t_end = None if timeout is None else time.monotonic() + timeout
-        while not all(self.compiler.compiled(n) for n in self.loop_families):
+        while not self.loop_compiled:
             if self.compiler.error or (t_end is not None and time.monotonic() > t_end):
                 return False
             time.sleep(0.05)
