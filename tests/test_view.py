@@ -28,6 +28,29 @@ def test_decimation_keeps_every_peak_and_dip():
     assert np.all(np.diff(d[:, 0]) >= 0) and d[0, 0] == 0.0 and d[-1, 0] == t[-1]
 
 
+@pytest.mark.parametrize("n, max_points", [(1001, 1000), (12_345, 500), (99_999, 1000), (50_000, 7)])
+def test_decimation_is_each_buckets_extremes_in_their_order(n, max_points):
+    """Against the definition, one bucket at a time: its first and last times, and per column the rows of its
+    finite minimum and maximum (the first of equal ones; a column with none gives the bucket's first row)."""
+    rng = np.random.default_rng(n)
+    d = np.column_stack([np.arange(n) * 0.005, rng.normal(size=(n, 3))])
+    d[rng.integers(0, n, n // 10), 1] = np.nan
+    d[: n // 3, 2] = np.nan  # a column without one finite value in many buckets
+    d[rng.integers(0, n, n // 50), 3] = np.inf
+    got = decimate(d, max_points)
+    size = -(-n // (max_points // 2))
+    assert len(got) <= max_points and got.shape == (2 * len(range(0, n, size)), 4)
+    for k, s in enumerate(range(0, n, size)):
+        seg = d[s : s + size]
+        assert got[2 * k, 0] == seg[0, 0] and got[2 * k + 1, 0] == seg[-1, 0]
+        for c in range(1, 4):
+            v = seg[:, c]
+            ok = np.isfinite(v)
+            lo = int(np.argmin(np.where(ok, v, np.inf)))
+            hi = int(np.argmax(np.where(ok, v, -np.inf)))
+            np.testing.assert_array_equal(got[2 * k : 2 * k + 2, c], (v[min(lo, hi)], v[max(lo, hi)]))
+
+
 def test_history_windows_and_snap_markers():
     h = PlotHistory(capacity=8)
     for k in range(3000):  # grows past its first capacity

@@ -29,7 +29,7 @@ CATCH_UP_S = 0.5  # a loop further behind the wall clock than this resynchronise
 COMMAND_TIMEOUT_S = 2.0  # a caller waiting for its command gives up after this
 STOP_TIMEOUT_S = 5.0
 SPIN_S = 3e-4  # the last 0.3 ms before a period's start are waited by spinning (wait_until)
-PUBLISH_S = 0.004  # a new Snapshot at most every 4 ms (every period at 200 Hz; at 1 kHz every 4th), or at once
+PUBLISH_S = 0.01  # a new Snapshot at most every 10 ms (3 for each frame of the 30 Hz view), or at once
 # when commands were applied or the robot snapped
 STEP_HISTORY = 2000  # step times kept for the percentiles
 

@@ -57,28 +57,28 @@ class PlotHistory:
 
 
 def decimate(d: np.ndarray, max_points: int) -> np.ndarray:
-    """Rows of ``d`` (time first) reduced to at most ``max_points``: per bucket of consecutive rows, the
-    bucket's first and last times carry each column's extreme values in the order they occur, so peaks and dips
-    stay visible (a column's value may move by up to one bucket in time)."""
+    """Rows of ``d`` (time first) reduced to at most ``max_points``: per bucket of consecutive rows (all of one
+    length but the last, which is shorter), the bucket's first and last times carry each column's extreme finite
+    values in the order they occur, so peaks and dips stay visible (a value may move by up to one bucket in time).
+    A column at a time, every bucket at once (the GIL-holding Python per bucket cost the server's threads)."""
     n = len(d)
     if n <= max_points:
         return d
-    buckets = max_points // 2
-    edges = np.linspace(0, n, buckets + 1).astype(int)
+    size = -(-n // (max_points // 2))  # rows per bucket
+    starts = np.arange(0, n, size)
+    buckets = len(starts)
     out = np.empty((2 * buckets, d.shape[1]))
-    for b in range(buckets):
-        seg = d[edges[b] : edges[b + 1]]
-        out[2 * b, 0], out[2 * b + 1, 0] = seg[0, 0], seg[-1, 0]
-        vals = seg[:, 1:]
-        with np.errstate(invalid="ignore"):
-            finite = np.isfinite(vals)
-            lo = np.where(finite, vals, np.inf).argmin(axis=0)
-            hi = np.where(finite, vals, -np.inf).argmax(axis=0)
-        cols = np.arange(vals.shape[1])
-        first = np.minimum(lo, hi)
-        second = np.maximum(lo, hi)
-        out[2 * b, 1:] = vals[first, cols]
-        out[2 * b + 1, 1:] = vals[second, cols]
+    out[0::2, 0], out[1::2, 0] = d[starts, 0], d[np.minimum(starts + size, n) - 1, 0]
+    pad = buckets * size - n  # the last bucket repeats its last row up to the common length
+    b = np.arange(buckets)
+    for c in range(1, d.shape[1]):
+        v = d[:, c] if not pad else np.concatenate([d[:, c], np.full(pad, d[-1, c])])
+        v = v.reshape(buckets, size)
+        bad = ~np.isfinite(v)
+        lo = np.where(bad, np.inf, v).argmin(axis=1)  # the first of equal ones; none finite: the first row
+        hi = np.where(bad, -np.inf, v).argmax(axis=1)
+        out[0::2, c] = v[b, np.minimum(lo, hi)]
+        out[1::2, c] = v[b, np.maximum(lo, hi)]
     return out
 
 
