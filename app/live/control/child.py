@@ -8,6 +8,7 @@ from __future__ import annotations
 import gc
 import os
 import signal
+import sys
 import threading
 import time
 from types import SimpleNamespace
@@ -17,6 +18,7 @@ from app.live.control.loop import ControlLoop, _Pending
 
 STATS_EVERY_S = 0.25  # the loop's statistics come with the snapshots this often
 CHILD_PRIORITY = 5  # SCHED_FIFO priority of the control process's threads (its loop thread asks for 10)
+SWITCH_S = 5e-4  # this process's switch interval: the loop, woken, waits at most this long for the GIL
 
 
 class SharedSlot:
@@ -124,6 +126,7 @@ def child_main(cmd, out, slots, preload=()) -> None:
     from app.live.control.memory import settle_allocators
 
     settle_allocators("control")
+    sys.setswitchinterval(SWITCH_S)  # a spawned process starts at Python's 5 ms, a whole period at 200 Hz
     try:  # every thread of this process (sender, log writer) above the server and the browsers: one that holds
         # the interpreter lock the control thread waits for must not be preempted; the loop's own thread asks
         # for a higher priority still (loop.ControlLoop._raise_priority)
