@@ -6,6 +6,7 @@ ctr_core/warm.py, app/live/control/loop.py, app/live/control/pool.py)."""
 from __future__ import annotations
 
 import io
+import os
 import time
 import uuid
 
@@ -132,8 +133,6 @@ def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loo
 def test_the_robot_moves_while_the_server_still_loads_what_its_view_calls(fams, tmp_path, monkeypatch):
     """A warm start: the loop runs in its own process as soon as that process has its kernels; the server's own
     loads (the view's meshes: compiled already) do not hold it up, and the 3D view is built once they are done."""
-    import os
-
     from app.live.control.kernels import APP_FAMILIES, SERVER_FAMILIES, Kernels
     from app.live.server import App
 

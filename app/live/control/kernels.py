@@ -26,9 +26,9 @@ SERVER_FAMILIES = ("entry", "meshes")  # what the view and the API call when the
 class Kernels:
     """The server's kernels: compiled by a :class:`ctr_core.warm.Compiler`, loaded here but for ``POOL_ONLY``.
 
-    ``status``: "ready" once every family is compiled, else what is being done; ``loop_ready``: every family the
-    control loop, the view and the API can reach is loaded in this process.  On a warm cache everything is
-    loaded at once and nothing is said."""
+    ``status``: "ready" once every family is compiled, else what is being done; ``loop_compiled``: every family
+    the control loop, the view and the API can reach is compiled (:meth:`wait_loop`: and loaded in this process).
+    On a warm cache everything is loaded at once and nothing is said."""
 
     def __init__(self, jobs: int | None = None, out=None, families=APP_FAMILIES, pool_only=POOL_ONLY, here=None):
         """``here``: the families this process loads (default: every one but ``pool_only``); a server whose loop
@@ -42,11 +42,6 @@ class Kernels:
         self._watch: threading.Thread | None = None
 
     # ------------------------------------------------------------------ reading
-    @property
-    def loop_ready(self) -> bool:
-        """Every family the server reaches is compiled, and those of this process are loaded."""
-        return self.compiler.ready(self.loop_families)
-
     @property
     def loop_compiled(self) -> bool:
         """Every family the server reaches is compiled (a loop in a process of its own can run; what this process
