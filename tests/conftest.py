@@ -34,9 +34,9 @@ BROWSER_FILES = ("test_browser.py", "test_browser_replay.py")  # the files that 
 
 
 def pytest_collection_modifyitems(config, items):
-    """Groups for pytest-xdist's ``--dist loadgroup`` (``./scripts/test -n 2``): each test file is one group (it
-    runs on one worker with its module's server), and the files that drive chromium share one, so two browsers
-    never draw at once (software WebGL takes a core each; a page starved of it reports its camera late)."""
+    """Groups for pytest-xdist's ``--dist loadgroup`` (``./scripts/test`` runs two workers): each test file is one
+    group (it runs on one worker with its module's server), and the files that drive chromium share one, so two
+    browsers never draw at once (software WebGL takes a core each; a page starved of it reports its camera late)."""
     for item in items:
         name = item.path.name
         item.add_marker(pytest.mark.xdist_group("browser" if name in BROWSER_FILES else name))

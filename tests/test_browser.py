@@ -56,6 +56,7 @@ def test_ticking_stability_aware_reaches_the_server(live):
     assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
 
 
+@pytest.mark.slow
 def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     app, page, client = live
     app.session.set_target([0.0, -0.03, 0.045])
@@ -502,6 +503,7 @@ def test_no_request_leaves_the_machine(live, which):
     assert requests and not foreign, foreign
 
 
+@pytest.mark.slow
 def test_maps_for_two_and_four_tubes(live):
     """Two tubes: the S and σ_C curves over θ_2; four tubes: the map of the pair chosen in the page."""
     from test_tubefile import robot

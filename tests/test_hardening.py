@@ -140,6 +140,7 @@ def test_exports_stream_from_disk(api):
 
 
 # ---------------------------------------------------------------------- token (servers beyond loopback)
+@pytest.mark.slow
 def test_token_guards_api_and_viewer(tmp_path):
     a = App(port=0, api_port=0, sessions_dir=tmp_path, token="s3cret-token").start()
     try:
@@ -437,6 +438,7 @@ def _serve(*args, timeout=120):
 
 
 @pytest.mark.parametrize("which", ["--port", "--api-port"])
+@pytest.mark.slow
 def test_a_busy_port_is_one_clear_error_and_no_file(tmp_path, which):
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
@@ -470,6 +472,7 @@ def test_the_page_shows_what_is_degraded(thread_app, monkeypatch):
     assert wait_until(lambda: not md.visible)
 
 
+@pytest.mark.slow
 def test_a_server_beyond_loopback_warns_prints_its_address_and_a_token(tmp_path):
     p = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--host", "0.0.0.0", "--port", str(free_port())]

@@ -264,6 +264,7 @@ def test_smoothed_model_accurate_at_default_step(table3):
         checked += 1
 
 
+@pytest.mark.slow
 def test_lanes_do_not_change_the_numbers(table3):
     """A robot's S and tip are the same bits whether it is solved alone (its columns spread over the lanes) or as
     one of four robots side by side (kinematics.batch_solve), and whatever its neighbours are."""

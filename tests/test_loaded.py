@@ -189,6 +189,7 @@ def _arc(R, psi1: float, kappa: float, a: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("a_mm", [2.0, 4.0, 7.5])
+@pytest.mark.slow
 def test_a_load_back_from_the_tip_is_the_shortened_robot_tip_loaded_and_its_free_arc(table3, a_mm):
     """A force a back from the tip (on tube 1's stretch beyond tube 2) against an independent construction: the
     stretch beyond the load carries nothing, so it is a rigid arc on the loaded frame there, and the robot up to

@@ -138,6 +138,7 @@ def test_bad_scene_files_get_one_clear_line(tmp_path, make, kwargs, words):
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.slow
 def test_a_served_app_reports_clearance_and_contact_and_logs_them(tmp_path):
     """serve --scene: /api/state's clearance_mm follows the robot (over real HTTP), contact starts and ends as the
     robot moves into and out of the mesh, each an event, and the log's clearance column holds the values."""

@@ -94,6 +94,7 @@ def test_two_programs_starting_at_once_compile_a_family_once(fams):
     assert len(runs) == 1, f"the family ran {len(runs)} times"
 
 
+@pytest.mark.slow
 def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loop_runs(fams, tmp_path):
     from app.live.control.kernels import APP_FAMILIES, Kernels
     from app.live.server import App
@@ -130,6 +131,7 @@ def test_both_ports_answer_while_compiling_and_health_is_never_ok_before_the_loo
         app.stop()
 
 
+@pytest.mark.slow
 def test_the_robot_moves_while_the_server_still_loads_what_its_view_calls(fams, tmp_path, monkeypatch):
     """A warm start: the loop runs in its own process as soon as that process has its kernels; the server's own
     loads (the view's meshes: compiled already) do not hold it up, and the 3D view is built once they are done."""

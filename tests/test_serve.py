@@ -59,6 +59,7 @@ def session_rows(tmp_path) -> int:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_serve_stops_cleanly_and_loses_nothing(tmp_path, sig):
     p, url, view = start(tmp_path)
     httpx.post(url + "/api/target", json={"x": 5, "y": -25, "z": 50})
@@ -74,6 +75,7 @@ def test_serve_stops_cleanly_and_loses_nothing(tmp_path, sig):
     assert session_rows(tmp_path) == int(m.group(1)) >= steps  # every step made is on disk
 
 
+@pytest.mark.slow
 def test_kill_9_loses_at_most_the_last_second(tmp_path):
     p, url, _ = start(tmp_path)
     time.sleep(1.0)

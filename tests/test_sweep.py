@@ -35,6 +35,7 @@ def test_grid_and_random_specs():
             parse_vary(bad, 3 if ":" in bad[0] else None, 0)
 
 
+@pytest.mark.slow
 def test_embedded_sweep_one_row_per_point_then_resume(tmp_path):
     out = tmp_path / "sw"
     vary = ["threshold=0,0.2", "controller=aware,unaware"]
@@ -77,6 +78,7 @@ def external_cluster(tmp_path_factory):
             cwd=tmp_path,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )
     ]
     time.sleep(1.5)
@@ -99,6 +101,7 @@ def external_cluster(tmp_path_factory):
             cwd=tmp_path,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its own group: the nanny's workers go with it
         )
     )
     from distributed import Client
@@ -106,19 +109,15 @@ def external_cluster(tmp_path_factory):
     with Client(addr, timeout="30s") as c:
         c.wait_for_workers(2, timeout=60)
     yield addr
-    try:  # the scheduler closes its workers and itself (faster than each nanny's own SIGTERM shutdown)
-        with Client(addr, timeout="10s") as c:
-            c.shutdown()
-    except Exception:
-        pass
+    # Killed, not shut down: the scheduler's orderly shutdown of nannies and workers took 8.5 s of the run.  Each
+    # process is its own group (the nanny's workers with it), and everything it wrote is under tmp_path.
     for p in procs[::-1]:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    for p in procs:
         try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    for p in procs:
+        p.wait(10)
 
 
 def test_sweep_on_a_cluster_by_address(tmp_path, external_cluster):
@@ -193,6 +192,7 @@ def test_map_command_writes_png_and_grid(tmp_path):
     assert d["stable"].shape == (10, 20) and (tmp_path / "workspace.png").stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_a_task_that_kills_its_worker_every_time_is_recorded_and_the_rest_finish():
     from crashers import crash_on
 

@@ -83,6 +83,7 @@ def test_connectivity_wraps_the_angles_and_stops_at_unstable_walls():
     assert not W._flood(st.ravel(), shape, np.array([True, False]), 3 * 3).any()  # an unstable start: nothing
 
 
+@pytest.mark.slow
 def test_the_traditional_scale_is_where_the_snap_check_changes_its_answer():
     ts, lim = presets.get("table3"), presets.limits("table3")
     assert snap_check(ts, lim).can_snap
@@ -120,6 +121,7 @@ def test_the_command_writes_its_files_and_resumes(tmp_path, capsys):
     assert main([*args, "--cell", "-1"]) == 2 and "cell" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_design_ranks_designs_by_their_connected_workspace_on_dask(tmp_path):
     from app.cli import main
     from ctr_core import tubefile
@@ -136,6 +138,7 @@ def test_design_ranks_designs_by_their_connected_workspace_on_dask(tmp_path):
     assert all(v > 0 for v in vols.values())
 
 
+@pytest.mark.slow
 def test_the_live_workspace_view_shows_the_tip_and_goes_there_without_a_snap(app):
     from browser import wait_until
 
