@@ -205,11 +205,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from app.startcheck import StartError, check_start
+
+    ports = [(args.port, "3D view", "--port"), (args.api_port, "API", "--api-port")]
+    if args.foxglove_port:
+        ports.append((args.foxglove_port, "Foxglove bridge", "--foxglove-port"))
+    try:  # before anything starts: a busy port or an unusable folder is one line at once
+        check_start(args.host, ports, args.sessions_dir)
+    except StartError as exc:
+        raise ValueError(str(exc)) from None
     if not args.loop_thread:  # the control process imports and loads its kernels beside the server's imports
         from app.live.control.prestart import prestart
 
         prestart()
-    from app.live.server import StartError, serve
+    from app.live.server import serve
     from ctr_core import presets
 
     presets.get(args.preset)
@@ -225,7 +234,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from app.live.replay.serve import serve_replay
-    from app.live.server import StartError
+    from app.startcheck import StartError
 
     try:
         return serve_replay(args.file, args.host, args.port, args.api_port, token=args.token)

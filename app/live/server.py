@@ -5,7 +5,6 @@ from __future__ import annotations
 import gc
 import os
 import signal
-import socket
 import sys
 import threading
 import time
@@ -17,17 +16,13 @@ from app.live.api.routes import make_api
 from app.live.api.starting import starting_api
 from app.live.control.commands import LIVE_DT
 from app.live.control.kernels import SERVER_FAMILIES, Kernels
-from app.live.control.log import LogUnwritable, check_sessions_dir
 from app.live.control.memory import Trimmer, settle_allocators
 from app.live.control.session import Session
 from app.live.view.client_guard import ClientGuard
 from app.live.view.start_panel import StartPanel
 from app.live.view.viewer import Viewer, make_server
+from app.startcheck import StartError, check_start, free_port
 from ctr_core import presets
-
-
-class StartError(RuntimeError):
-    """The server cannot start (a port in use, a sessions folder that cannot take logs); nothing was created."""
 
 
 class App:
@@ -68,17 +63,7 @@ class App:
         ports = [(port, "3D view", "--port"), (api_port, "API", "--api-port")]
         if foxglove_port is not None:
             ports.append((foxglove_port, "Foxglove bridge", "--foxglove-port"))
-        if len({p for p, _, _ in ports}) < len(ports):
-            raise StartError(f"the 3D view, the API and the Foxglove bridge need different ports ({ports})")
-        for p, what, flag in ports:
-            if not port_free(host, p):
-                raise StartError(
-                    f"port {p} on {host} ({what}) is in use, by another ctr-teleop?  Choose another with {flag}"
-                )
-        try:
-            check_sessions_dir(sessions_dir)
-        except LogUnwritable as exc:
-            raise StartError(str(exc)) from None
+        check_start(host, ports, sessions_dir)
         try:
             presets.get(preset)  # a bad name or tube file: refused now, not after the compile
         except ValueError as exc:
@@ -257,25 +242,6 @@ def _raise_process_priority(nice: int = -5) -> int | None:
         return nice
     except (AttributeError, PermissionError, OSError):
         return None
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free on ``host`` now (the OS picks it)."""
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
-
-
-def port_free(host: str, port: int) -> bool:
-    """Whether a server could listen on host:port now (as uvicorn and viser do, with SO_REUSEADDR)."""
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-            s.listen(1)
-        except OSError:
-            return False
-    return True
 
 
 def serve(

@@ -42,31 +42,15 @@ import pyarrow.compute as pc
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
+from app.live.control.sessions_dir import LogUnwritable, check_sessions_dir
 from ctr_core import logschema
 
 FLUSH_S = 0.25
 PART_ROWS = 12_000  # one minute of 5 ms steps per Parquet part
 MAX_PENDING = 4000  # rows kept in memory while the disk refuses them (20 s of steps)
-MAX_EVENTS_KEPT = 5000
-REFUSALS_PER_S = 20  # refused commands recorded per second at most (a hostile client cannot fill the disk)  # events kept in memory for the page and /api/events.json (all of them are on disk)
+MAX_EVENTS_KEPT = 5000  # events kept in memory for the page and /api/events.json (all of them are on disk)
+REFUSALS_PER_S = 20  # refused commands recorded per second at most (a hostile client cannot fill the disk)
 ZSTD_LEVEL = 9
-
-
-class LogUnwritable(OSError):
-    """The sessions folder cannot take a log (not a folder, read-only, full)."""
-
-
-def check_sessions_dir(directory) -> None:
-    """Make the sessions folder if needed and check that logs can be written there, or LogUnwritable."""
-    d = Path(directory)
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise LogUnwritable(f"cannot use {str(d)!r} for session logs: {exc.strerror or exc}") from None
-    if not d.is_dir():
-        raise LogUnwritable(f"cannot use {str(d)!r} for session logs: it is not a folder")
-    if not os.access(d, os.W_OK | os.X_OK):
-        raise LogUnwritable(f"cannot write session logs to {str(d)!r}: permission denied (read-only?)")
 
 
 FLOAT64 = ("time", "wall_time")  # stored at full precision (a wall clock in float32 would step by 2 minutes)

@@ -84,8 +84,9 @@ class ReplayApp:
 
     def __init__(self, path, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, token=None):
         from app.live.api.access import Access
-        from app.live.server import ApiServer, StartError, free_port, port_free
+        from app.live.server import ApiServer
         from app.live.view.viewer import Viewer
+        from app.startcheck import StartError, free_port, port_free
 
         port = port or free_port(host)
         api_port = api_port or free_port(host)
@@ -101,7 +102,7 @@ class ReplayApp:
         self._api = ApiServer(replay_api(self.session, self.viewer_url, self.access), host, api_port, "ctr-replay-api")
 
     def start(self) -> ReplayApp:
-        from app.live.server import StartError
+        from app.startcheck import StartError
 
         self.viewer.start()
         if not self._api.start():  # said, as the live app says it (it went on silently before)
