@@ -13,8 +13,9 @@ CSV and JSON every 30 s.  Prints one line per minute:
 ``stall_ms``: the longest gap between two control steps in the minute, minus the 5 ms period (the loop's own
 ``max_gap_ms``, sampled every second over its last 1000 steps); ``export_stall_ms``: the same, right after an
 export.  ``late``: missed deadlines in the minute.  ``api_p99_ms``: the 99th percentile of the operator's
-requests in the minute (issue 23's bound: 50 ms during the soak with a tab).  At the end: RSS growth per minute (a line fit), totals, and
-whether the server stayed healthy.  The baseline in the same run is the first minute.
+requests in the minute (issue 23's bound: 50 ms during the soak with a tab).  At the end: RSS growth per minute (a
+line fit), totals, the latencies by request (a preset switch re-solves the robot and rebuilds the view) and without
+the preset switches, and whether the server stayed healthy.  The baseline in the same run is the first minute.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ import numpy as np
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
+
+
+def _percentiles(ms: list[float]) -> dict:
+    return {"calls": len(ms), "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99))} if ms else {}
 
 
 def rss_mb(pid: int) -> float:
@@ -95,6 +100,7 @@ class Operator:
         self.rng = np.random.default_rng(seed)
         self.codes: dict[int, int] = {}
         self.latency_ms: list[float] = []
+        self.latency_by_path: dict[str, list[float]] = {}  # the same, by "METHOD /path"
         self.presets = ["table3", "table4", "table3-stiffness"]
 
     def call(self, method: str, path: str, **kw):
@@ -108,7 +114,9 @@ class Operator:
             self.codes[-1] = self.codes.get(-1, 0) + 1
             return None
         finally:
-            self.latency_ms.append((time.perf_counter() - t) * 1e3)
+            ms = (time.perf_counter() - t) * 1e3
+            self.latency_ms.append(ms)
+            self.latency_by_path.setdefault(f"{method} {path}", []).append(ms)
 
     def act(self) -> None:
         rng = self.rng
@@ -318,6 +326,17 @@ def main(argv=None) -> int:
             "p99": float(np.percentile(op.latency_ms, 99)) if op.latency_ms else None,
             "max": float(np.max(op.latency_ms)) if op.latency_ms else None,
         },
+        "api_ms_by_request": {  # a preset switch re-solves the robot and rebuilds the view: apart from the rest
+            k: {
+                "calls": len(v),
+                "p50": round(float(np.percentile(v, 50)), 1),
+                "p99": round(float(np.percentile(v, 99)), 1),
+            }
+            for k, v in sorted(op.latency_by_path.items())
+        },
+        "api_ms_without_preset_switches": _percentiles(
+            [ms for k, v in op.latency_by_path.items() if k != "PUT /api/preset" for ms in v]
+        ),
         "browser_reconnects": status.get("reconnects", 0),
         "quiet_gap_ms": quiet_before,
         "export_rows": rows_now,
