@@ -205,13 +205,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from app.startcheck import StartError, check_start
+    from app.startcheck import StartError, check_start, server_ports
 
-    ports = [(args.port, "3D view", "--port"), (args.api_port, "API", "--api-port")]
-    if args.foxglove_port:
-        ports.append((args.foxglove_port, "Foxglove bridge", "--foxglove-port"))
     try:  # before anything starts: a busy port or an unusable folder is one line at once
-        check_start(args.host, ports, args.sessions_dir)
+        check_start(args.host, server_ports(args.port, args.api_port, args.foxglove_port), args.sessions_dir)
     except StartError as exc:
         raise ValueError(str(exc)) from None
     if not args.loop_thread:  # the control process imports and loads its kernels beside the server's imports

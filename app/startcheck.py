@@ -34,9 +34,17 @@ def port_free(host: str, port: int) -> bool:
     return True
 
 
-def check_start(host: str, ports, sessions_dir) -> None:
+def server_ports(port: int, api_port: int, foxglove_port: int | None = None) -> list[tuple[int, str, str]]:
+    """The live server's ports as :func:`check_ports` takes them: (port, what it serves, the flag that sets it)."""
+    ports = [(port, "3D view", "--port"), (api_port, "API", "--api-port")]
+    if foxglove_port is not None:
+        ports.append((foxglove_port, "Foxglove bridge", "--foxglove-port"))
+    return ports
+
+
+def check_ports(host: str, ports) -> None:
     """StartError unless every one of ``ports`` ((port, what, flag); port 0 = any free one) is distinct and free
-    on ``host`` and ``sessions_dir`` can take logs (checked in that order: a busy port creates no folder)."""
+    on ``host``."""
     given = [(p, what, flag) for p, what, flag in ports if p]
     if len({p for p, _, _ in given}) < len(given):
         raise StartError(f"the 3D view, the API and the Foxglove bridge need different ports ({given})")
@@ -45,6 +53,12 @@ def check_start(host: str, ports, sessions_dir) -> None:
             raise StartError(
                 f"port {p} on {host} ({what}) is in use, by another ctr-teleop?  Choose another with {flag}"
             )
+
+
+def check_start(host: str, ports, sessions_dir) -> None:
+    """:func:`check_ports`, then that ``sessions_dir`` can take logs (in that order: a busy port creates no
+    folder); StartError if not."""
+    check_ports(host, ports)
     try:
         check_sessions_dir(sessions_dir)
     except LogUnwritable as exc:

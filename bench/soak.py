@@ -326,14 +326,8 @@ def main(argv=None) -> int:
             "p99": float(np.percentile(op.latency_ms, 99)) if op.latency_ms else None,
             "max": float(np.max(op.latency_ms)) if op.latency_ms else None,
         },
-        "api_ms_by_request": {  # a preset switch re-solves the robot and rebuilds the view: apart from the rest
-            k: {
-                "calls": len(v),
-                "p50": round(float(np.percentile(v, 50)), 1),
-                "p99": round(float(np.percentile(v, 99)), 1),
-            }
-            for k, v in sorted(op.latency_by_path.items())
-        },
+        # a preset switch re-solves the robot and rebuilds the view: its latencies apart from the rest
+        "api_ms_by_request": {k: _percentiles(v) for k, v in sorted(op.latency_by_path.items())},
         "api_ms_without_preset_switches": _percentiles(
             [ms for k, v in op.latency_by_path.items() if k != "PUT /api/preset" for ms in v]
         ),

@@ -21,7 +21,7 @@ from app.live.control.session import Session
 from app.live.view.client_guard import ClientGuard
 from app.live.view.start_panel import StartPanel
 from app.live.view.viewer import Viewer, make_server
-from app.startcheck import StartError, check_start, free_port
+from app.startcheck import StartError, check_start, free_port, server_ports
 from ctr_core import presets
 
 
@@ -60,9 +60,7 @@ class App:
         api_port = api_port or free_port(host)
         if foxglove_port == 0:
             foxglove_port = free_port(host)
-        ports = [(port, "3D view", "--port"), (api_port, "API", "--api-port")]
-        if foxglove_port is not None:
-            ports.append((foxglove_port, "Foxglove bridge", "--foxglove-port"))
+        ports = server_ports(port, api_port, foxglove_port)
         check_start(host, ports, sessions_dir)
         try:
             presets.get(preset)  # a bad name or tube file: refused now, not after the compile

@@ -86,13 +86,11 @@ class ReplayApp:
         from app.live.api.access import Access
         from app.live.server import ApiServer
         from app.live.view.viewer import Viewer
-        from app.startcheck import StartError, free_port, port_free
+        from app.startcheck import check_ports, free_port, server_ports
 
         port = port or free_port(host)
         api_port = api_port or free_port(host)
-        for p, what, flag in ((port, "3D view", "--port"), (api_port, "API", "--api-port")):
-            if not port_free(host, p):
-                raise StartError(f"port {p} on {host} ({what}) is in use; choose another with {flag}")
+        check_ports(host, server_ports(port, api_port))
         self.session = ReplaySession(read_log(path), Path(path).name)
         self.access = Access.for_host(host, [port, api_port], token)
         self.viewer = Viewer(self.session, host, port, access=self.access, api_port=api_port)
