@@ -212,10 +212,12 @@ def first_minutes(args) -> None:
     s = Server(cache)
     codes: dict[int, int] = {}
     stop, status = threading.Event(), {}
+    th = None
     try:
         ports = ports_answer(s)
         if args.tabs:
-            threading.Thread(target=browsers, args=(s.view, args.tabs, stop, status), daemon=True).start()
+            th = threading.Thread(target=browsers, args=(s.view, args.tabs, stop, status), daemon=True)
+            th.start()
         running = s.wait_running()
         print(
             f"ports after {ports:.1f} s, loop running after {running:.1f} s (empty cache; "
@@ -237,6 +239,7 @@ def first_minutes(args) -> None:
         call("PUT", "/api/mode", json={"stability_aware": False})
         call("POST", "/api/trajectory", json={"kind": "torus", "duration_s": 10})
         time.sleep(11)
+        torus_snaps = s.client.get("/api/state").json()["snaps"]  # read now: a reset starts the count again
         call("POST", "/api/reset")
         call("PUT", "/api/mode", json={"stability_aware": True, "compliance": "max"})
         call("POST", "/api/target", json={"x": 18, "y": 0, "z": 55})
@@ -254,9 +257,15 @@ def first_minutes(args) -> None:
         snaps = s.client.get("/api/state").json()["snaps"]
         p = s.periods(w0)
         print("first minutes: " + summarise(p["wall"], p["step"], 0.005, (50.0,)), flush=True)
-        print(f"  snaps {snaps}, HTTP {dict(sorted(codes.items()))}, tabs {status.get('browsers', 0)}", flush=True)
+        print(
+            f"  snaps: {torus_snaps} in the unaware torus, {snaps} after it (stability-aware), "
+            f"HTTP {dict(sorted(codes.items()))}, tabs {status.get('browsers', 0)}",
+            flush=True,
+        )
     finally:
         stop.set()
+        if th is not None:  # the tabs close before the interpreter exits (a playwright torn down at exit crashed it)
+            th.join(30)
         s.stop()
         shutil.rmtree(cache, ignore_errors=True)
 
