@@ -46,7 +46,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
         time.sleep(1.0)
         x_before = app.session.snapshot().tip_physical[0]
         p = x_arrow_point(app.viewer.gizmo)  # the gizmo may be turned
-        x0, y0 = project(client, p)
+        x0, y0 = project(client, p, page)
         page.mouse.move(x0 - 5, y0)
         page.mouse.move(x0, y0, steps=3)
         time.sleep(0.5)

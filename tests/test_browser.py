@@ -307,7 +307,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     for i, j in np.argwhere(d["classes"] == 3):
         Rc, zc = (i + 0.5) * d["cell"], d["z0"] + (j + 0.5) * d["cell"]
         p = np.array([Rc * math.cos(phi), Rc * math.sin(phi), zc])
-        px, py = project(client, p)
+        px, py = project(client, p, page)
         if 60 < px < 820 and 60 < py < 740 and np.linalg.norm(p - tip) > 10e-3 and Rc > np.hypot(*tip[:2]) + 5e-3:
             R, z, x, y = Rc, zc, px, py
             break
