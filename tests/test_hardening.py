@@ -18,6 +18,7 @@ from browser import wait_until
 from conftest import run_steps
 from websockets.sync.client import connect
 
+from app.live.api import exports as exports_api
 from app.live.control import formats
 from app.live.server import App, free_port
 from ctr_core.logschema import read_csv
@@ -50,10 +51,10 @@ def test_cross_site_posts_are_refused_and_change_nothing(api, route, headers):
 
 @pytest.mark.parametrize("route", ["/api/log.csv", "/api/log.json", "/api/log.parquet", "/api/events.json"])
 def test_cross_site_gets_of_exports_are_refused_before_anything_is_built(api, app, route, monkeypatch):
-    built = []
-    for name in ("iter_csv", "iter_json", "parquet_bytes", "events_json"):
-        real = getattr(formats, name)
-        monkeypatch.setattr(formats, name, lambda *a, _real=real, **k: built.append(1) or _real(*a, **k))
+    built = []  # the log's exports start in the server (app/live/api/exporting.py), the events are made there
+    for module, name in ((exports_api, "export"), (formats, "events_json")):
+        real = getattr(module, name)
+        monkeypatch.setattr(module, name, lambda *a, _real=real, **k: built.append(1) or _real(*a, **k))
     for headers in ({"Origin": EVIL}, {"Sec-Fetch-Site": "cross-site"}):
         r = api.get(route, headers=headers)
         assert r.status_code == 403 and "cross-site" in r.json()["detail"]

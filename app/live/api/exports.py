@@ -1,5 +1,7 @@
 """The exports of the session log: CSV, JSON and Parquet (app/live/control/formats.py), MCAP
 (app/live/foxglove/mcapfile.py) and the events, at most ``EXPORTS_AT_ONCE`` made at once (one more is a 429).
+The four log exports are made in a process of their own and streamed from it (app/live/api/exporting.py):
+the server's heap never holds their pieces.
 """
 
 from __future__ import annotations
@@ -9,10 +11,10 @@ import threading
 from fastapi import APIRouter
 from fastapi.responses import Response, StreamingResponse
 
+from app.live.api.exporting import export
 from app.live.control import formats
 from app.live.control.pool import Busy
 from app.live.control.session import Session
-from app.live.foxglove import mcapfile
 
 EXPORTS_AT_ONCE = 2  # exports made at the same time; one more is a 429
 
@@ -53,7 +55,7 @@ def router(session: Session) -> APIRouter:
     def log_csv():
         """Every recorded step of the session as CSV: ``# key: <json>`` metadata lines (``units``: every column's
         unit), the header, one row per step (app/live/control/formats.py)."""
-        return _download(lambda: formats.iter_csv(session.log), "text/csv", "csv")
+        return _download(lambda: export("csv", session.log), "text/csv", "csv")
 
     @r.get(
         "/api/log.json",
@@ -63,7 +65,7 @@ def router(session: Session) -> APIRouter:
     def log_json():
         """``{"metadata", "columns", "rows", "data": {column: [values]}}`` of every recorded step (columnar; NaN
         as null)."""
-        return _download(lambda: formats.iter_json(session.log), "application/json", "json")
+        return _download(lambda: export("json", session.log), "application/json", "json")
 
     @r.get(
         "/api/log.parquet",
@@ -72,14 +74,14 @@ def router(session: Session) -> APIRouter:
     )
     def log_parquet():
         """Every recorded step as one Parquet file (the session's metadata under the schema key ``ctr_teleop``)."""
-        return _download(lambda: formats.parquet_bytes(session.log), "application/vnd.apache.parquet", "parquet")
+        return _download(lambda: export("parquet", session.log), "application/vnd.apache.parquet", "parquet")
 
     @r.get("/api/log.mcap", response_class=Response, responses=_file("application/octet-stream", "MCAP file"))
     def log_mcap():
         """The session as MCAP, opened by Foxglove as the 3D robot (/robot, /tf, /joint_states, /stability,
         /compliance at 10 Hz of simulation time), every step on the ROS 2 channel /log/step, and /events; log
         time = the wall clock of each step (app/live/foxglove/mcapfile.py)."""
-        return _download(lambda: mcapfile.mcap_bytes(session.log), "application/octet-stream", "mcap")
+        return _download(lambda: export("mcap", session.log), "application/octet-stream", "mcap")
 
     @r.get(
         "/api/events.json",

@@ -17,6 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.live.api import commands, exports, robot
 from app.live.api.access import COOKIE, Access, AccessGuard
+from app.live.api.exporting import ExportFailed
 from app.live.api.models import ERRORS
 from app.live.api.state import health_router
 from app.live.control.pool import Busy
@@ -92,6 +93,10 @@ def _handle_errors(api: FastAPI, session: Session) -> None:
         return JSONResponse(
             status_code=429, content={"detail": str(exc)}, headers={"Retry-After": str(exc.retry_after)}
         )
+
+    @api.exception_handler(ExportFailed)
+    async def _export_failed(request: Request, exc: ExportFailed):
+        return JSONResponse(status_code=500, content={"detail": str(exc)})
 
     @api.exception_handler(TimeoutError)
     async def _busy(request: Request, exc: TimeoutError):

@@ -188,6 +188,22 @@ class LogReading:
             yield read_session(self.path, self.schema, current, size, only=parts[a : a + parts_per_table])
 
 
+class FrozenLog(LogReading):
+    """A session folder read as it was when the server synced it: its parts up to ``current`` and ``size`` whole
+    lines of the part being written (what an export process reads, app/live/api/exporting.py)."""
+
+    def __init__(self, path, n: int, current: int, size: int):
+        self.path, self.n, self._at = Path(path), int(n), (int(current), None if size is None else int(size))
+        self.schema = arrow_schema(self.n)
+        self.metadata = json.loads((self.path / "meta.json").read_text())
+
+    def _sync(self) -> tuple[int, int]:
+        return self._at
+
+    def events(self) -> list[dict]:
+        return read_events(self.path)
+
+
 def read_events(path) -> list[dict]:
     """The events of a session folder's ``events.jsonl`` (a last line cut short by a crash is skipped)."""
     out = []
