@@ -27,7 +27,15 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
-from browser import browser_page, chromium_available, open_viewer, project, wait_until, x_arrow_point  # noqa: E402
+from browser import (  # noqa: E402
+    browser_page,
+    canvas_scale,
+    chromium_available,
+    open_viewer,
+    project,
+    wait_until,
+    x_arrow_point,
+)
 
 from app.live.server import App  # noqa: E402
 
@@ -46,7 +54,7 @@ def drag_latency(app: App, client, page, drags: int) -> tuple[list, list]:
         time.sleep(1.0)
         x_before = app.session.snapshot().tip_physical[0]
         p = x_arrow_point(app.viewer.gizmo)  # the gizmo may be turned
-        x0, y0 = project(client, p, page)
+        x0, y0 = project(client, p, canvas_scale(client, page))
         page.mouse.move(x0 - 5, y0)
         page.mouse.move(x0, y0, steps=3)
         time.sleep(0.5)

@@ -90,24 +90,28 @@ def report_camera(client, page, timeout: float = 10.0) -> None:
     wait_until(lambda: client.camera.image_height == h, 2.0)  # the renderer's resize, when it reports it
 
 
-def project(client, p_world, page) -> tuple[float, float]:
-    """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention).
+def canvas_scale(client, page) -> float:
+    """Page pixels per drawing-buffer pixel of the 3D view (``page``: the Playwright page).
 
     The camera message gives the canvas's drawing-buffer size, which is the page's size times the resolution
     the viewer renders at: viser lowers it (to 3/4) when frames are slow, as on a busy machine with software
-    WebGL, and a point projected in buffer pixels then misses the page's by a quarter.  So the projection is
-    scaled to the canvas's width on the page (``page``: the Playwright page)."""
+    WebGL, and a point projected in buffer pixels then misses the page's by a quarter."""
+    css = page.evaluate(
+        "() => Math.max(0, ...[...document.querySelectorAll('canvas')].map((c) => c.getBoundingClientRect().width))"
+    )
+    return css / client.camera.image_width if client.camera.image_width else 1.0
+
+
+def project(client, p_world, scale: float) -> tuple[float, float]:
+    """Page pixel (x, y) of a world point, from the camera the browser reported (OpenCV convention); ``scale``:
+    :func:`canvas_scale`, read once for any number of points."""
     import viser.transforms as vtf
 
     cam = client.camera
     pc = vtf.SO3(np.asarray(cam.wxyz)).as_matrix().T @ (np.asarray(p_world) - np.asarray(cam.position))
     f = (cam.image_height / 2) / np.tan(cam.fov / 2)
     x, y = f * pc[0] / pc[2] + cam.image_width / 2, f * pc[1] / pc[2] + cam.image_height / 2
-    css = page.evaluate(
-        "() => Math.max(0, ...[...document.querySelectorAll('canvas')].map((c) => c.getBoundingClientRect().width))"
-    )
-    k = css / cam.image_width if cam.image_width else 1.0
-    return float(x * k), float(y * k)
+    return float(x * scale), float(y * scale)
 
 
 def x_arrow_point(handle, along: float = 0.6) -> np.ndarray:
@@ -124,7 +128,7 @@ def drag_gizmo_x(app, client, page, pixels=60, steps=10, handle=None):
     handle = app.viewer.gizmo if handle is None else handle
     report_camera(client, page)
     p = x_arrow_point(handle)
-    x0, y0 = project(client, p, page)
+    x0, y0 = project(client, p, canvas_scale(client, page))
     page.mouse.move(x0 - 5, y0)
     page.mouse.move(x0, y0, steps=3)  # hover first: the gizmo picks the axis under the pointer on move
     time.sleep(0.5)

@@ -9,7 +9,16 @@ import time
 import httpx
 import numpy as np
 import pytest
-from browser import browser_page, chromium_available, drag_gizmo_x, open_viewer, project, report_camera, wait_until
+from browser import (
+    browser_page,
+    canvas_scale,
+    chromium_available,
+    drag_gizmo_x,
+    open_viewer,
+    project,
+    report_camera,
+    wait_until,
+)
 from PIL import Image
 
 from app.live.server import App
@@ -304,10 +313,11 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     tip = app.session.snapshot().tip_physical
     # a connected cell on the screen (left of the panel), 10 mm or more from the tip, its gizmo and the robot
     R = z = x = y = None
+    scale = canvas_scale(client, page)
     for i, j in np.argwhere(d["classes"] == 3):
         Rc, zc = (i + 0.5) * d["cell"], d["z0"] + (j + 0.5) * d["cell"]
         p = np.array([Rc * math.cos(phi), Rc * math.sin(phi), zc])
-        px, py = project(client, p, page)
+        px, py = project(client, p, scale)
         if 60 < px < 820 and 60 < py < 740 and np.linalg.norm(p - tip) > 10e-3 and Rc > np.hypot(*tip[:2]) + 5e-3:
             R, z, x, y = Rc, zc, px, py
             break
