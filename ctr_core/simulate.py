@@ -86,6 +86,7 @@ class ModelCache:
         self._P = None  # held, not an id(): a freed tube set's id can be reused by a new one
         self._key = None
         self._ev = None
+        self._hold = None
 
     @staticmethod
     def _make_key(q, mode, g, max_step):
@@ -101,6 +102,25 @@ class ModelCache:
             self._P, self._key, self._ev = None, None, None
         else:
             self._P, self._key, self._ev = P, self._make_key(q, mode, g, max_step), ev
+
+    # A period that held (q_next = q, its evaluation unchanged) from the given inputs of the step: the next period
+    # from the same inputs (a robot held at the stability barrier: the same q, target, gains and mode) holds again,
+    # with the same flags, so its no-overshoot search (five model evaluations, 1.5 ms in compliance mode) is not
+    # repeated.  ``key`` = (q, target, g, lim, mode, max_step, aware, fine sub-steps), compared by value.
+    @staticmethod
+    def _hold_bytes(key):
+        q, target, g, lim, *rest = key
+        return q.tobytes(), target.tobytes(), g.tobytes(), lim.tobytes(), *rest
+
+    def held(self, P, key) -> int | None:
+        """The flags of the hold that ``key`` led to last period, or None."""
+        if P is self._P and self._hold is not None and self._hold[0] == self._hold_bytes(key):
+            return self._hold[1]
+        return None
+
+    def put_hold(self, P, key, flags: int) -> None:
+        """Remember that ``key`` held this period (key None: it did not); called after put()."""
+        self._hold = None if key is None or P is not self._P else (self._hold_bytes(key), int(flags))
 
 
 def control_period(
@@ -149,18 +169,21 @@ def control_period(
         raise StepFailed(f"control step failed at t = {t:.3f} s: {pose_error(ev.code, -1, n, q)}")
     qdot, info = law(ev, q, target, g, lim, mode)
     snap = plant.update(t, q, info.alpha, info.S, info.tip)
-    q_out = None
+    q_out = kick = None
     if monitor is not None:
         q_out = monitor.way_out_step(P, q, g, lim, max_step, stability_aware, HOME_R)
         kick = monitor.escape(P, q, target, float(info.error), max_step, stability_aware) if q_out is None else None
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
+    fine = monitor.fine if monitor is not None else 1
+    hold_key = None if cache is None or kick is not None else (q, target, g, lim, mode, max_step, stability_aware, fine)
+    held = cache.held(P, hold_key) if hold_key is not None else None
     if q_out is not None:  # following a way out of a trap (controller/escape.py): its path, not the law's step
         qn, flags, ev_next, at_next = q_out, WAY_OUT, ev, False
-    elif monitor is not None and monitor.fine > 1:  # a held robot's law integrated finer (controller/reach.py)
-        qn, flags, ev_next, at_next = _fine_steps(
-            P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware, monitor.fine
-        )
+    elif held is not None:  # the same inputs as a period that held: the same hold (advance is a pure function)
+        qn, flags, ev_next, at_next = q.copy(), held, ev, True
+    elif fine > 1:  # a held robot's law integrated finer (controller/reach.py)
+        qn, flags, ev_next, at_next = _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware, fine)
     else:
         qn, _fraction, flags, ev_next, at_next = advance(
             P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware
@@ -170,6 +193,7 @@ def control_period(
         at_next = False
     if cache is not None:
         cache.put(P, qn, mode, g, max_step, ev_next if at_next else None)
+        cache.put_hold(P, hold_key if q_out is None and at_next and np.array_equal(qn, q) else None, flags)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info.error))
         monitor.explain(info, float(g[G_THR]), stability_aware)
@@ -178,7 +202,13 @@ def control_period(
 
 def _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, aware, k):
     """One period as k guarded Euler steps of dt/k, the law re-evaluated at each (the first from q's ``ev`` and
-    ``qdot``).  Returns (q_next, the steps' flags or-ed, the evaluation at q_next if made, whether it is there)."""
+    ``qdot``).  Returns (q_next, the steps' flags or-ed, the evaluation at q_next if made, whether it is there).
+
+    A sub-step after the first that holds (s = 0: q and its evaluation unchanged) ends the period: every later
+    sub-step would start from the same q, evaluation and law and repeat it exactly (advance is a pure function),
+    and a robot held at the stability barrier paid for those repeats, each with its whole no-overshoot search
+    (0.65 ms in compliance mode; 3.4 ms a period at 5 ms, Table 3 held below S*).  The first sub-step is not
+    such a repeat: its rate is the law's at the full dt (the tracking cap is e/dt)."""
     gf = g.copy()
     gf[G_DT] = g[G_DT] / k
     flags = 0
@@ -189,8 +219,10 @@ def _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, aware, k):
             if ev.code != 0:
                 break
             qdot, _info = law(ev, q, target, gf, lim, mode)
-        q, _fraction, f, ev_next, at_next = advance(P, q, ev, qdot, target, gf, lim, mode, max_step, aware)
+        q, fraction, f, ev_next, at_next = advance(P, q, ev, qdot, target, gf, lim, mode, max_step, aware)
         flags |= f
+        if j > 0 and fraction == 0.0 and at_next:
+            break
     return q, flags, ev_next, at_next
 
 

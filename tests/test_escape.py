@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from ctr_core import presets
 from ctr_core.controller import Gains
 from ctr_core.controller.escape import EVALS, WayOut, _stable_s, unwound_home
 from ctr_core.controller.guard import WAY_OUT
@@ -243,3 +244,43 @@ def test_after_random_aware_commands_a_reachable_target_is_reached_again(tmp_pat
         assert any(e["kind"] == "way_out_path" for e in s.log.events())
     finally:
         s.stop()
+
+
+def test_a_held_period_is_remembered_not_repeated_and_changes_nothing(table3):
+    """control_period with a ModelCache skips the guard's search in a period whose inputs (q, target, gains, mode)
+    are those of a period that held: the r1-limit trap in compliance min mode stands still from period 831.
+    Joints, flags, S, σ_C, errors and the plant are bit-identical to a run without a cache, before and after a new
+    target ends the hold."""
+    from ctr_core.controller.reach import Monitor
+    from ctr_core.plant import Plant
+    from ctr_core.simulate import ModelCache, control_period, reach_limit
+
+    class Counting(ModelCache):
+        hits = []  # the periods whose hold was remembered
+
+        def held(self, P, key):
+            flags = super().held(P, key)
+            if flags is not None:
+                Counting.hits.append(k)
+            return flags
+
+    gains = Gains(threshold=0.0)
+    g, lim = gains.to_array(), presets.limits("table3").to_array()
+    runs = []
+    for cache in (None, Counting()):
+        q = _q("r1-limit")
+        plant = Plant(table3, q.copy(), max_step=DEFAULT_STEP)
+        monitor = Monitor(reach_limit(presets.limits("table3")), gains.dt, plan_way_out=False)
+        rows = []
+        for k in range(1300):
+            target = np.array(TARGET if k < 1100 else (5e-3, -5e-3, 50e-3))
+            args = (target, g, lim, True, -1.0, abs(gains.aC), k * gains.dt, DEFAULT_STEP, monitor, False, cache)
+            q, info, _, flags = control_period(table3.params, plant, q, *args)
+            rows.append(np.r_[q, flags, info.S, info.sigma_c, info.error, plant.q])
+        runs.append(np.array(rows))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    q = runs[1][:, :6]
+    assert np.all(q[900:1100] == q[1099]) and not np.all(q[1100:] == q[1099])  # held, then moving again
+    hits = set(Counting.hits)
+    assert set(range(900, 1100)) <= hits  # every held period was remembered, not searched again
+    assert not hits & set(range(1100, 1150))  # a new target is a new search (the robot moves again)
