@@ -14,10 +14,6 @@ from ctr_core.joints import beta_from_r
 from ctr_core.tubes import as_tube_set
 
 
-def _hat(v):
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
 def _pass(ts, psiL, r, f_tip, tau_tip, rtol, atol):
     """One tip→plate integration of the loaded IVP at tip angles psiL (N,) [rad] and exposed lengths r (N,) [m]
     under the tip-frame wrench (f_tip [N], tau_tip [N·m]); returns the tip pose in the base frame and α (N,)."""
@@ -49,25 +45,40 @@ def _pass(ts, psiL, r, f_tip, tau_tip, rtol, atol):
         if not above:  # the plate reacts all external loads
             y[2 * n + 12 :] = 0.0
 
-        def rhs(s, y, present=present, kloc=kloc, above=above):
+        pres = present.astype(float)  # the per-segment constants of the right-hand side
+        kb_loc = np.where(present, kb * kloc, 0.0)  # k_b,i κ_i of the tubes present (0 where straight)
+        K = kb[present].sum()
+        bend = above and K > 0
+        twist = np.where(present & above, kb * kloc, 0.0)
+        inv_kt = pres / kt
+
+        def rhs(s, y):
+            # Plain scalar and small-vector arithmetic (the same equations): np.cross and np.stack in here cost
+            # most of the reference's time.
             psi = y[:n]
+            c, sn = np.cos(psi), np.sin(psi)
             R = y[2 * n : 2 * n + 9].reshape(3, 3)
-            nv = y[2 * n + 12 : 2 * n + 15]
-            mv = y[2 * n + 15 : 2 * n + 18]
-            Fi = np.stack([np.cos(psi) * kloc, np.sin(psi) * kloc], axis=1)
-            K = kb[present].sum()
-            if above and K > 0:
-                u = ((kb[:, None] * Fi)[present].sum(axis=0) + (R.T @ mv)[:2]) / K
+            r0, r1, r2 = R[:, 0], R[:, 1], R[:, 2]
+            dy = np.zeros(y.shape[0])
+            if bend:  # u = (Σ k_b,i κ_i (cos ψ_i, sin ψ_i) + (Rᵀ m)_xy) / Σ k_b,i
+                mv = y[2 * n + 15 : 2 * n + 18]
+                u0 = (kb_loc @ c + r0 @ mv) / K
+                u1 = (kb_loc @ sn + r1 @ mv) / K
             else:
-                u = np.zeros(2)
-            dy = np.zeros_like(y)
-            dy[:n] = np.where(present, y[n : 2 * n] / kt, 0.0)
-            dy[n : 2 * n] = np.where(present & above, kb * (Fi[:, 1] * u[0] - Fi[:, 0] * u[1]), 0.0)
-            u3 = np.array([u[0], u[1], 0.0])
-            dy[2 * n : 2 * n + 9] = (R @ _hat(u3)).ravel()
-            dy[2 * n + 9 : 2 * n + 12] = R[:, 2]
-            if above:
-                dy[2 * n + 15 : 2 * n + 18] = np.cross(nv, R[:, 2])
+                u0 = u1 = 0.0
+            dy[:n] = y[n : 2 * n] * inv_kt
+            dy[n : 2 * n] = twist * (sn * u0 - c * u1)
+            # R' = R û with u = (u0, u1, 0): columns (-u1 R_z, u0 R_z, u1 R_x - u0 R_y)
+            Rd = dy[2 * n : 2 * n + 9].reshape(3, 3)
+            Rd[:, 0] = -u1 * r2
+            Rd[:, 1] = u0 * r2
+            Rd[:, 2] = u1 * r0 - u0 * r1
+            dy[2 * n + 9 : 2 * n + 12] = r2
+            if above:  # m' = n × R_z
+                nv = y[2 * n + 12 : 2 * n + 15]
+                dy[2 * n + 15] = nv[1] * r2[2] - nv[2] * r2[1]
+                dy[2 * n + 16] = nv[2] * r2[0] - nv[0] * r2[2]
+                dy[2 * n + 17] = nv[0] * r2[1] - nv[1] * r2[0]
             return dy
 
         sol = solve_ivp(rhs, (hi, lo), y, method="DOP853", rtol=rtol, atol=atol)
