@@ -49,7 +49,11 @@ MAX_ITER = 40
 MAX_NEWTON_STEP = 0.5  # a Newton update is scaled down to at most this norm [rad]
 LAND_BUDGET = 100  # kernel solves of the landing search per control period in the real-time loop (≈ 2 ms)
 JUMP = 0.3  # a continuation sub-step moving ψ_L further than this [rad] has left its branch
-MAX_SPLIT = 6  # up to 2**6 = 64 sub-steps per command
+MAX_SPLIT = 6  # continuation sub-steps down to 1/2**6 of a command
+# A continuation sub-step coarser than the finest that has not converged in this many Newton iterations is
+# halved: one that does not converge runs all MAX_ITER otherwise.  In 18,000 periods of a random operator (3,812
+# continuation commands: unaware snaps, compliance modes) every command's Newton that converged took at most 9.
+FOLLOW_ITER = 16
 GRID = math.pi / 4  # multi-start spacing of the relative tip angles [rad]
 SPAN = 8  # ± SPAN · GRID = ± 2π
 SAME_BRANCH = 1e-2  # candidates closer than this [rad] to the branch the robot left are that branch
@@ -62,15 +66,16 @@ LANDING_RULE = (
 
 
 @njit(cache=True, inline="always")
-def _newton(P, psi0, r, alpha_cmd, h_max):
-    """:func:`newton_alpha` that also returns the number of kernel solves it used (the landing budget's unit)."""
+def _newton(P, psi0, r, alpha_cmd, h_max, max_iter=MAX_ITER):
+    """:func:`newton_alpha` within ``max_iter`` iterations, which also returns the number of kernel solves it used
+    (the landing budget's unit)."""
     n = P.shape[0]
     q = np.empty(2 * n)
     put(q, 0, psi0)
     put(q, n, r)
     steps = np.empty(0, dtype=np.int64)
     used = 0
-    for _ in range(MAX_ITER + 1):
+    for _ in range(max_iter + 1):
         sol = kernel(P, q, h_max, 0.0, np.int64(WANT_STABILITY), steps, 1e-6)
         used += 1
         if sol.code != 0:
@@ -103,25 +108,33 @@ def newton_alpha(P, psi0, r, alpha_cmd, h_max):
 def follow(P, psi0, r0, alpha0, r1, alpha1, h_max):
     """Continue the equilibrium ψ_L = psi0 at (alpha0, r0) to the command (alpha1, r1), linearly interpolated.
 
-    Returns (ok, ψ_L, S, min det Ψ, p_tip).  On failure these describe the last good configuration reached on
-    the branch with the finest sub-stepping (p_tip NaN if none was).
+    Adaptive continuation: a sub-step (a Newton solve at the next fraction w of the command) that fails (no
+    convergence, S ≤ 0, a conjugate point, or ψ_L moving more than JUMP) is halved, down to 1/2**MAX_SPLIT of the
+    command, and the walk goes on from the last good point.  Each fraction tried is k/2**s, as a restart from psi0
+    with 2**s equal sub-steps would try it, but the part of the branch already walked is not walked again, and a
+    sub-step coarser than the finest gives up after FOLLOW_ITER Newton iterations.  At a fold, where every level
+    fails, those restarts and failing Newtons of MAX_ITER + 1 solves each had made a snap's first period the
+    longest of the loop (15–32 ms at 200 Hz on this machine, against 2–3 ms for a period of the landing search).
+
+    Returns (ok, ψ_L, S, min det Ψ, p_tip).  On failure these describe the last good configuration reached, at
+    the finest sub-step (p_tip NaN if none was).
     """
-    for split in range(MAX_SPLIT + 1):
-        parts = 1 << split
-        psi = psi0.copy()
-        last = (False, psi0.copy(), np.nan, np.nan, np.full(3, np.nan))
-        ok = True
-        for k in range(1, parts + 1):
-            w = k / parts
-            conv, nxt, S, md, tip = newton_alpha(P, psi, r0 + w * (r1 - r0), alpha0 + w * (alpha1 - alpha0), h_max)
-            if (not conv) or not (S > 0.0) or not (md > 0.0) or math.sqrt(np.sum((nxt - psi) ** 2)) > JUMP:
-                ok = False
-                break
-            psi = nxt
+    psi = psi0.copy()
+    last = (False, psi0.copy(), np.nan, np.nan, np.full(3, np.nan))
+    w, h = 0.0, 1.0  # the fraction of the command reached and the sub-step (powers of 2: exact in binary)
+    h_min = 1.0 / (1 << MAX_SPLIT)
+    while w < 1.0:
+        w1 = min(w + h, 1.0)
+        r_w, alpha_w = r0 + w1 * (r1 - r0), alpha0 + w1 * (alpha1 - alpha0)
+        conv, nxt, S, md, tip, _used = _newton(P, psi, r_w, alpha_w, h_max, FOLLOW_ITER if h > h_min else MAX_ITER)
+        if conv and S > 0.0 and md > 0.0 and math.sqrt(np.sum((nxt - psi) ** 2)) <= JUMP:
+            psi, w = nxt, w1
             last = (True, nxt, S, md, tip)
-        if ok:
-            return last
-    return False, last[1], last[2], last[3], last[4]
+        elif h > h_min:
+            h *= 0.5
+        else:
+            return False, last[1], last[2], last[3], last[4]
+    return last
 
 
 @njit(cache=True, inline="always")
