@@ -277,8 +277,8 @@ def test_a_malformed_message_closes_only_its_own_connection(app, api):
     with _ws(app) as bad, _ws(app) as good:
         _hello(app, good)
         bad.send(b"\xc1 not msgpack")
-        _send(bad, "NoSuchMessage")
-        with pytest.raises(Exception):
+        with pytest.raises(Exception):  # the server closes the bad connection, perhaps before the second message
+            _send(bad, "NoSuchMessage")
             for _ in range(10_000):
                 bad.recv(timeout=5)
         _send(good, "GuiUpdateMessage", uuid=app.viewer.control.btn_pause._impl.uuid, updates={"value": True})
