@@ -365,15 +365,18 @@ def test_a_robot_at_rest_is_not_sent_again(live):
         at_rest = len(sent)
         crept = np.abs(app.session.snapshot().q_physical - q0).max()
         sent.clear()
-        app.session.set_target([0.01, -0.03, 0.05])
-        time.sleep(1.0)
-        moving = len(sent)
+        f0 = app.viewer.frames_rendered
+        app.session.set_target([0.01, -0.03, 0.05])  # 11 mm away
+        arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 10)
+        moving, frames = len(sent), app.viewer.frames_rendered - f0  # the frames drawn while it moved
     finally:
         api._queue_scene_message = real
     n = app.session.snapshot().n
     assert crept < 1e-4, crept  # the test's premise: the robot is at rest (rad or m, per joint, over the 2 s)
     assert at_rest <= n, at_rest  # at most one redraw in 2 s (the creep passes 0.01 mm once)
-    assert moving >= 10 * n, moving  # 30 frames a second while it moves
+    # sent every frame while it moves, but for the frames drawn before its first step and after it arrived
+    # (counted by frames, not seconds: 30 a second here, 9 once on a loaded host)
+    assert arrived and frames >= 5 and moving >= n * (frames - 3), (moving, frames)
 
 
 @pytest.mark.slow
