@@ -27,6 +27,11 @@ def chromium_available() -> bool:
     return os.path.exists(CHROMIUM) and shutil.which(CHROMIUM) is not None
 
 
+# How long a test waits for the page (or the robot) to show what it must: a condition awaited, never a speed
+# (benchmarks measure those).  A software-WebGL page on a loaded 2-core host once took more than 10 s to catch up.
+PAGE_S = 30.0
+
+
 def wait_until(fn, timeout=10.0, every=0.02):
     """Poll fn until it returns something truthy (returned), or None after ``timeout`` seconds."""
     t0 = time.monotonic()

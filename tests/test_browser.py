@@ -10,6 +10,7 @@ import httpx
 import numpy as np
 import pytest
 from browser import (
+    PAGE_S,
     browser_page,
     canvas_scale,
     chromium_available,
@@ -154,22 +155,27 @@ def _legend_t(page) -> list[float]:
 def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
     app, page, _ = live
     page.get_by_role("tab", name="Plots").click()  # shown once early, then hidden while the session goes on:
-    page.get_by_label("Window").wait_for(timeout=10000)  # a hidden chart is 0 px wide and its x range drifted
+    page.get_by_label("Window").wait_for(timeout=PAGE_S * 1000)  # a hidden chart is 0 px wide and its x range drifted
     page.get_by_role("tab", name="Control").click()  # (static/viewer-extras.js, part 3)
     t_hidden = app.session.snapshot().time_s
     assert wait_until(lambda: app.session.snapshot().time_s > max(5.0, t_hidden + 4.0), 30)
     charts = page.evaluate("() => Object.keys((window.__viserTestpoints || {}).uplots || {}).length")
     assert charts == 3, "viser's window.__viserTestpoints.uplots (the charts viewer-extras.js re-spans) moved"
-    for _ in range(2):
-        page.get_by_role("tab", name="Plots").click()
-        page.get_by_label("Window").wait_for(timeout=10000)
-        time.sleep(1.0)
+
+    def centred():  # each legend at the middle of the last-60-s window, in simulation time (not page seconds)
         now = app.session.snapshot().time_s
         ts = _legend_t(page)
-        assert len(ts) == 3
         lo = max(0.0, now - 60.0)
-        for t in ts:  # the middle of the last-60-s window, in simulation time (not seconds since the page opened)
-            assert abs(t - 0.5 * (lo + now)) < 0.15 * (now - lo) + 1.0 and t > 1.0, (t, now)
+        ok = len(ts) == 3 and all(abs(t - 0.5 * (lo + now)) < 0.15 * (now - lo) + 1.0 and t > 1.0 for t in ts)
+        seen.append((ts, now))
+        return ok
+
+    for _ in range(2):
+        page.get_by_role("tab", name="Plots").click()
+        page.get_by_label("Window").wait_for(timeout=PAGE_S * 1000)
+        time.sleep(1.0)
+        seen = []
+        assert wait_until(centred, PAGE_S, every=0.5), seen[-1]  # read again while a lagging page catches up
         page.get_by_role("tab", name="Control").click()
         time.sleep(1.0)
     assert app.viewer.plots.history.n > 100
@@ -195,7 +201,7 @@ def test_threshold_typed_50_applies_once_and_only_on_enter(live):
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.0
     page.keyboard.press("Enter")
-    assert wait_until(lambda: app.session.snapshot().threshold == 50.0, 10)
+    assert wait_until(lambda: app.session.snapshot().threshold == 50.0, PAGE_S)
     time.sleep(0.5)
     applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
     assert [e["threshold"] for e in applied] == [50.0]  # once, and never 5
@@ -218,7 +224,7 @@ def test_arrow_keys_step_a_number_field_but_apply_only_on_enter(live):
     time.sleep(0.8)
     assert app.session.snapshot().threshold == 0.0  # shown, not applied
     f.press("Enter")
-    assert wait_until(lambda: app.session.snapshot().threshold == 0.1, 10)
+    assert wait_until(lambda: app.session.snapshot().threshold == 0.1, PAGE_S)
     time.sleep(0.5)
     applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
     assert [e["threshold"] for e in applied] == [0.1]  # once
@@ -229,7 +235,7 @@ def _threshold_in_force(app, page, value: float) -> int:
     """S* set to ``value`` and shown in the Control tab's field; the number of events recorded so far."""
     page.get_by_role("tab", name="Control").click()
     app.session.set_mode(threshold=value)
-    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == f"{value:g}", 10)
+    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == f"{value:g}", PAGE_S)
     return len(app.session.log.events())
 
 
@@ -239,7 +245,7 @@ def test_a_refused_value_leaves_the_value_in_force(live):
     f = _field(page, "Threshold S*")
     page.keyboard.type("-3")
     page.keyboard.press("Tab")  # leaving the field commits it: out of range, refused, never clamped
-    assert wait_until(lambda: f.input_value() == "0.25", 10)
+    assert wait_until(lambda: f.input_value() == "0.25", PAGE_S)
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.25
     refused = [e for e in app.session.log.events()[n0:] if e["kind"] == "refused"]
@@ -256,7 +262,7 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
         page.keyboard.press("Delete")
         page.keyboard.type(text)
         page.keyboard.press("Tab")
-        assert wait_until(lambda: f.input_value() == "0.25", 10), f.input_value()
+        assert wait_until(lambda: f.input_value() == "0.25", PAGE_S), f.input_value()
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.25
     assert not [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]  # nothing applied
@@ -282,7 +288,7 @@ def test_keyboard_moves_the_target_not_the_camera(live):
         page.keyboard.press(key)
     page.keyboard.press("Shift+ArrowLeft")  # ×5
     expect = t0 + np.array([3.0 - 5.0, 1.0, 2.0]) * 1e-3
-    ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), 10)
+    ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), PAGE_S)
     assert ok, (
         (app.session.snapshot().target - t0) * 1e3,
         page.evaluate(
@@ -305,7 +311,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     v = app.viewer.maps.workspace
     assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"
     page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is not None, 10)
+    assert wait_until(lambda: v.plane is not None, PAGE_S)
     time.sleep(1.0)
     report_camera(client, page)  # project with the camera the page draws with
     phi = v.plane_phi
@@ -325,17 +331,17 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     snaps = len(app.session.snapshot().snaps)
     page.mouse.click(x, y)
     near = d["cell"] * 1e3  # the click lands inside the cell: within a cell of its centre
-    assert wait_until(lambda: abs(v.num_R.value - R * 1e3) < near and abs(v.num_z.value - z * 1e3) < near, 10), (
+    assert wait_until(lambda: abs(v.num_R.value - R * 1e3) < near and abs(v.num_z.value - z * 1e3) < near, PAGE_S), (
         (v.num_R.value, v.num_z.value),
         (R * 1e3, z * 1e3),
     )
     target = v.target_for(v.num_R.value, v.num_z.value, phi)
-    assert wait_until(lambda: np.allclose(app.session.snapshot().target, target, atol=1e-9), 10)
+    assert wait_until(lambda: np.allclose(app.session.snapshot().target, target, atol=1e-9), PAGE_S)
     assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
     s = app.session.snapshot()
     assert len(s.snaps) == snaps and s.stability_aware
     page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is None, 10)
+    assert wait_until(lambda: v.plane is None, PAGE_S)
 
 
 def test_a_robot_at_rest_is_not_sent_again(live):
@@ -367,7 +373,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
         sent.clear()
         f0 = app.viewer.frames_rendered
         app.session.set_target([0.01, -0.03, 0.05])  # 11 mm away
-        arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 10)
+        arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4, PAGE_S)
         moving, frames = len(sent), app.viewer.frames_rendered - f0  # the frames drawn while it moved
     finally:
         api._queue_scene_message = real
@@ -405,7 +411,7 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     left, right, half = box(client.camera.image_width)
     assert not (left <= x <= right and abs(y) <= half), (x, y)  # the test's premise: it leaves the free part
     app.session.set_target(far)
-    assert wait_until(lambda: follow.moves > moves, 10)
+    assert wait_until(lambda: follow.moves > moves, PAGE_S)
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     time.sleep(1.0)
     report_camera(client, page)
@@ -414,11 +420,11 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
         xy = where(app.session.snapshot().tip_physical)
         return xy is not None and abs(xy[0] - (left + right) / 2) < 0.05 and abs(xy[1]) < 0.05
 
-    assert wait_until(centred, 10), where(app.session.snapshot().tip_physical)
+    assert wait_until(centred, PAGE_S), where(app.session.snapshot().tip_physical)
     assert np.allclose(np.abs(np.dot(client.camera.wxyz, wxyz)), 1.0, atol=1e-6)  # moved, not turned
 
     page.get_by_label("Follow the robot").click()
-    assert wait_until(lambda: not follow.on, 10)
+    assert wait_until(lambda: not follow.on, PAGE_S)
     moves, cam = follow.moves, np.asarray(client.camera.position).copy()
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
@@ -427,10 +433,13 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
 
     page.get_by_role("button", name="Reset view").click()
     pos, look = app.viewer.scene.framing(app.session.snapshot())
-    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), 10), (client.camera.position, pos)
+    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), PAGE_S), (
+        client.camera.position,
+        pos,
+    )
     assert np.allclose(client.camera.look_at, look, atol=1e-4)
     page.get_by_label("Follow the robot").click()
-    assert wait_until(lambda: follow.on, 10)
+    assert wait_until(lambda: follow.on, PAGE_S)
 
 
 def test_refused_request_leaves_the_state_unchanged(live):
@@ -529,7 +538,7 @@ def test_maps_for_two_and_four_tubes(live):
         assert wait_until(
             lambda: app.viewer.maps.plot_curve_s.visible and len(app.viewer.maps.plot_curve_s.data[0]) > 40, 30
         )
-        page.get_by_text("S over θ_2 (two tubes)").wait_for(timeout=10000)
+        page.get_by_text("S over θ_2 (two tubes)").wait_for(timeout=PAGE_S * 1000)
         assert not app.viewer.maps.img_s.visible and not app.viewer.maps.dd_pair.visible
         S = app.viewer.maps.plot_curve_s.data[1]
         np.testing.assert_allclose(S, np.float32(app.viewer.heatmaps.map.stability[:, 0]))
@@ -540,7 +549,7 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_label("Map pair").click()
         page.get_by_role("option", name="θ_2 × θ_4").click()
         assert wait_until(lambda: app.viewer.heatmaps.map is not None and app.viewer.heatmaps.map.pair == (2, 4), 30)
-        assert wait_until(lambda: "held: θ_3" in app.viewer.maps.md_maps.content, 10)
+        assert wait_until(lambda: "held: θ_3" in app.viewer.maps.md_maps.content, PAGE_S)
         assert app.viewer.maps.img_s.visible and not app.viewer.maps.plot_curve_s.visible
     finally:
         httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
@@ -578,7 +587,7 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
     assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, 10)  # dragged along +x: a +x force
     page.get_by_role("button", name="Remove the load").click()
-    assert wait_until(lambda: app.session.snapshot().tip_force is None, 10)
+    assert wait_until(lambda: app.session.snapshot().tip_force is None, PAGE_S)
     page.get_by_label("Drag a force arrow").click()
 
 
@@ -595,7 +604,7 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     (tmp_path / "junk.stl").write_bytes(b"not a mesh at all, just words" * 4)
     page.get_by_role("tab", name="Control").click()
     page.get_by_text("Scene (anatomy, obstacles)").click()
-    page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").wait_for(timeout=10000)
+    page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").wait_for(timeout=PAGE_S * 1000)
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "junk.stl"))
@@ -611,11 +620,11 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     assert 2.0 < app.session.clearance.latest.clearance_m * 1e3 < 3.0
     with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
         assert 2.0 < c.get("/api/state").json()["clearance_mm"] < 3.0
-    assert wait_until(lambda: page.get_by_text("clearance to wall.stl").count() >= 1, 10)
+    assert wait_until(lambda: page.get_by_text("clearance to wall.stl").count() >= 1, PAGE_S)
     time.sleep(1.0)
     page.screenshot(path=str(tmp_path / "scene.png"))
     page.get_by_role("button", name="Remove the scene").click()
-    assert wait_until(lambda: app.session.clearance.scene is None, 10)
+    assert wait_until(lambda: app.session.clearance.scene is None, PAGE_S)
 
 
 def test_the_tube_set_editor_checks_applies_and_downloads(live):
@@ -627,7 +636,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     app, page, _ = live
     page.get_by_role("tab", name="Tubes").click()
     box = page.locator("textarea").first  # the Tube file field
-    box.wait_for(timeout=10000)
+    box.wait_for(timeout=PAGE_S * 1000)
     text = box.input_value()
     assert "[[tube]]" in text and "outer_diameter_mm" in text
     bad = text.replace("outer_diameter_mm = 1.1", "outer_diameter_mm = -1.1", 1)
@@ -649,7 +658,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     page.get_by_role("button", name="Apply (restart at home, new log)").click()
     assert wait_until(lambda: app.session.snapshot().preset == "editor robot", 15)
     assert app.session.log.path != old_log
-    assert wait_until(lambda: app.session.log.rows > 0, 10)
+    assert wait_until(lambda: app.session.log.rows > 0, PAGE_S)
     first = app.session.log.table().slice(0, 1)  # the new log starts with the robot at home
     r0 = [first.column(f"q_model_r{i}").to_numpy()[0] for i in (1, 2, 3)]
     np.testing.assert_allclose(r0, [0.02, 0.02, 0.02], atol=1e-7)
