@@ -380,9 +380,9 @@ def test_a_robot_at_rest_is_not_sent_again(live):
     n = app.session.snapshot().n
     assert crept < 1e-4, crept  # the test's premise: the robot is at rest (rad or m, per joint, over the 2 s)
     assert at_rest <= n, at_rest  # at most one redraw in 2 s (the creep passes 0.01 mm once)
-    # sent every frame while it moves, but for the frames drawn before its first step and after it arrived
-    # (counted by frames, not seconds: 30 a second here, 9 once on a loaded host)
-    assert arrived and frames >= 5 and moving >= n * (frames - 3), (moving, frames)
+    # sent every frame while it moves, but for the frame drawn before its first step and the one after it arrived
+    # (counted by frames, not seconds: 30 a second here; 9 a second, and 3 frames for this move, on a loaded host)
+    assert arrived and frames >= 2 and moving >= n * (frames - 2), (moving, frames)
 
 
 @pytest.mark.slow
