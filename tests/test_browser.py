@@ -61,9 +61,9 @@ def test_ticking_stability_aware_reaches_the_server(live):
     app, page, _ = live
     assert app.session.snapshot().stability_aware
     page.get_by_label("Stability-aware").click()
-    assert wait_until(lambda: app.session.snapshot().stability_aware is False, 15)
+    assert wait_until(lambda: app.session.snapshot().stability_aware is False, PAGE_S)
     page.get_by_label("Stability-aware").click()
-    assert wait_until(lambda: app.session.snapshot().stability_aware is True, 15)
+    assert wait_until(lambda: app.session.snapshot().stability_aware is True, PAGE_S)
 
 
 @pytest.mark.slow
@@ -76,7 +76,7 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
         time.sleep(1.0)
         drag_gizmo_x(app, client, page, pixels=60)
-        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), 10):
+        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), PAGE_S):
             break
     assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
     moved = app.session.snapshot().target
@@ -275,13 +275,18 @@ def test_keyboard_moves_the_target_not_the_camera(live):
     page.evaluate(
         "() => { window.__kd = []; window.addEventListener('keydown', e => window.__kd.push(e.key + ' ' + e.target.tagName + ' ' + e.defaultPrevented)); }"
     )
-    page.mouse.click(400, 450)  # a press in the 3D view takes the keyboard from any field
-    # the previous test's refused field gets its value back from the server a moment later; click once more
-    # after that, as a user whose first click landed while the page was still updating would
-    time.sleep(0.5)
-    page.mouse.click(400, 450)
     no_field = "() => !document.activeElement.matches('input, textarea, select, [contenteditable]')"
-    assert wait_until(lambda: page.evaluate(no_field), 5), page.evaluate("() => document.activeElement.outerHTML")
+
+    def blurred():
+        # a press in the 3D view takes the keyboard from any field.  The previous test's refused field gets its
+        # value back from the server a moment later, and a lagging page handles a press late: press again while
+        # a field still has the keyboard, as a user whose first click landed while the page was updating would
+        if page.evaluate(no_field):
+            return True
+        page.mouse.click(400, 450)
+        return False
+
+    assert wait_until(blurred, PAGE_S, every=1.0), page.evaluate("() => document.activeElement.outerHTML")
     cam0 = np.asarray(client.camera.position).copy()
     t0 = app.session.snapshot().target.copy()
     for key in ("ArrowRight", "ArrowRight", "ArrowRight", "ArrowUp", "PageUp", "PageUp"):
@@ -489,7 +494,7 @@ def test_a_page_on_another_origin_cannot_drive_the_robot(live, tmp_path):
         try:
             page = viewer_page.context.new_page()  # the same browser, a tab on another origin
             page.goto(f"http://127.0.0.1:{port}/evil.html")
-            assert wait_until(lambda: page.evaluate("window.wsState") != "pending", 20)
+            assert wait_until(lambda: page.evaluate("window.wsState") != "pending", PAGE_S)
             assert page.evaluate("window.wsState").startswith("closed")
             time.sleep(0.5)
             page.close()
@@ -569,23 +574,23 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_role("button", name="Hang the mass").click()
     f = np.array([0.0, -0.050 * 9.81, 0.0])
     assert wait_until(
-        lambda: (s := app.session.snapshot()).load_deflection is not None and np.allclose(s.tip_force, f), 15
+        lambda: (s := app.session.snapshot()).load_deflection is not None and np.allclose(s.tip_force, f), PAGE_S
     )
-    assert wait_until(lambda: page.get_by_text("linear C_f·f").count() >= 1, 15)
+    assert wait_until(lambda: page.get_by_text("linear C_f·f").count() >= 1, PAGE_S)
     snap = app.session.snapshot()
     assert np.linalg.norm(snap.load_deflection) > 1e-3  # 50 g bends this robot by millimetres
     time.sleep(1.0)
     page.screenshot(path=str(tmp_path / "load.png"))
     page.get_by_label("Drag a force arrow").click()
-    assert wait_until(lambda: app.viewer.scene.load_handle.visible, 5)
+    assert wait_until(lambda: app.viewer.scene.load_handle.visible, PAGE_S)
     app.viewer.events.clear()
     for attempt in range(3):
         time.sleep(1.0)
         drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
-        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), 10):
+        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), PAGE_S):
             break
     assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
-    assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, 10)  # dragged along +x: a +x force
+    assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, PAGE_S)  # dragged along +x: a +x force
     page.get_by_role("button", name="Remove the load").click()
     assert wait_until(lambda: app.session.snapshot().tip_force is None, PAGE_S)
     page.get_by_label("Drag a force arrow").click()
@@ -608,14 +613,14 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "junk.stl"))
-    assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1, 15)
+    assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1, PAGE_S)
     assert app.session.clearance.scene is None
     assert any(e["kind"] == "refused" and e["what"] == "scene upload" for e in app.session.log.events())
     app.viewer.control.vec_scene_offset.value = (tip[0] + 8.0, tip[1], tip[2])  # the wall's −x face 3 mm beside the tip
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "wall.stl"))
-    assert wait_until(lambda: app.session.clearance.latest is not None, 15)
+    assert wait_until(lambda: app.session.clearance.latest is not None, PAGE_S)
     assert app.session.clearance.scene.name == "wall.stl"
     assert 2.0 < app.session.clearance.latest.clearance_m * 1e3 < 3.0
     with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
@@ -643,7 +648,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     box.fill(bad)
     box.press("Tab")
     page.get_by_role("button", name="Check").click()
-    assert wait_until(lambda: page.get_by_text("tube 1").filter(has_text="outer_diameter_mm").count() >= 1, 15)
+    assert wait_until(lambda: page.get_by_text("tube 1").filter(has_text="outer_diameter_mm").count() >= 1, PAGE_S)
     lines = text.splitlines()
     lines[0] = 'name = "editor robot"'
     good = "\n".join(lines)
@@ -656,7 +661,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     assert base64.b64decode(href.split(",", 1)[1]).decode() == good
     old_log = app.session.log.path
     page.get_by_role("button", name="Apply (restart at home, new log)").click()
-    assert wait_until(lambda: app.session.snapshot().preset == "editor robot", 15)
+    assert wait_until(lambda: app.session.snapshot().preset == "editor robot", PAGE_S)
     assert app.session.log.path != old_log
     assert wait_until(lambda: app.session.log.rows > 0, PAGE_S)
     first = app.session.log.table().slice(0, 1)  # the new log starts with the robot at home
@@ -679,7 +684,7 @@ def test_an_empty_scene_file_is_refused_each_time_it_is_chosen(live, tmp_path):
 
     for k in (1, 2):
         page.locator("input[type=file]").first.set_input_files(str(empty))
-        assert wait_until(lambda: len(refusals()) == k, 15), refusals()
+        assert wait_until(lambda: len(refusals()) == k, PAGE_S), refusals()
     assert "holds no triangles" in refusals()[-1]["reason"]
     assert page.get_by_text("holds no triangles").count() >= 1
     assert app.guard._transfers == {}
