@@ -61,8 +61,11 @@ def test_the_memory_figures_count_what_is_allocated(monkeypatch, tmp_path):
     ctypes.memset(block, 1, 64 * 2**20)
     during, anon1 = memory.malloc_stats(), memory.anon_by_mapping()
     libc.free(block)
-    # from a mapping of its own or, after the test above freed 128 MB inside the heap, from that free space
-    assert (during["uordblks"] + during["hblkhd"]) - (before["uordblks"] + before["hblkhd"]) >= 64 * 2**20
+    # from a mapping of its own or, after the test above freed 128 MB inside the heap, from that free space.  The
+    # figures are the process's: its other threads' frees meanwhile are taken off (400 bytes in one CI run), so
+    # the block is counted to within 1 MB of its 64 MB (a figure blind to it would move by kilobytes)
+    made = (during["uordblks"] + during["hblkhd"]) - (before["uordblks"] + before["hblkhd"])
+    assert made >= 63 * 2**20, made
     grown = sum(anon1[k] - anon0[k] for k in ("anon_heap", "anon_other"))
     assert grown >= 60 * 2**20, (anon0, anon1)
     rss_anon = memory.status_rss()["RssAnon"]
