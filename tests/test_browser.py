@@ -352,16 +352,20 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
 def test_a_robot_at_rest_is_not_sent_again(live):
     """Each scene update makes every open view render for a while (software WebGL: a frame is tens of ms): the
     meshes of a robot at rest, which still creeps by micrometres in its null space, are not sent again, and a
-    moving robot's are sent every frame."""
+    moving robot's are sent in every frame that draws a new pose of it."""
     app, _, _ = live
     api = app.viewer.server.scene
-    sent = []
-    real = api._queue_scene_message
+    sent, poses = [], []
+    real, draw = api._queue_scene_message, app.viewer.scene.draw
 
     def counting(message):
         if getattr(message, "name", "").startswith("/robot/tube"):
             sent.append(message.name)
         return real(message)
+
+    def drawing(snap):  # the physical backbone each frame draws (it changes with the loop's display periods)
+        poses.append(np.asarray(snap.backbone_physical).tobytes())
+        return draw(snap)
 
     # From Reset (home, exactly), as a robot met after the earlier tests may still be unwinding in its null space
     # (~1 deg/s of psi_1 after the click test): that robot moves, and its meshes are rightly sent.
@@ -376,18 +380,21 @@ def test_a_robot_at_rest_is_not_sent_again(live):
         at_rest = len(sent)
         crept = np.abs(app.session.snapshot().q_physical - q0).max()
         sent.clear()
-        f0 = app.viewer.frames_rendered
+        app.viewer.scene.draw = drawing
         app.session.set_target([0.01, -0.03, 0.05])  # 11 mm away
         arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4, PAGE_S)
-        moving, frames = len(sent), app.viewer.frames_rendered - f0  # the frames drawn while it moved
+        moving = len(sent)
     finally:
         api._queue_scene_message = real
+        del app.viewer.scene.draw  # the class's method again
     n = app.session.snapshot().n
+    new = sum(a != b for a, b in zip(poses, poses[1:]))  # frames that drew a pose the frame before did not
     assert crept < 1e-4, crept  # the test's premise: the robot is at rest (rad or m, per joint, over the 2 s)
     assert at_rest <= n, at_rest  # at most one redraw in 2 s (the creep passes 0.01 mm once)
-    # sent every frame while it moves, but for the frame drawn before its first step and the one after it arrived
-    # (counted by frames, not seconds: 30 a second here; 9 a second, and 3 frames for this move, on a loaded host)
-    assert arrived and frames >= 2 and moving >= n * (frames - 2), (moving, frames)
+    # Sent in every frame that draws a new pose, but for the last (it may have crept less than the 0.01 mm that
+    # counts as a move).  Counted by poses, not frames or seconds: a loaded host's loop publishes fewer poses than
+    # the view draws frames (one CI run: 8 frames, 5 poses), and the view cannot send what it was not given.
+    assert arrived and new >= 2 and moving >= n * (new - 1), (moving, new, len(poses))
 
 
 @pytest.mark.slow
