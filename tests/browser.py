@@ -32,8 +32,9 @@ def chromium_available() -> bool:
 PAGE_S = 30.0
 
 
-def wait_until(fn, timeout=10.0, every=0.02):
-    """Poll fn until it returns something truthy (returned), or None after ``timeout`` seconds."""
+def wait_until(fn, timeout=PAGE_S, every=0.02):
+    """Poll fn until it returns something truthy (returned), or None after ``timeout`` seconds (by default
+    ``PAGE_S``: the server's answer to a websocket client is awaited as the page's is)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         v = fn()

@@ -175,6 +175,28 @@ def test_a_server_stopped_while_compiling_stops_at_once(fams, tmp_path):
     release.write_text("go")  # the worker finishes on its own (its compile is cached)
 
 
+def test_an_app_raises_the_threads_it_starts_and_gives_its_caller_its_priority_back(tmp_path):
+    """App raises the priority of its server threads (app/live/server.py: _raise_process_priority), never of the
+    thread that made it: a script or test that goes on working after start() (and the browser it launches) runs
+    at its own priority.  As root (CI) the App's threads are at App.nice (−5)."""
+    import threading
+
+    from app.live.server import App
+
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    old = {t.native_id for t in threading.enumerate()}
+    app = App(port=0, api_port=0, sessions_dir=tmp_path / "s").start()
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, 0) == before
+        new = [t for t in threading.enumerate() if t.native_id not in old and t.is_alive()]
+        assert new, "the App started no thread"
+        if app.nice is not None:  # raised: CAP_SYS_NICE (root)
+            nices = {t.name: os.getpriority(os.PRIO_PROCESS, t.native_id) for t in new}
+            assert set(nices.values()) == {app.nice}, nices
+    finally:
+        app.stop()
+
+
 def test_periods_and_lateness_are_measured_from_when_each_period_started():
     from app.live.control.loop import LoopTiming
 

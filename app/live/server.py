@@ -55,7 +55,8 @@ class App:
         foxglove_port: int | None = None,
     ):
         self.host = host
-        self.nice = _raise_process_priority()
+        self._caller_nice = _thread_nice()  # the priority the caller's thread gets back once start() has run
+        self.nice: int | None = None
         port = port or free_port(host)
         api_port = api_port or free_port(host)
         if foxglove_port == 0:
@@ -73,9 +74,11 @@ class App:
         self.kernels = kernels if kernels is not None else Kernels(here=SERVER_FAMILIES if process else None)
         self.session: Session | None = None
         self.viewer: Viewer | None = None
+        self.nice = _raise_process_priority()  # for the threads the App starts from here on (viser's first)
         self.server = make_server(host, port, api_port, self.access)
         if self.server.get_port() != port:  # taken between the check and the bind: viser moved on to another port
             self.server.stop()
+            _set_thread_nice(self._caller_nice)
             raise StartError(f"port {port} on {host} (3D view) was taken while starting; choose another with --port")
         self.guard = ClientGuard(self.server, self.access, set()).install()
         self.port = port
@@ -106,7 +109,17 @@ class App:
 
     def start(self, wait: bool = True) -> App:
         """Open both ports and compile the kernels; the loop runs once they are loaded.  ``wait``: return only
-        then (StartError if it cannot); else at once (``ready`` is set when the loop runs)."""
+        then (StartError if it cannot); else at once (``ready`` is set when the loop runs).
+
+        The threads and processes started until then run at the App's raised priority; the caller's thread
+        gets its own back on return, so the work it does next (a test, a script, the browser it launches) is
+        not raised with them (:func:`_raise_process_priority`)."""
+        try:
+            return self._start(wait)
+        finally:
+            _set_thread_nice(self._caller_nice)
+
+    def _start(self, wait: bool) -> App:
         settle_allocators("server")
         self._trimmer = Trimmer().start()
         sys.setswitchinterval(5e-4)  # the control thread gets the GIL within 0.5 ms (the default 5 ms = one period)
@@ -234,12 +247,33 @@ class ApiServer:
 def _raise_process_priority(nice: int = -5) -> int | None:
     """Ask for a lower nice value for this thread and so for every thread it starts from now on (Linux threads
     inherit it): the threads that hold the interpreter lock the control thread waits for then keep running while
-    a browser on the same machine takes both cores.  Needs CAP_SYS_NICE (e.g. root); returns the value or None."""
+    a browser on the same machine takes both cores.  Needs CAP_SYS_NICE (e.g. root); returns the value or None.
+
+    App.start gives the calling thread its old value back once the App's threads are started: the caller's own
+    work is not the server's.  Without that, a test process that had made an App ran all its later tests at −5
+    (ps showed a random-operator test at −5 beside chromium's renderer at 0, which the tests' browser needs)."""
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
         return nice
     except (AttributeError, PermissionError, OSError):
         return None
+
+
+def _thread_nice() -> int | None:
+    """This thread's nice value (Linux: PRIO_PROCESS 0 is the calling thread), or None where it cannot be read."""
+    try:
+        return os.getpriority(os.PRIO_PROCESS, 0)
+    except (AttributeError, OSError):
+        return None
+
+
+def _set_thread_nice(nice: int | None) -> None:
+    if nice is None:
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except (AttributeError, PermissionError, OSError):
+        pass
 
 
 def serve(
