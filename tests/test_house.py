@@ -104,6 +104,7 @@ def test_the_viser_internals_the_guard_relies_on_are_still_there():
 
     import viser
     from viser.infra import WebsockClientConnection, WebsockMessageHandler, WebsockServer
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
 
     missing = []
     if "http_server_root" not in inspect.signature(WebsockServer.__init__).parameters:
@@ -136,6 +137,59 @@ def test_the_viser_internals_the_guard_relies_on_are_still_there():
             missing.append("GuiButtonHandle._impl.uuid")
         if "_websock_connection" not in inspect.getsource(viser.ClientHandle):
             missing.append("ClientHandle._websock_connection")
+        push = inspect.getsource(AsyncMessageBuffer.push)
+        if "self.message_event.set()" not in push or "call_soon_threadsafe(self.message_event.set)" not in push:
+            missing.append("AsyncMessageBuffer.push: message_event.set(), then call_soon_threadsafe (viser_events.py)")
     finally:
         server.stop()
     assert missing == [], f"viser internals moved: {missing}"
+
+
+def test_viser_buffers_are_woken_only_in_their_event_loop():
+    """app/live/view/viser_events.py: with viser's push (a set() from the pushing thread, then one scheduled in
+    the loop), a set made by another thread between a waiter's look at the flag and its going to sleep leaves a
+    plain asyncio.Event's waiter asleep for good (the client's view would never update again); a LoopEvent's
+    waiter wakes.  The interleaving is made exactly: the loop's create_future, which wait() calls between the
+    two, runs the other thread's push first."""
+    import asyncio
+    import threading
+
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    from app.live.view import viser_events
+
+    def asleep_for_good(make_event) -> bool:
+        loop = asyncio.new_event_loop()
+        try:
+            ev = make_event(loop)
+            real = loop.create_future
+
+            def create_future():  # inside wait(): the flag was read (not set); the waiter is not registered yet
+                loop.create_future = real
+
+                def push():
+                    ev.set()
+                    loop.call_soon_threadsafe(ev.set)
+
+                t = threading.Thread(target=push)
+                t.start()
+                t.join()
+                return real()
+
+            loop.create_future = create_future
+            task = loop.create_task(ev.wait())
+            loop.call_later(1.0, loop.stop)
+            loop.run_forever()
+            stuck = not task.done()
+            task.cancel()
+            loop.run_until_complete(asyncio.gather(task, return_exceptions=True))
+            return stuck
+        finally:
+            loop.close()
+
+    assert asleep_for_good(lambda loop: asyncio.Event())  # the premise: viser's buffers as they come
+    assert not asleep_for_good(viser_events.LoopEvent)
+    viser_events.install()
+    buf = AsyncMessageBuffer(asyncio.new_event_loop(), persistent_messages=False)
+    assert isinstance(buf.message_event, viser_events.LoopEvent) and isinstance(buf.flush_event, viser_events.LoopEvent)
+    buf.event_loop.close()

@@ -18,6 +18,7 @@ import viser
 
 from app.live.api.access import Access
 from app.live.control.session import Session
+from app.live.view import viser_events
 from app.live.view.client_guard import ClientGuard
 from app.live.view.client_page import check_page_hosts, serving_extras
 from app.live.view.drawing import TUBE_COLOURS
@@ -66,7 +67,6 @@ class Viewer:
         self.access = access if access is not None else Access(host, [self.port])
         self.heatmaps = Heatmaps(pool=getattr(session, "pool", None), kernels=getattr(session, "kernels", None))
         self._render_errors: set[str] = set()
-        self.render_races = 0  # frames cut short by viser's thread race (see _render_loop)
         self.events = collections.deque(maxlen=200)  # (time, what) of GUI/gizmo inputs, for tests and the bench
         self.callbacks = Callbacks(self.events, self._notify)
         self._stop = threading.Event()
@@ -161,14 +161,9 @@ class Viewer:
                         self.maps.workspace.update(snap)
                     last_maps = now
             except Exception as exc:  # never let a drawing problem stop the view; its traceback once
-                if isinstance(exc, RuntimeError) and "deque mutated" in str(exc):
-                    # viser sets an asyncio.Event from this thread (_async_message_buffer.push), a race with its
-                    # event loop now and then: the message is buffered and goes out with the next frame's
-                    self.render_races += 1
-                else:
-                    said = repr(exc) in self._render_errors
-                    self._render_errors.add(repr(exc))
-                    print(f"ctr-teleop: render error: {exc!r}" + ("" if said else "\n" + traceback.format_exc()))
+                said = repr(exc) in self._render_errors
+                self._render_errors.add(repr(exc))
+                print(f"ctr-teleop: render error: {exc!r}" + ("" if said else "\n" + traceback.format_exc()))
             next_t += period
             self._stop.wait(max(0.0, next_t - time.perf_counter()))
             if time.perf_counter() - next_t > 1.0:
@@ -230,5 +225,6 @@ def make_server(host: str, port: int, api_port: int | None, access: Access | Non
     ``access``, only to the Host names it serves."""
     if access is not None and port:
         check_page_hosts(port, access)
+    viser_events.install()  # its message buffers woken only in their event loop (app/live/view/viser_events.py)
     with serving_extras({"api_port": api_port, "step_mm": KEY_STEP_MM}):
         return viser.ViserServer(host=host, port=port, label="ctr-teleop", verbose=False)
