@@ -22,7 +22,7 @@ class StartPanel:
 
     def _text(self) -> str:
         p = self.kernels.progress()
-        return f"{self.kernels.status}. {p['elapsed_s']:.0f} s so far (about two minutes on a 2-core machine)."
+        return f"{self.kernels.status}. {p['elapsed_s']:.0f} s so far (2 to 4 minutes on a 2-core machine)."
 
     def _run(self) -> None:
         while not self._stop.wait(0.25):
