@@ -176,7 +176,7 @@ def test_a_server_stopped_while_compiling_stops_at_once(fams, tmp_path):
 
 
 def test_an_app_raises_the_threads_it_starts_and_gives_its_caller_its_priority_back(tmp_path):
-    """App raises the priority of its server threads (app/live/server.py: _raise_process_priority), never of the
+    """App raises the priority of its server threads (app/live/server.py: _raised_priority), never of the
     thread that made it: a script or test that goes on working after start() (and the browser it launches) runs
     at its own priority.  As root (CI) the App's threads are at App.nice (−5)."""
     import threading

@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
 import uvicorn
 
@@ -55,8 +56,7 @@ class App:
         foxglove_port: int | None = None,
     ):
         self.host = host
-        self._caller_nice = _thread_nice()  # the priority the caller's thread gets back once start() has run
-        self.nice: int | None = None
+        self.nice: int | None = None  # the raised priority of the App's threads (None: not allowed to raise it)
         port = port or free_port(host)
         api_port = api_port or free_port(host)
         if foxglove_port == 0:
@@ -74,11 +74,10 @@ class App:
         self.kernels = kernels if kernels is not None else Kernels(here=SERVER_FAMILIES if process else None)
         self.session: Session | None = None
         self.viewer: Viewer | None = None
-        self.nice = _raise_process_priority()  # for the threads the App starts from here on (viser's first)
-        self.server = make_server(host, port, api_port, self.access)
+        with _raised_priority() as self.nice:  # viser's threads
+            self.server = make_server(host, port, api_port, self.access)
         if self.server.get_port() != port:  # taken between the check and the bind: viser moved on to another port
             self.server.stop()
-            _set_thread_nice(self._caller_nice)
             raise StartError(f"port {port} on {host} (3D view) was taken while starting; choose another with --port")
         self.guard = ClientGuard(self.server, self.access, set()).install()
         self.port = port
@@ -112,12 +111,10 @@ class App:
         then (StartError if it cannot); else at once (``ready`` is set when the loop runs).
 
         The threads and processes started until then run at the App's raised priority; the caller's thread
-        gets its own back on return, so the work it does next (a test, a script, the browser it launches) is
-        not raised with them (:func:`_raise_process_priority`)."""
-        try:
+        has its own back on return, so the work it does next (a test, a script, the browser it launches) is
+        not raised with them (:func:`_raised_priority`)."""
+        with _raised_priority():
             return self._start(wait)
-        finally:
-            _set_thread_nice(self._caller_nice)
 
     def _start(self, wait: bool) -> App:
         settle_allocators("server")
@@ -244,36 +241,26 @@ class ApiServer:
             self._thread.join(5.0)
 
 
-def _raise_process_priority(nice: int = -5) -> int | None:
-    """Ask for a lower nice value for this thread and so for every thread it starts from now on (Linux threads
-    inherit it): the threads that hold the interpreter lock the control thread waits for then keep running while
-    a browser on the same machine takes both cores.  Needs CAP_SYS_NICE (e.g. root); returns the value or None.
+@contextmanager
+def _raised_priority(nice: int = -5):
+    """A lower nice value for this thread while inside, and so for every thread and process it starts there
+    (Linux threads inherit it): the threads that hold the interpreter lock the control thread waits for then
+    keep running while a browser on the same machine takes both cores.  Yields the value, or None where it may
+    not be raised (it needs CAP_SYS_NICE, e.g. root).
 
-    App.start gives the calling thread its old value back once the App's threads are started: the caller's own
-    work is not the server's.  Without that, a test process that had made an App ran all its later tests at −5
-    (ps showed a random-operator test at −5 beside chromium's renderer at 0, which the tests' browser needs)."""
+    On leaving, the thread has its old value back: the caller's own work is not the server's.  Without that, a
+    test process that had made an App ran all its later tests at −5 (ps showed a random-operator test at −5
+    beside chromium's renderer at 0, which the tests' browser needs).  Linux: PRIO_PROCESS 0 is this thread."""
     try:
+        before = os.getpriority(os.PRIO_PROCESS, 0)
         os.setpriority(os.PRIO_PROCESS, 0, nice)
-        return nice
     except (AttributeError, PermissionError, OSError):
-        return None
-
-
-def _thread_nice() -> int | None:
-    """This thread's nice value (Linux: PRIO_PROCESS 0 is the calling thread), or None where it cannot be read."""
-    try:
-        return os.getpriority(os.PRIO_PROCESS, 0)
-    except (AttributeError, OSError):
-        return None
-
-
-def _set_thread_nice(nice: int | None) -> None:
-    if nice is None:
+        yield None
         return
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-    except (AttributeError, PermissionError, OSError):
-        pass
+        yield nice
+    finally:
+        os.setpriority(os.PRIO_PROCESS, 0, before)  # a higher nice value: always allowed
 
 
 def serve(
