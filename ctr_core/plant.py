@@ -554,19 +554,15 @@ class Plant:
         n = self._n
         r = np.asarray(r, dtype=np.float64)
         alpha_cmd = np.asarray(alpha_cmd, dtype=np.float64)
-        if (
-            not (np.all(np.isfinite(r)) and np.all(np.isfinite(alpha_cmd)))
-            or r.shape != (n,)
-            or alpha_cmd.shape != (n,)
-        ):
+        if not (np.isfinite(r).all() and np.isfinite(alpha_cmd).all()) or r.shape != (n,) or alpha_cmd.shape != (n,):
             raise ValueError(f"actuator command needs {n} finite angles and {n} finite lengths")
         if self._search is not None:
             return self._continue_landing(time, r, alpha_cmd, q_model)
         ok, psi, S, md, tip = follow(self._P, self.q[:n], self.q[n:], self.alpha, r, alpha_cmd, self.max_step)
         if ok:
-            self.q = np.r_[psi, r]
+            self.q = np.concatenate((psi, r))
             self.alpha, self.tip, self.stability = alpha_cmd.copy(), tip, float(S)
-            if q_model is not None and np.allclose(self.q, q_model, rtol=0.0, atol=1e-9):
+            if q_model is not None and float(np.abs(self.q - q_model).max()) <= 1e-9:  # NaN: not coincident
                 self.coincident = True
             return None
         # the last good configuration is the boundary of the branch; the robot leaves it

@@ -44,7 +44,9 @@ from .tubes import LEN, as_tube_set
 __all__ = [
     "simulate",
     "control_period",
+    "GRADIENT_DT",
     "ModelCache",
+    "gradient_periods",
     "StepFailed",
     "SimResult",
     "home",
@@ -77,15 +79,30 @@ class StepFailed(RuntimeError):
     """The controller could not make a step (invalid joints or a non-finite q̇)."""
 
 
+GRADIENT_DT = 0.005  # [s] ∇S and ∇σ_C are solved at least this often (every period at 200 Hz; see ModelCache)
+
+
+def gradient_periods(dt: float) -> int:
+    """How many periods of dt [s] one full evaluation's gradients serve (1 at dt ≥ GRADIENT_DT)."""
+    return max(1, round(GRADIENT_DT / dt)) if dt < GRADIENT_DT else 1
+
+
 class ModelCache:
     """The model evaluated (controller.wdls.evaluate_model) at the joints the last period arrived at: the step guard
     evaluates it there to check the step, so the next period need not solve the same model again.  It is used
-    only for the very same joints, tube set, objectives and finite-difference steps; results are identical."""
+    only for the very same joints, tube set, objectives and finite-difference steps; results are identical.
+
+    Multi-rate above 200 Hz: ``age`` counts the periods since the evaluation's ∇S and ∇σ_C (the 12 perturbed
+    solves of eqs 16 and 20) were solved.  While it is below :func:`gradient_periods` the guard's candidates keep
+    them (wdls.evaluate_model_with: the tip, J, S, σ_C and the stability checks are still solved every period),
+    so at dt = 1 ms the gradients are as old as at 200 Hz, never older than GRADIENT_DT.  At 200 Hz every
+    evaluation is a full one, as before."""
 
     def __init__(self) -> None:
         self._P = None  # held, not an id(): a freed tube set's id can be reused by a new one
         self._key = None
         self._ev = None
+        self._age = 0
         self._hold = None
 
     @staticmethod
@@ -93,15 +110,21 @@ class ModelCache:
         return q.tobytes(), int(mode), float(g[G_FDA]), float(g[G_FDL]), float(max_step)
 
     def get(self, P, q, mode, g, max_step):
+        """The evaluation at q, or None."""
         if P is self._P and self._key == self._make_key(q, mode, g, max_step):
             return self._ev
         return None
 
-    def put(self, P, q, mode, g, max_step, ev) -> None:
+    @property
+    def age(self) -> int:
+        """Periods since the held evaluation's gradients were solved (0: they are its own)."""
+        return self._age
+
+    def put(self, P, q, mode, g, max_step, ev, age: int = 0) -> None:
         if ev is None:
-            self._P, self._key, self._ev = None, None, None
+            self._P, self._key, self._ev, self._age = None, None, None, 0
         else:
-            self._P, self._key, self._ev = P, self._make_key(q, mode, g, max_step), ev
+            self._P, self._key, self._ev, self._age = P, self._make_key(q, mode, g, max_step), ev, int(age)
 
     # A period that held (q_next = q, its evaluation unchanged) from the given inputs of the step: the next period
     # from the same inputs (a robot held at the stability barrier: the same q, target, gains and mode) holds again,
@@ -163,6 +186,7 @@ def control_period(
     )
     g[G_AC] = sign * a_c
     ev = cache.get(P, q, mode, g, max_step) if cache is not None else None
+    age = cache.age if ev is not None else 0
     if ev is None:
         ev = evaluate_model(P, q, g, mode, max_step, _NO_STEPS)
     if ev.code != 0:
@@ -176,7 +200,11 @@ def control_period(
         if kick is not None:
             qdot = qdot + kick / g[G_DT]
     fine = monitor.fine if monitor is not None else 1
-    hold_key = None if cache is None or kick is not None else (q, target, g, lim, mode, max_step, stability_aware, fine)
+    # above 200 Hz the candidates keep ev's gradients while they are younger than GRADIENT_DT (ModelCache)
+    reuse = cache is not None and fine == 1 and age + 1 < gradient_periods(float(g[G_DT]))
+    hold_key = (
+        None if cache is None or kick is not None else (q, target, g, lim, mode, max_step, stability_aware, fine, reuse)
+    )
     held = cache.held(P, hold_key) if hold_key is not None else None
     if q_out is not None:  # following a way out of a trap (controller/escape.py): its path, not the law's step
         qn, flags, ev_next, at_next = q_out, WAY_OUT, ev, False
@@ -186,13 +214,19 @@ def control_period(
         qn, flags, ev_next, at_next = _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware, fine)
     else:
         qn, _fraction, flags, ev_next, at_next = advance(
-            P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware
+            P, q, ev, qdot, target, g, lim, mode, max_step, stability_aware, reuse
         )
     if resync and snap is not None and not plant.snapping:
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False
     if cache is not None:
-        cache.put(P, qn, mode, g, max_step, ev_next if at_next else None)
+        if reuse:  # a new evaluation at qn, or ev itself (held): gradients one period older either way
+            cache.put(P, qn, mode, g, max_step, ev_next if at_next else None, age + 1)
+        elif at_next and not np.array_equal(qn, q):  # a full evaluation at qn
+            cache.put(P, qn, mode, g, max_step, ev_next)
+        else:  # held with ev: above 200 Hz its gradients are due (at 200 Hz the same evaluation, kept)
+            keep = at_next and gradient_periods(float(g[G_DT])) == 1
+            cache.put(P, qn, mode, g, max_step, ev_next if keep else None)
         cache.put_hold(P, hold_key if q_out is None and at_next and np.array_equal(qn, q) else None, flags)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info.error))
@@ -219,7 +253,7 @@ def _fine_steps(P, q, ev, qdot, target, g, lim, mode, max_step, aware, k):
             if ev.code != 0:
                 break
             qdot, _info = law(ev, q, target, gf, lim, mode)
-        q, fraction, f, ev_next, at_next = advance(P, q, ev, qdot, target, gf, lim, mode, max_step, aware)
+        q, fraction, f, ev_next, at_next = advance(P, q, ev, qdot, target, gf, lim, mode, max_step, aware, False)
         flags |= f
         if j > 0 and fraction == 0.0 and at_next:
             break

@@ -67,13 +67,13 @@ def test_guard_never_steps_across_s_zero(table3):
     e = np.empty(0, np.int64)
     ev = evaluate_model(table3.params, q, g, MODE_STABILITY, 2e-3, e)
     assert ev.S == S[k]
-    qn, frac, flags, _, _ = advance(table3.params, q, ev, qdot, target, g, lim, MODE_STABILITY, 2e-3, True)
+    qn, frac, flags, _, _ = advance(table3.params, q, ev, qdot, target, g, lim, MODE_STABILITY, 2e-3, True, False)
     st = solve(table3, qn, jacobian=False, compliance=False, backbone=False)
     assert flags & (SHORTENED | HELD) and frac < 1.0
     assert st.stability > 0 and st.stable
     # stability-unaware, the same step is taken whole: the guard only acts in aware mode
     ev0 = evaluate_model(table3.params, q, g, 0, 2e-3, e)
-    qu, fu, _, _, _ = advance(table3.params, q, ev0, qdot, target, g, lim, 0, 2e-3, False)
+    qu, fu, _, _, _ = advance(table3.params, q, ev0, qdot, target, g, lim, 0, 2e-3, False, False)
     assert solve(table3, qu, jacobian=False, compliance=False, backbone=False).stability <= 0
 
 
@@ -423,6 +423,40 @@ def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
         runs.append((np.array(qs), hits))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[1][1] > 250  # nearly every period reuses the guard's evaluation
+
+
+def test_above_200_hz_the_gradients_are_never_older_than_200_hz_would_have_them(table3):
+    """At dt = 1 ms a ModelCache lets the guard's candidates keep ∇S and ∇σ_C for at most 4 periods (GRADIENT_DT =
+    5 ms, as old as at 200 Hz), and a full evaluation comes every 5th period.  The tip path of a stability-aware
+    torus stays within 0.1 mm of a run that solves the gradients every period (0.03 mm measured), S is as low as
+    there, and with σ_C minimised the mean tracking error is the same to 0.1 mm.  At 200 Hz nothing is reused."""
+    from ctr_core.plant import Plant
+    from ctr_core.simulate import GRADIENT_DT, ModelCache, control_period, gradient_periods, home
+
+    assert gradient_periods(0.005) == 1 and gradient_periods(0.01) == 1 and gradient_periods(0.001) == 5
+    gains = Gains(dt=0.001)
+    g, lim, traj = gains.to_array(), presets.limits("table3").to_array(), Torus()
+    for sign in (0.0, -1.0):
+        runs = []
+        for cache in (None, ModelCache()):
+            q, ages, tips, S, err = home(3), [], [], [], []
+            plant = Plant(table3, q)
+            for k in range(1500):
+                t = k * gains.dt
+                q, info, _, _ = control_period(
+                    table3.params, plant, q, traj(t), g, lim, True, sign, abs(gains.aC), t, 2e-3, None, False, cache
+                )
+                ages.append(cache.age if cache is not None else 0)
+                tips.append(info.tip)
+                S.append(info.S)
+                err.append(info.error)
+            runs.append((np.array(ages), np.array(tips), np.array(S), np.array(err)))
+        (_, tips0, S0, err0), (ages, tips1, S1, err1) = runs
+        assert ages.max() * gains.dt < GRADIENT_DT and np.array_equal(np.bincount(ages), [300] * 5)
+        assert np.mean(err1[500:]) == pytest.approx(np.mean(err0[500:]), abs=0.1 * MM)
+        assert S1.min() > 0.9 * S0.min() > 0
+        if sign == 0.0:
+            assert np.max(np.linalg.norm(tips1 - tips0, axis=1)) < 0.1 * MM
 
 
 def test_a_target_is_copied_not_aliased(sess):

@@ -31,7 +31,7 @@ from numba import njit
 
 from ..kinematics import SKIP_TIP, WANT_STABILITY, kernel
 from .gains import G_BR, G_BT, G_DT, G_PSIDOT, G_RDOT, G_THR
-from .wdls import evaluate_model, law
+from .wdls import evaluate_model, evaluate_model_with, law
 
 __all__ = [
     "advance",
@@ -102,10 +102,11 @@ def _metric(a, b, n, g):
 
 
 @njit(cache=True)
-def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
+def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware, reuse):
     """The next joints from q (2N,), the model evaluation ``ev`` at q (wdls.evaluate_model) and the law's
     rate q̇ (2N,) there (module docstring, steps 1–4).  ``target`` (3,) [m] is the target the law was evaluated
-    for, ``mode`` its mode.
+    for, ``mode`` its mode.  ``reuse``: the candidates' evaluations take ev's ∇S and ∇σ_C instead of new ones
+    (wdls.evaluate_model_with; the multi-rate step of a loop faster than 200 Hz, simulate.GRADIENT_DT).
 
     Returns (q_next (2N,), s/dt ∈ [0, 1], flags (bits RATE_LIMITED, SHORTENED, HELD, OVERSHOOT, NONFINITE_RATE,
     CLAMPED), the model evaluation at q_next if one was made there (else ``ev``), and whether it is at q_next) —
@@ -151,7 +152,10 @@ def advance(P, q, ev, qdot, target, g, lim, mode, h_max, aware):
     ev_s = -1.0  # the step at which ev_next was evaluated
     for _ in range(OVERSHOOT_TRIES):
         qc = _candidate(q, u, s, lim)
-        ev_c = evaluate_model(P, qc, g, mode, h_max, np.empty(0, np.int64))
+        if reuse:
+            ev_c = evaluate_model_with(P, qc, mode, h_max, np.empty(0, np.int64), ev.grad_S, ev.grad_sigma_c)
+        else:
+            ev_c = evaluate_model(P, qc, g, mode, h_max, np.empty(0, np.int64))
         if ev_c.code != 0:
             break
         ev_next = ev_c

@@ -97,6 +97,19 @@ def evaluate_model(P, q, g, mode, h_max, steps_in):
     return Evaluation(sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, gS, gC, sol.steps)
 
 
+@njit(cache=True)
+def evaluate_model_with(P, q, mode, h_max, steps_in, grad_S, grad_sigma_c):
+    """As :func:`evaluate_model`, one J (+C) solve at q (2N,), but with the gradients ∇S, ∇σ_C (2N,) given (those
+    of a full evaluation made near q, at most ``simulate.GRADIENT_DT`` earlier) instead of the 12 perturbed solves:
+    the multi-rate step of a loop faster than 200 Hz (ctr_core/simulate.py, docs/controller.md §5)."""
+    what = WANT_JACOBIAN | WANT_STABILITY | (WANT_COMPLIANCE if (mode & MODE_COMPLIANCE) != 0 else 0)
+    sol = kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
+    return Evaluation(
+        sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, grad_S.copy(),
+        grad_sigma_c.copy(), sol.steps,
+    )  # fmt: skip
+
+
 @register_jitable(cache=True)
 def _phi(a, b, lo, hi):
     """φ_s of eq 24 over the joints lo..hi−1: ‖a‖ / (‖a‖ + ‖b‖)."""

@@ -74,7 +74,7 @@ class Period:
         """The physical robot under its tip load (None: no load): the exact equilibrium at the plant's joints
         (ctr_core/kinematics/loaded.py), from last period's as the guess.  A load that has no equilibrium near
         the robot (it would snap under it) is an event, and is sought again every LOAD_RETRY_STEPS."""
-        if not np.any(R.load):
+        if not R.load.any():
             R.load_x = None
             return None
         lost = R.load_lost_at >= 0

@@ -174,7 +174,7 @@ class SnapshotBuilder:
     def build(self, R, stats: dict, log) -> Snapshot:
         last, bb_p, bb_m = self.last, self.bb_physical, self.bb_model
         lens = R.tubes.params[:, LEN]
-        force = R.load.copy() if np.any(R.load) else None  # the load in force (a command applied shows at once)
+        force = R.load.copy() if R.load.any() else None  # the load in force (a command applied shows at once)
         load = self.load if force is not None and self.load is not None else None
         if load is not None and not np.array_equal(load["force"], force):
             load = None  # its equilibrium comes with the next step
