@@ -3,7 +3,7 @@
 
     python bench/realtime.py cold            # first start on an empty numba cache, then a warm start
     python bench/realtime.py warm [--pairs 5]  # warm starts: control process first against the old order
-    python bench/realtime.py first-minutes [--tabs 2]  # empty cache: ports, then the operator's first minutes
+    python bench/realtime.py first-minutes [--tabs 2] [--dt 0.005]  # empty cache: ports, the first minutes
     python bench/realtime.py tabs [--seconds 60] [--tabs 2]   # 200 Hz, headless Chromium tabs, random operator
     python bench/realtime.py khz [--seconds 30] [--tabs 0]    # 1 kHz (dt = 1 ms)
     python bench/realtime.py checks          # eight concurrent tube checks of a 6-tube robot
@@ -209,7 +209,7 @@ def first_minutes(args) -> None:
     from soak import browsers
 
     cache = tempfile.mkdtemp(prefix="ctr-numba-")
-    s = Server(cache)
+    s = Server(cache, extra=("--dt", repr(args.dt)))
     codes: dict[int, int] = {}
     stop, status = threading.Event(), {}
     th = None
@@ -256,7 +256,10 @@ def first_minutes(args) -> None:
         time.sleep(4)
         snaps = s.client.get("/api/state").json()["snaps"]
         p = s.periods(w0)
-        print("first minutes: " + summarise(p["wall"], p["step"], 0.005, (50.0,)), flush=True)
+        print(
+            f"first minutes at dt {args.dt * 1e3:g} ms: " + summarise(p["wall"], p["step"], args.dt, (50.0,)),
+            flush=True,
+        )
         print(
             f"  snaps: {torus_snaps} in the unaware torus, {snaps} after it (stability-aware), "
             f"HTTP {dict(sorted(codes.items()))}, tabs {status.get('browsers', 0)}",
@@ -435,6 +438,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--tabs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dt", type=float, default=0.005, help="first-minutes: the control period [s] (serve --dt)")
     ap.add_argument("--thread", action="store_true", help="the loop as a thread of the server (the baseline)")
     args = ap.parse_args(argv)
     if args.what == "cold":

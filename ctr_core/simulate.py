@@ -120,16 +120,20 @@ class ModelCache:
         """Periods since the held evaluation's gradients were solved (0: they are its own)."""
         return self._age
 
-    def put(self, P, q, mode, g, max_step, ev, age: int = 0) -> None:
+    def put(self, P, q, mode, g, max_step, ev, age: int = 0, hold=None, flags: int = 0) -> None:
+        """Keep ``ev``, the evaluation at q (None: forget it), its gradients ``age`` periods old, and ``hold``, the
+        inputs of a period that held with it (q_next = q), with that period's guard ``flags`` (None: it did not)."""
         if ev is None:
-            self._P, self._key, self._ev, self._age = None, None, None, 0
+            self._P, self._key, self._ev, self._age, self._hold = None, None, None, 0, None
         else:
             self._P, self._key, self._ev, self._age = P, self._make_key(q, mode, g, max_step), ev, int(age)
+            self._hold = None if hold is None else (self._hold_bytes(hold), int(flags))
 
     # A period that held (q_next = q, its evaluation unchanged) from the given inputs of the step: the next period
     # from the same inputs (a robot held at the stability barrier: the same q, target, gains and mode) holds again,
     # with the same flags, so its no-overshoot search (five model evaluations, 1.5 ms in compliance mode) is not
-    # repeated.  ``key`` = (q, target, g, lim, mode, max_step, aware, fine sub-steps), compared by value.
+    # repeated.  ``key`` = (q, target, g, lim, mode, max_step, aware, fine sub-steps, reuse of the gradients),
+    # compared by value.
     @staticmethod
     def _hold_bytes(key):
         q, target, g, lim, *rest = key
@@ -140,10 +144,6 @@ class ModelCache:
         if P is self._P and self._hold is not None and self._hold[0] == self._hold_bytes(key):
             return self._hold[1]
         return None
-
-    def put_hold(self, P, key, flags: int) -> None:
-        """Remember that ``key`` held this period (key None: it did not); called after put()."""
-        self._hold = None if key is None or P is not self._P else (self._hold_bytes(key), int(flags))
 
 
 def control_period(
@@ -220,14 +220,15 @@ def control_period(
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False
     if cache is not None:
+        moved = not np.array_equal(qn, q)
         if reuse:  # a new evaluation at qn, or ev itself (held): gradients one period older either way
-            cache.put(P, qn, mode, g, max_step, ev_next if at_next else None, age + 1)
-        elif at_next and not np.array_equal(qn, q):  # a full evaluation at qn
-            cache.put(P, qn, mode, g, max_step, ev_next)
+            keep, age_next = ev_next, age + 1
+        elif moved:  # a full evaluation at qn
+            keep, age_next = ev_next, 0
         else:  # held with ev: above 200 Hz its gradients are due (at 200 Hz the same evaluation, kept)
-            keep = at_next and gradient_periods(float(g[G_DT])) == 1
-            cache.put(P, qn, mode, g, max_step, ev_next if keep else None)
-        cache.put_hold(P, hold_key if q_out is None and at_next and np.array_equal(qn, q) else None, flags)
+            keep, age_next = (ev_next if gradient_periods(float(g[G_DT])) == 1 else None), 0
+        hold = hold_key if q_out is None and not moved else None
+        cache.put(P, qn, mode, g, max_step, keep if at_next else None, age_next, hold, flags)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info.error))
         monitor.explain(info, float(g[G_THR]), stability_aware)

@@ -46,10 +46,10 @@ def _pass(ts, psiL, r, f_tip, tau_tip, rtol, atol):
             y[2 * n + 12 :] = 0.0
 
         pres = present.astype(float)  # the per-segment constants of the right-hand side
-        kb_loc = np.where(present, kb * kloc, 0.0)  # k_b,i κ_i of the tubes present (0 where straight)
+        kb_loc = kb * kloc  # k_b,i κ_i of the tubes present (kloc is 0 where a tube is absent or straight)
         K = kb[present].sum()
         bend = above and K > 0
-        twist = np.where(present & above, kb * kloc, 0.0)
+        twist = kb_loc if above else np.zeros(n)  # zero below the plate (s < 0)
         inv_kt = pres / kt
 
         def rhs(s, y):

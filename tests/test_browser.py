@@ -61,9 +61,9 @@ def test_ticking_stability_aware_reaches_the_server(live):
     app, page, _ = live
     assert app.session.snapshot().stability_aware
     page.get_by_label("Stability-aware").click()
-    assert wait_until(lambda: app.session.snapshot().stability_aware is False, PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().stability_aware is False)
     page.get_by_label("Stability-aware").click()
-    assert wait_until(lambda: app.session.snapshot().stability_aware is True, PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().stability_aware is True)
 
 
 @pytest.mark.slow
@@ -76,7 +76,7 @@ def test_dragging_the_gizmo_moves_the_robot_toward_the_target(live):
     for attempt in range(3):  # software WebGL draws the moved gizmo late; a user would simply grab it again
         time.sleep(1.0)
         drag_gizmo_x(app, client, page, pixels=60)
-        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events), PAGE_S):
+        if wait_until(lambda: any(e[1] == "gizmo-end" for e in app.viewer.events)):
             break
     assert any(e[1] == "gizmo-end" for e in app.viewer.events), f"no drag registered in {attempt + 1} tries"
     moved = app.session.snapshot().target
@@ -175,7 +175,7 @@ def test_plots_show_the_session_on_simulation_time_after_a_tab_switch(live):
         page.get_by_label("Window").wait_for(timeout=PAGE_S * 1000)
         time.sleep(1.0)
         seen = []
-        assert wait_until(centred, PAGE_S, every=0.5), seen[-1]  # read again while a lagging page catches up
+        assert wait_until(centred, every=0.5), seen[-1]  # read again while a lagging page catches up
         page.get_by_role("tab", name="Control").click()
         time.sleep(1.0)
     assert app.viewer.plots.history.n > 100
@@ -201,7 +201,7 @@ def test_threshold_typed_50_applies_once_and_only_on_enter(live):
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.0
     page.keyboard.press("Enter")
-    assert wait_until(lambda: app.session.snapshot().threshold == 50.0, PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().threshold == 50.0)
     time.sleep(0.5)
     applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
     assert [e["threshold"] for e in applied] == [50.0]  # once, and never 5
@@ -224,7 +224,7 @@ def test_arrow_keys_step_a_number_field_but_apply_only_on_enter(live):
     time.sleep(0.8)
     assert app.session.snapshot().threshold == 0.0  # shown, not applied
     f.press("Enter")
-    assert wait_until(lambda: app.session.snapshot().threshold == 0.1, PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().threshold == 0.1)
     time.sleep(0.5)
     applied = [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]
     assert [e["threshold"] for e in applied] == [0.1]  # once
@@ -235,7 +235,7 @@ def _threshold_in_force(app, page, value: float) -> int:
     """S* set to ``value`` and shown in the Control tab's field; the number of events recorded so far."""
     page.get_by_role("tab", name="Control").click()
     app.session.set_mode(threshold=value)
-    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == f"{value:g}", PAGE_S)
+    assert wait_until(lambda: page.get_by_label("Threshold S*").input_value() == f"{value:g}")
     return len(app.session.log.events())
 
 
@@ -245,7 +245,7 @@ def test_a_refused_value_leaves_the_value_in_force(live):
     f = _field(page, "Threshold S*")
     page.keyboard.type("-3")
     page.keyboard.press("Tab")  # leaving the field commits it: out of range, refused, never clamped
-    assert wait_until(lambda: f.input_value() == "0.25", PAGE_S)
+    assert wait_until(lambda: f.input_value() == "0.25")
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.25
     refused = [e for e in app.session.log.events()[n0:] if e["kind"] == "refused"]
@@ -262,7 +262,7 @@ def test_a_field_left_without_a_number_gets_the_value_in_force_back(live):
         page.keyboard.press("Delete")
         page.keyboard.type(text)
         page.keyboard.press("Tab")
-        assert wait_until(lambda: f.input_value() == "0.25", PAGE_S), f.input_value()
+        assert wait_until(lambda: f.input_value() == "0.25"), f.input_value()
     time.sleep(0.5)
     assert app.session.snapshot().threshold == 0.25
     assert not [e for e in app.session.log.events()[n0:] if e.get("command") == "SetMode"]  # nothing applied
@@ -286,14 +286,14 @@ def test_keyboard_moves_the_target_not_the_camera(live):
         page.mouse.click(400, 450)
         return False
 
-    assert wait_until(blurred, PAGE_S, every=1.0), page.evaluate("() => document.activeElement.outerHTML")
+    assert wait_until(blurred, every=1.0), page.evaluate("() => document.activeElement.outerHTML")
     cam0 = np.asarray(client.camera.position).copy()
     t0 = app.session.snapshot().target.copy()
     for key in ("ArrowRight", "ArrowRight", "ArrowRight", "ArrowUp", "PageUp", "PageUp"):
         page.keyboard.press(key)
     page.keyboard.press("Shift+ArrowLeft")  # ×5
     expect = t0 + np.array([3.0 - 5.0, 1.0, 2.0]) * 1e-3
-    ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12), PAGE_S)
+    ok = wait_until(lambda: np.allclose(app.session.snapshot().target, expect, atol=1e-12))
     assert ok, (
         (app.session.snapshot().target - t0) * 1e3,
         page.evaluate(
@@ -316,7 +316,7 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
     v = app.viewer.maps.workspace
     assert wait_until(lambda: v.data is not None, 180), "the live workspace was not computed"
     page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is not None, PAGE_S)
+    assert wait_until(lambda: v.plane is not None)
     time.sleep(1.0)
     report_camera(client, page)  # project with the camera the page draws with
     phi = v.plane_phi
@@ -345,12 +345,12 @@ def test_a_click_on_the_workspace_in_the_3d_view_goes_there_without_a_snap(live)
             break
     assert landed(), ((v.num_R.value, v.num_z.value), (R * 1e3, z * 1e3))
     target = v.target_for(v.num_R.value, v.num_z.value, phi)
-    assert wait_until(lambda: np.allclose(app.session.snapshot().target, target, atol=1e-9), PAGE_S)
+    assert wait_until(lambda: np.allclose(app.session.snapshot().target, target, atol=1e-9))
     assert wait_until(lambda: app.session.snapshot().error_physical < 0.5e-3, 30), "the tip did not arrive"
     s = app.session.snapshot()
     assert len(s.snaps) == snaps and s.stability_aware
     page.get_by_label("Show it in the 3D view").click()
-    assert wait_until(lambda: v.plane is None, PAGE_S)
+    assert wait_until(lambda: v.plane is None)
 
 
 def test_a_robot_at_rest_is_not_sent_again(live):
@@ -386,7 +386,7 @@ def test_a_robot_at_rest_is_not_sent_again(live):
         sent.clear()
         app.viewer.scene.draw = drawing
         app.session.set_target([0.01, -0.03, 0.05])  # 11 mm away
-        arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4, PAGE_S)
+        arrived = wait_until(lambda: app.session.snapshot().error_physical < 1e-4)
         moving = len(sent)
     finally:
         api._queue_scene_message = real
@@ -427,7 +427,7 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
     left, right, half = box(client.camera.image_width)
     assert not (left <= x <= right and abs(y) <= half), (x, y)  # the test's premise: it leaves the free part
     app.session.set_target(far)
-    assert wait_until(lambda: follow.moves > moves, PAGE_S)
+    assert wait_until(lambda: follow.moves > moves)
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
     time.sleep(1.0)
     report_camera(client, page)
@@ -436,11 +436,11 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
         xy = where(app.session.snapshot().tip_physical)
         return xy is not None and abs(xy[0] - (left + right) / 2) < 0.05 and abs(xy[1]) < 0.05
 
-    assert wait_until(centred, PAGE_S), where(app.session.snapshot().tip_physical)
+    assert wait_until(centred), where(app.session.snapshot().tip_physical)
     assert np.allclose(np.abs(np.dot(client.camera.wxyz, wxyz)), 1.0, atol=1e-6)  # moved, not turned
 
     page.get_by_label("Follow the robot").click()
-    assert wait_until(lambda: not follow.on, PAGE_S)
+    assert wait_until(lambda: not follow.on)
     moves, cam = follow.moves, np.asarray(client.camera.position).copy()
     app.session.set_target([0.0, -0.03, 0.045])
     assert wait_until(lambda: app.session.snapshot().error_physical < 1e-4, 20)
@@ -449,13 +449,13 @@ def test_the_camera_follows_the_robot_and_reset_view_frames_it(live):
 
     page.get_by_role("button", name="Reset view").click()
     pos, look = app.viewer.scene.framing(app.session.snapshot())
-    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4), PAGE_S), (
+    assert wait_until(lambda: np.allclose(client.camera.position, pos, atol=1e-4)), (
         client.camera.position,
         pos,
     )
     assert np.allclose(client.camera.look_at, look, atol=1e-4)
     page.get_by_label("Follow the robot").click()
-    assert wait_until(lambda: follow.on, PAGE_S)
+    assert wait_until(lambda: follow.on)
 
 
 def test_refused_request_leaves_the_state_unchanged(live):
@@ -505,7 +505,7 @@ def test_a_page_on_another_origin_cannot_drive_the_robot(live, tmp_path):
         try:
             page = viewer_page.context.new_page()  # the same browser, a tab on another origin
             page.goto(f"http://127.0.0.1:{port}/evil.html")
-            assert wait_until(lambda: page.evaluate("window.wsState") != "pending", PAGE_S)
+            assert wait_until(lambda: page.evaluate("window.wsState") != "pending")
             assert page.evaluate("window.wsState").startswith("closed")
             time.sleep(0.5)
             page.close()
@@ -565,7 +565,7 @@ def test_maps_for_two_and_four_tubes(live):
         page.get_by_label("Map pair").click()
         page.get_by_role("option", name="θ_2 × θ_4").click()
         assert wait_until(lambda: app.viewer.heatmaps.map is not None and app.viewer.heatmaps.map.pair == (2, 4), 30)
-        assert wait_until(lambda: "held: θ_3" in app.viewer.maps.md_maps.content, PAGE_S)
+        assert wait_until(lambda: "held: θ_3" in app.viewer.maps.md_maps.content)
         assert app.viewer.maps.img_s.visible and not app.viewer.maps.plot_curve_s.visible
     finally:
         httpx.put(api + "api/preset", json={"preset": "table3"}).raise_for_status()
@@ -584,26 +584,24 @@ def test_hanging_a_mass_and_dragging_the_force_arrow(live, tmp_path):
     page.get_by_text("Tip load").click()
     page.get_by_role("button", name="Hang the mass").click()
     f = np.array([0.0, -0.050 * 9.81, 0.0])
-    assert wait_until(
-        lambda: (s := app.session.snapshot()).load_deflection is not None and np.allclose(s.tip_force, f), PAGE_S
-    )
-    assert wait_until(lambda: page.get_by_text("linear C_f·f").count() >= 1, PAGE_S)
+    assert wait_until(lambda: (s := app.session.snapshot()).load_deflection is not None and np.allclose(s.tip_force, f))
+    assert wait_until(lambda: page.get_by_text("linear C_f·f").count() >= 1)
     snap = app.session.snapshot()
     assert np.linalg.norm(snap.load_deflection) > 1e-3  # 50 g bends this robot by millimetres
     time.sleep(1.0)
     page.screenshot(path=str(tmp_path / "load.png"))
     page.get_by_label("Drag a force arrow").click()
-    assert wait_until(lambda: app.viewer.scene.load_handle.visible, PAGE_S)
+    assert wait_until(lambda: app.viewer.scene.load_handle.visible)
     app.viewer.events.clear()
     for attempt in range(3):
         time.sleep(1.0)
         drag_gizmo_x(app, client, page, pixels=40, handle=app.viewer.scene.load_handle)
-        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events), PAGE_S):
+        if wait_until(lambda: any(e[1] == "load-end" for e in app.viewer.events)):
             break
     assert any(e[1] == "load-end" for e in app.viewer.events), f"no drag of the arrow in {attempt + 1} tries"
-    assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05, PAGE_S)  # dragged along +x: a +x force
+    assert wait_until(lambda: app.session.snapshot().tip_force[0] > 0.05)  # dragged along +x: a +x force
     page.get_by_role("button", name="Remove the load").click()
-    assert wait_until(lambda: app.session.snapshot().tip_force is None, PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().tip_force is None)
     page.get_by_label("Drag a force arrow").click()
 
 
@@ -624,23 +622,23 @@ def test_uploading_a_scene_mesh_draws_it_and_reports_the_clearance(live, tmp_pat
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "junk.stl"))
-    assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1, PAGE_S)
+    assert wait_until(lambda: page.get_by_text("scene file junk.stl: holds no triangles").count() >= 1)
     assert app.session.clearance.scene is None
     assert any(e["kind"] == "refused" and e["what"] == "scene upload" for e in app.session.log.events())
     app.viewer.control.vec_scene_offset.value = (tip[0] + 8.0, tip[1], tip[2])  # the wall's −x face 3 mm beside the tip
     with page.expect_file_chooser() as fc:
         page.get_by_role("button", name="Load a mesh (STL, OBJ, PLY)").click()
     fc.value.set_files(str(tmp_path / "wall.stl"))
-    assert wait_until(lambda: app.session.clearance.latest is not None, PAGE_S)
+    assert wait_until(lambda: app.session.clearance.latest is not None)
     assert app.session.clearance.scene.name == "wall.stl"
     assert 2.0 < app.session.clearance.latest.clearance_m * 1e3 < 3.0
     with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
         assert 2.0 < c.get("/api/state").json()["clearance_mm"] < 3.0
-    assert wait_until(lambda: page.get_by_text("clearance to wall.stl").count() >= 1, PAGE_S)
+    assert wait_until(lambda: page.get_by_text("clearance to wall.stl").count() >= 1)
     time.sleep(1.0)
     page.screenshot(path=str(tmp_path / "scene.png"))
     page.get_by_role("button", name="Remove the scene").click()
-    assert wait_until(lambda: app.session.clearance.scene is None, PAGE_S)
+    assert wait_until(lambda: app.session.clearance.scene is None)
 
 
 def test_the_tube_set_editor_checks_applies_and_downloads(live):
@@ -659,7 +657,7 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     box.fill(bad)
     box.press("Tab")
     page.get_by_role("button", name="Check").click()
-    assert wait_until(lambda: page.get_by_text("tube 1").filter(has_text="outer_diameter_mm").count() >= 1, PAGE_S)
+    assert wait_until(lambda: page.get_by_text("tube 1").filter(has_text="outer_diameter_mm").count() >= 1)
     lines = text.splitlines()
     lines[0] = 'name = "editor robot"'
     good = "\n".join(lines)
@@ -672,9 +670,9 @@ def test_the_tube_set_editor_checks_applies_and_downloads(live):
     assert base64.b64decode(href.split(",", 1)[1]).decode() == good
     old_log = app.session.log.path
     page.get_by_role("button", name="Apply (restart at home, new log)").click()
-    assert wait_until(lambda: app.session.snapshot().preset == "editor robot", PAGE_S)
+    assert wait_until(lambda: app.session.snapshot().preset == "editor robot")
     assert app.session.log.path != old_log
-    assert wait_until(lambda: app.session.log.rows > 0, PAGE_S)
+    assert wait_until(lambda: app.session.log.rows > 0)
     first = app.session.log.table().slice(0, 1)  # the new log starts with the robot at home
     r0 = [first.column(f"q_model_r{i}").to_numpy()[0] for i in (1, 2, 3)]
     np.testing.assert_allclose(r0, [0.02, 0.02, 0.02], atol=1e-7)
@@ -695,7 +693,7 @@ def test_an_empty_scene_file_is_refused_each_time_it_is_chosen(live, tmp_path):
 
     for k in (1, 2):
         page.locator("input[type=file]").first.set_input_files(str(empty))
-        assert wait_until(lambda: len(refusals()) == k, PAGE_S), refusals()
+        assert wait_until(lambda: len(refusals()) == k), refusals()
     assert "holds no triangles" in refusals()[-1]["reason"]
     assert page.get_by_text("holds no triangles").count() >= 1
     assert app.guard._transfers == {}

@@ -8,7 +8,7 @@ import time
 import httpx
 import numpy as np
 import pytest
-from browser import PAGE_S, browser_page, chromium_available, open_viewer, wait_until
+from browser import browser_page, chromium_available, open_viewer, wait_until
 
 from app.live.server import App
 
@@ -54,7 +54,7 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
         with browser_page(f"http://127.0.0.1:{app.port}/?hideViserLogo") as cm:
             _, page = cm
             open_viewer(app, cm)
-            assert wait_until(lambda: page.get_by_text("tip:").count() >= 1, PAGE_S)
+            assert wait_until(lambda: page.get_by_text("tip:").count() >= 1)
             # a replay shows no live controls (every command would be refused) and no loop statistics
             readout = page.get_by_text("tip:").first.inner_text()
             assert "recorded step" in readout and "nan" not in readout and "Hz" not in readout, readout
@@ -72,7 +72,7 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
             page.get_by_role("button", name="Pause the replay").click()
             with httpx.Client(base_url=app.api_url, timeout=10.0) as c:
                 assert c.put("/api/replay", json={"time_s": float(t_log[-1])}).status_code == 200
-                assert wait_until(lambda: _readout_t_tip(page)[0] == round(float(t_log[-1]), 2), PAGE_S)
+                assert wait_until(lambda: _readout_t_tip(page)[0] == round(float(t_log[-1]), 2))
                 seen.append(_readout_t_tip(page))
                 assert c.put("/api/replay", json={"speed": 3.0}).status_code == 422
                 r = c.post("/api/target", json={"x": 1.0, "y": 0.0, "z": 50.0})  # a live command: read-only, in JSON
@@ -80,10 +80,10 @@ def test_replay_shows_the_recorded_tip_at_the_recorded_time(tmp_path):
             row = page.get_by_text("Time (s)").first.locator("xpath=../../..")
             box = row.locator("input.mantine-NumberInput-input")  # the timeline's number box: typed, then Enter
             # the page's box has the end time first: typed before it arrived, the text would be replaced by it
-            assert wait_until(lambda: abs(float(box.input_value() or "nan") - float(t_log[-1])) < 1e-3, PAGE_S)
+            assert wait_until(lambda: abs(float(box.input_value() or "nan") - float(t_log[-1])) < 1e-3)
             box.fill("1.2")
             box.press("Enter")
-            ok = wait_until(lambda: _readout_t_tip(page)[0] == 1.2, PAGE_S)
+            ok = wait_until(lambda: _readout_t_tip(page)[0] == 1.2)
             assert ok, (_readout_t_tip(page), box.input_value(), [e for e in app.viewer.events if e[1] == "Time (s)"])
             seen.append(_readout_t_tip(page))
         times = [t for t, _ in seen]
