@@ -303,6 +303,8 @@ def run_operator(s: Server, seconds: float, tabs: int, seed: int) -> dict:
     p = s.periods(w0)
     p["codes"] = op.codes
     p["api_ms"] = np.array(lat) * 1e3
+    p["slowest"] = sorted((ms, path, t - w0) for t, path, ms in op.calls)[-3:][::-1]
+    p["reconnects"] = [t - w0 for t in status.get("reconnect_times", [])]
     return p
 
 
@@ -320,7 +322,9 @@ def tabs_bench(args, dt: float, bounds) -> None:
             )
             print(
                 f"  API latency p50 {np.percentile(p['api_ms'], 50):.1f} ms, p99 {np.percentile(p['api_ms'], 99):.1f} "
-                f"ms; HTTP {dict(sorted(p['codes'].items()))}",
+                f"ms; HTTP {dict(sorted(p['codes'].items()))}; slowest "
+                + ", ".join(f"{path} {ms:.0f} ms (at {t:.1f} s)" for ms, path, t in p["slowest"])
+                + "".join(f"; a tab reconnected at {t:.1f} s" for t in p["reconnects"]),
                 flush=True,
             )
         finally:

@@ -101,6 +101,7 @@ class Operator:
         self.codes: dict[int, int] = {}
         self.latency_ms: list[float] = []
         self.latency_by_path: dict[str, list[float]] = {}  # the same, by "METHOD /path"
+        self.calls: list[tuple[float, str, float]] = []  # (time.time() at the call, "METHOD /path", latency [ms])
         self.presets = ["table3", "table4", "table3-stiffness"]
 
     def call(self, method: str, path: str, **kw):
@@ -117,6 +118,7 @@ class Operator:
             ms = (time.perf_counter() - t) * 1e3
             self.latency_ms.append(ms)
             self.latency_by_path.setdefault(f"{method} {path}", []).append(ms)
+            self.calls.append((time.time() - ms * 1e-3, f"{method} {path}", ms))
 
     def act(self) -> None:
         rng = self.rng
@@ -160,6 +162,7 @@ def browsers(url: str, count: int, stop: threading.Event, status: dict) -> None:
             pages[k % count] = b.new_page(viewport={"width": 1280, "height": 800})
             pages[k % count].goto(url)
             status["reconnects"] = status.get("reconnects", 0) + 1
+            status.setdefault("reconnect_times", []).append(time.time())
             k += 1
         b.close()
 
