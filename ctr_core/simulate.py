@@ -129,6 +129,15 @@ class ModelCache:
             self._P, self._key, self._ev, self._age = P, self._make_key(q, mode, g, max_step), ev, int(age)
             self._hold = None if hold is None else (self._hold_bytes(hold), int(flags))
 
+    def arrive(self, P, q, qn, mode, g, max_step, ev, age: int, reuse: bool, hold, flags: int) -> None:
+        """After a period from q to qn: keep ``ev``, the guard's evaluation at qn (q's own if the robot held; None:
+        none is at qn), made from an evaluation whose gradients were ``age`` periods old, keeping them if
+        ``reuse``; ``hold``: the period's inputs (None: not to be remembered), kept if it held, with its flags."""
+        moved = not np.array_equal(qn, q)
+        if ev is not None and not reuse and not moved and gradient_periods(float(g[G_DT])) > 1:
+            ev = None  # held with q's own evaluation: above 200 Hz its gradients are due
+        self.put(P, qn, mode, g, max_step, ev, age + 1 if reuse else 0, None if moved else hold, flags)
+
     # A period that held (q_next = q, its evaluation unchanged) from the given inputs of the step: the next period
     # from the same inputs (a robot held at the stability barrier: the same q, target, gains and mode) holds again,
     # with the same flags, so its no-overshoot search (five model evaluations, 1.5 ms in compliance mode) is not
@@ -220,15 +229,8 @@ def control_period(
         qn = plant.resync()  # the model takes the measured configuration; the actuators do not move
         at_next = False
     if cache is not None:
-        moved = not np.array_equal(qn, q)
-        if reuse:  # a new evaluation at qn, or ev itself (held): gradients one period older either way
-            keep, age_next = ev_next, age + 1
-        elif moved:  # a full evaluation at qn
-            keep, age_next = ev_next, 0
-        else:  # held with ev: above 200 Hz its gradients are due (at 200 Hz the same evaluation, kept)
-            keep, age_next = (ev_next if gradient_periods(float(g[G_DT])) == 1 else None), 0
-        hold = hold_key if q_out is None and not moved else None
-        cache.put(P, qn, mode, g, max_step, keep if at_next else None, age_next, hold, flags)
+        hold = hold_key if q_out is None else None
+        cache.arrive(P, q, qn, mode, g, max_step, ev_next if at_next else None, age, reuse, hold, flags)
     if monitor is not None:
         monitor.observe(q, qn, target, float(info.error))
         monitor.explain(info, float(g[G_THR]), stability_aware)
