@@ -23,6 +23,7 @@ Rules (docs/plant.md):
 from __future__ import annotations
 
 import math
+import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -487,7 +488,9 @@ class Plant:
     period (``LAND_BUDGET``, about 2 ms, so a snap step fits the 5 ms period), and the robot is *in transit*
     (``snapping``; drawn where it left its branch) until the search is over.  It then lands at the actuator command
     of the moment the branch ended and follows its new branch to the present command.  The count of solves is
-    deterministic, so a run gives the same snaps live and offline.  ``budget=None`` searches in one call.  If no
+    deterministic, so a run gives the same snaps live and offline (the live loop lowers ``budget`` on a machine too
+    slow for 2 ms, using ``last_search``: the transit then lasts longer, the landing is searched as before;
+    app/live/control/period.py).  ``budget=None`` searches in one call.  If no
     landing exists at that command, the search starts again at the present one (``landing_retries`` counts it):
     the robot stays in transit, the loop goes on.
     """
@@ -511,6 +514,7 @@ class Plant:
         self.stability = float(sol.S)
         self.coincident = True
         self.landing_retries = 0
+        self.last_search: tuple[int, float] | None = None  # the last landing search step: (solves, seconds of wall)
         self._n = n
         self._search: _Search | None = None
         self._snap_from = None
@@ -589,7 +593,10 @@ class Plant:
 
     def _continue_landing(self, time, r, alpha_cmd, q_model) -> SnapEvent | None:
         search = self._search
-        if not search.step(self._P, self.max_step, 10**9 if self.budget is None else self.budget):
+        t0 = _time.perf_counter()
+        done = search.step(self._P, self.max_step, 10**9 if self.budget is None else self.budget)
+        self.last_search = (search.last_spent, _time.perf_counter() - t0)
+        if not done:
             return None
         self._search = None
         found, psi, S, md, tip = search.result()

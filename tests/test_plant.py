@@ -120,3 +120,27 @@ def test_plant_rejects_bad_commands(table3):
         plant.command(0.0, [0.02, 0.02, 0.02], [0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="invalid"):
         Plant(table3, np.r_[0, 0, 0, -0.02, 0.02, 0.02])
+
+
+def test_the_plant_times_each_step_of_its_landing_search():
+    """Each call that steps the landing search records (solves spent, wall seconds): the live loop paces the
+    search with it (app/live/control/period.py).  A budget of 10 solves spreads the two-tube fold's search over
+    several calls, each within the budget plus one Newton run."""
+    from ctr_core.plant import MAX_ITER
+
+    length = 50 * MM
+    ts = full_overlap_pair(length)
+    r = np.array([0.0, length])
+    plant = Plant(ts, np.r_[0.0, 2.0, r], budget=10)
+    plant.coincident = False
+    alpha = plant.alpha.copy()
+    seen = []
+    for k in range(1, 4000):
+        plant.last_search = None
+        event = plant.command(k * 0.005, r, alpha + np.array([0.0, min(k, 1500) * 1e-3]))
+        if plant.last_search is not None:
+            seen.append(plant.last_search)
+        if event is not None:
+            break
+    assert event is not None and len(seen) >= 2  # the search took several calls
+    assert all(0 < solves <= 10 + MAX_ITER + 1 and seconds > 0.0 for solves, seconds in seen)

@@ -410,3 +410,34 @@ def test_the_state_is_strict_json_before_the_loop_has_stepped(sess):
     body = state_json(sess)
     json.dumps(body, allow_nan=False)
     assert body["loop"]["step_time_ms"]["max"] is None
+
+
+def test_in_real_time_the_landing_search_takes_a_share_of_the_period_not_a_count_of_solves():
+    """A running loop sets the landing search's solves per period from the last search step's speed: about 40 %
+    of the period, never above the nominal solves, never below a quarter of them.  Run step by step (the loop not
+    running) it keeps the nominal count (tests/test_plant.py: the plant measures each search step it makes)."""
+    from types import SimpleNamespace
+
+    from app.live.control.commands import land_budget
+    from app.live.control.period import Period
+    from ctr_core.controller import Gains
+    from ctr_core.kinematics import DEFAULT_STEP
+
+    def paced(last_search, dt=0.005, running=True, period=None):
+        period = period or Period(SimpleNamespace(_builder=None, max_step=DEFAULT_STEP, running=running))
+        plant = SimpleNamespace(last_search=last_search, budget=land_budget(dt))
+        period._pace_landing(SimpleNamespace(plant=plant, gains=Gains(dt=dt)))
+        assert plant.last_search is None  # each measurement is used once
+        return plant.budget
+
+    assert land_budget(0.005) == 100 and land_budget(0.001) == 20
+    assert paced((100, 0.004)) == 50  # 100 solves in 4 ms: 2 ms of the 5 ms period is 50
+    assert paced((100, 0.010)) == 25  # a slower machine: no fewer than a quarter of the nominal 100
+    assert paced((100, 0.001)) == 100  # a fast one: never more than the nominal
+    assert paced((20, 0.002), dt=0.001) == 5  # at 1 kHz: 0.4 ms of the period, at least 5 of the nominal 20
+    assert paced((100, 0.010), running=False) == 100  # step by step: deterministic, nominal
+    assert paced(None) == 100  # nothing measured yet: nominal
+    period = Period(SimpleNamespace(_builder=None, max_step=DEFAULT_STEP, running=True))
+    assert paced((100, 0.008), period=period) == 25
+    # a new robot (Reset, a preset) or a new rate starts with the nominal budget: the speed measured is kept
+    assert paced(None, period=period) == 25 and paced(None, dt=0.001, period=period) == 5

@@ -11,7 +11,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from app.live.control.commands import Robot
+from app.live.control.commands import Robot, land_budget
 from app.live.control.snapshot import DISPLAY_EVERY, EMPTY
 from ctr_core.controller.guard import CLAMPED, HELD, NONFINITE_RATE
 from ctr_core.controller.priority import HOLD_NAMES
@@ -26,6 +26,8 @@ LOAD_ITERATIONS = 30  # Newton iterations a period may spend following the loade
 LOAD_FIRST_ITERATIONS = 300  # … finding it afresh (the load ramped up from zero): one late period, now and then
 HOLD_SETTLE_S = 0.25  # a σ_C-tuning bound (compliance_hold) must last this long before it is an event
 LOAD_RETRY_STEPS = 200  # a lost loaded equilibrium (the robot would snap under the load) is sought again every 1 s
+LAND_SHARE = 0.4  # of each period the landing search may take while the loop runs in real time (2 ms at 5 ms)
+LAND_FLOOR = 0.25  # … but never fewer solves than this share of its nominal ones (commands.land_budget)
 _NO_GUESS = np.empty(0)
 _ZERO3 = np.zeros(3)
 
@@ -41,6 +43,7 @@ class Period:
         self._phys = None  # the physical robot's last Solution (its σ_C and C_f)
         self._way_out = (None, "")  # the way out of a trap last seen (ctr_core/controller/escape.py), its state
         self._fine, self._held_by = 1, ""  # the Monitor's sub-steps per period last seen, and its last hold
+        self._solve_s = None  # [s] wall time per solve of the last landing search step (_pace_landing)
 
     def _way_out_events(self, R: Robot, t: float) -> None:
         """An event each time a held robot's law is integrated finer, and each time a way out of a trap starts,
@@ -180,6 +183,7 @@ class Period:
         g = R.gains
         t = R.time
         target, trajectory_name, sign, qn, info, ev, flags = self._law(R, t)
+        self._pace_landing(R)
         R.guard = int(flags)
         display = R.step % DISPLAY_EVERY == 0 or ev is not None
         every = 1 if g.dt >= PHYSICAL_DT else round(PHYSICAL_DT / g.dt)
@@ -248,6 +252,26 @@ class Period:
         R.time = t + g.dt
         R.step += 1
         return values
+
+    def _pace_landing(self, R: Robot) -> None:
+        """In real time, the landing search's solves per period follow this machine's speed: about LAND_SHARE of
+        the period, at most its nominal solves (LAND_BUDGET's 100 at 5 ms took about 2 ms where they were chosen,
+        7–12 ms on this project's slow host, which made every period of a snap in transit late), at least
+        LAND_FLOOR of them; the speed is that of the last search step, kept for the next robot or rate.  Only the
+        snap's transit lasts longer; its landing is still searched at the command of the moment the branch ended
+        (plant.Plant).
+        Run step by step (tests, scripts: the loop is not running) the search keeps its nominal solves, so a
+        session stays deterministic there."""
+        p = R.plant
+        searched, p.last_search = p.last_search, None
+        if not self.loop.running:
+            return
+        if searched is not None and searched[0] > 0 and searched[1] > 0.0:
+            self._solve_s = searched[1] / searched[0]  # this machine's seconds per solve of the search
+        if self._solve_s is not None:  # also for a new robot or rate (Reset, preset, dt): before its first snap
+            nominal = land_budget(R.gains.dt)
+            fit = LAND_SHARE * R.gains.dt / self._solve_s
+            p.budget = int(min(nominal, max(math.ceil(LAND_FLOOR * nominal), fit)))
 
     def _remember(self, R: Robot, info, phys, beta, err_m: float, err_p: float) -> None:
         """What the next Snapshot shows of this period (the builder keeps it until then)."""
