@@ -318,6 +318,45 @@ def test_gizmo_update_without_a_drag_is_dropped_and_the_gizmo_follows_the_api(ap
         assert wait_until(lambda: np.allclose(api.get("/api/state").json()["target_mm"], [4.0, 0.0, 50.0]))
 
 
+def test_a_drags_messages_are_handled_in_their_order_with_their_own_poses(app, api):
+    """Twenty drags of start, two updates and end sent back to back: the view handles each drag's messages in the
+    order they came, each with the pose its message carried, ends not dragging, and the target is the last pose.
+    (viser runs a plain callback later in a thread pool, where an end could overtake an update, or an update read
+    a pose the render thread had put back after the end; app/live/view/scene.py's gizmo callback is awaited.)"""
+    import time
+
+    v = app.viewer
+
+    def gizmo_events(since):
+        return [
+            (e[1], round(float(e[2][0]) * 1e3, 6))
+            for e in list(v.scene.events)
+            if e[0] >= since and e[1].startswith("gizmo-")
+        ]
+
+    with _ws(app) as ws:
+        _hello(app, ws)
+        for k in range(20):
+            x1, x2 = 4.0 + k, 5.0 + k  # mm
+            since = time.perf_counter()
+            _send(ws, "TransformControlsDragStartMessage", name="/target")
+            for x in (x1, x2):
+                _send(
+                    ws,
+                    "TransformControlsUpdateMessage",
+                    name="/target",
+                    wxyz=[1, 0, 0, 0],
+                    position=[x * 1e-3, 0.0, 0.05],
+                )
+            _send(ws, "TransformControlsDragEndMessage", name="/target")
+            assert wait_until(lambda: len(gizmo_events(since)) >= 4)
+            got = gizmo_events(since)
+            x0 = got[0][1]  # the start carries the pose the gizmo had
+            assert got == [("gizmo-start", x0), ("gizmo-update", x1), ("gizmo-update", x2), ("gizmo-end", x2)]
+            assert not v.scene.dragging
+            assert wait_until(lambda: np.allclose(api.get("/api/state").json()["target_mm"], [x2, 0.0, 50.0]))
+
+
 # ---------------------------------------------------------------------- a full disk
 def test_a_full_disk_holds_the_robot_says_so_and_loses_nothing(sess, monkeypatch):
     import app.live.control.log as logmod

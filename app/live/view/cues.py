@@ -132,14 +132,14 @@ class LoadArrow:
         self._load_anchor = None  # the tip where the drag started: the force is (handle − anchor) / ARROW_M_PER_N
 
         @self.load_handle.on_update
-        def _(event: viser.TransformControlsEvent) -> None:
+        async def _(event: viser.TransformControlsEvent) -> None:  # async: in order (scene.py's gizmo says why)
             phase = getattr(event, "phase", "update")
+            p = np.asarray(event.target.position, dtype=np.float64)  # before `load_dragging` lets the view move it
             snap = self.session.snapshot()
             if phase == "start" or self._load_anchor is None:
                 at = snap.tip_physical if snap.load_point is None else snap.load_point
                 self._load_anchor = np.asarray(at, dtype=np.float64).copy()
             self.load_dragging = phase != "end"
-            p = np.asarray(event.target.position, dtype=np.float64)
             f = (p - self._load_anchor) / ARROW_M_PER_N
             self.events.append((time.perf_counter(), f"load-{phase}", f.copy()))
             try:

@@ -100,13 +100,16 @@ class RobotScene:
         self.ellipsoid_force = 0.0  # N; 0: not drawn (the Control tab's toggle sets it)
         self._gizmo_turn = 0  # which of GIZMO_TURNS the gizmo shows
 
+        # async: viser awaits it in its event loop, in the order of the client's messages, right after it has set
+        # the gizmo's pose from the message (a plain function runs later in viser's thread pool, where a drag's
+        # end could run before its last update, or read a pose the render thread had put back meanwhile)
         @self.gizmo.on_update
-        def _(event: viser.TransformControlsEvent) -> None:
+        async def _(event: viser.TransformControlsEvent) -> None:
             phase = getattr(event, "phase", "update")
+            p = np.asarray(event.target.position, dtype=np.float64)  # before `dragging` lets the view move it
             if phase == "start" or not self.dragging:
                 self._drag_noticed = False  # a new drag: it may give one notice
             self.dragging = phase != "end"
-            p = np.asarray(event.target.position, dtype=np.float64)
             self.events.append((time.perf_counter(), f"gizmo-{phase}", p.copy()))
             try:
                 self.session.set_target(p, wait=False)
