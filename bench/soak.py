@@ -99,8 +99,6 @@ class Operator:
         self.c = httpx.Client(base_url=api, timeout=10.0)
         self.rng = np.random.default_rng(seed)
         self.codes: dict[int, int] = {}
-        self.latency_ms: list[float] = []
-        self.latency_by_path: dict[str, list[float]] = {}  # the same, by "METHOD /path"
         self.calls: list[tuple[float, str, float]] = []  # (time.time() at the call, "METHOD /path", latency [ms])
         self.presets = ["table3", "table4", "table3-stiffness"]
 
@@ -116,9 +114,20 @@ class Operator:
             return None
         finally:
             ms = (time.perf_counter() - t) * 1e3
-            self.latency_ms.append(ms)
-            self.latency_by_path.setdefault(f"{method} {path}", []).append(ms)
             self.calls.append((time.time() - ms * 1e-3, f"{method} {path}", ms))
+
+    @property
+    def latency_ms(self) -> list[float]:
+        """Every call's latency [ms], in order."""
+        return [ms for _, _, ms in self.calls]
+
+    @property
+    def latency_by_path(self) -> dict[str, list[float]]:
+        """The same, by "METHOD /path"."""
+        by: dict[str, list[float]] = {}
+        for _, path, ms in self.calls:
+            by.setdefault(path, []).append(ms)
+        return by
 
     def act(self) -> None:
         rng = self.rng

@@ -84,7 +84,7 @@ GRADIENT_DT = 0.005  # [s] ∇S and ∇σ_C are solved at least this often (ever
 
 def gradient_periods(dt: float) -> int:
     """How many periods of dt [s] one full evaluation's gradients serve (1 at dt ≥ GRADIENT_DT)."""
-    return max(1, round(GRADIENT_DT / dt)) if dt < GRADIENT_DT else 1
+    return max(1, round(GRADIENT_DT / dt))
 
 
 class ModelCache:

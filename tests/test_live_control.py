@@ -428,8 +428,8 @@ def test_reusing_the_guards_model_evaluation_changes_nothing(table3):
 def test_above_200_hz_the_gradients_are_never_older_than_200_hz_would_have_them(table3):
     """At dt = 1 ms a ModelCache lets the guard's candidates keep ∇S and ∇σ_C for at most 4 periods (GRADIENT_DT =
     5 ms, as old as at 200 Hz), and a full evaluation comes every 5th period.  The tip path of a stability-aware
-    torus stays within 0.1 mm of a run that solves the gradients every period (0.03 mm measured), S is as low as
-    there, and with σ_C minimised the mean tracking error is the same to 0.1 mm.  At 200 Hz nothing is reused."""
+    torus stays within 0.1 mm of a run that solves the gradients every period (0.03 mm measured), its lowest S is
+    at least 90 % of that run's, and with σ_C minimised the mean tracking error is the same to 0.1 mm.  At 200 Hz nothing is reused."""
     from ctr_core.plant import Plant
     from ctr_core.simulate import GRADIENT_DT, ModelCache, control_period, gradient_periods, home
 

@@ -88,13 +88,12 @@ def evaluate_model(P, q, g, mode, h_max, steps_in):
     n = P.shape[0]
     want_S = (mode & MODE_STABILITY) != 0
     want_C = (mode & MODE_COMPLIANCE) != 0
-    what = WANT_JACOBIAN | WANT_STABILITY | (WANT_COMPLIANCE if want_C else 0)
-    sol = kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
+    sol = _solve_model(P, q, mode, h_max, steps_in)
     gS = np.zeros(2 * n)
     gC = np.zeros(2 * n)
     if sol.code == 0 and (want_S or want_C):
         gS, gC = fd_gradients(P, q, h_max, sol.steps, g, want_S, want_C, sol.S, sol.sigma_c)
-    return Evaluation(sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, gS, gC, sol.steps)
+    return _evaluation(sol, gS, gC)
 
 
 @njit(cache=True)
@@ -102,11 +101,21 @@ def evaluate_model_with(P, q, mode, h_max, steps_in, grad_S, grad_sigma_c):
     """As :func:`evaluate_model`, one J (+C) solve at q (2N,), but with the gradients ∇S, ∇σ_C (2N,) given (those
     of a full evaluation made near q, at most ``simulate.GRADIENT_DT`` earlier) instead of the 12 perturbed solves:
     the multi-rate step of a loop faster than 200 Hz (ctr_core/simulate.py, docs/controller.md §5)."""
+    return _evaluation(_solve_model(P, q, mode, h_max, steps_in), grad_S.copy(), grad_sigma_c.copy())
+
+
+@register_jitable(cache=True)
+def _solve_model(P, q, mode, h_max, steps_in):
+    """The one solve of an evaluation: tip, S, J, and C in compliance mode."""
     what = WANT_JACOBIAN | WANT_STABILITY | (WANT_COMPLIANCE if (mode & MODE_COMPLIANCE) != 0 else 0)
-    sol = kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
+    return kernel(P, q, h_max, 0.0, what, steps_in, 1e-6)
+
+
+@register_jitable(cache=True)
+def _evaluation(sol, grad_S, grad_sigma_c):
     return Evaluation(
-        sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, grad_S.copy(),
-        grad_sigma_c.copy(), sol.steps,
+        sol.code, sol.tip_position, sol.S, sol.min_det, sol.J, sol.alpha, sol.sigma_c, grad_S, grad_sigma_c,
+        sol.steps,
     )  # fmt: skip
 
 
